@@ -1,0 +1,26 @@
+# Per-step episode information from the simulator, published after every environment step and at each reset.
+# header.stamp is the sim time of the state reached by this step (the same stamp as its joint_states message).
+std_msgs/Header header
+
+# Environment name (Hopper | HalfCheetah | Walker2d).
+string environment
+# Episode number since the node started (0-based) and its seed (-1 when drawn from the running generator).
+uint32 episode
+int64 seed
+# Steps taken in this episode (0 for the message that announces a reset).
+uint32 step
+# Steps taken since the node started, over all episodes.
+uint64 total_steps
+# True reward of this step and the episode's undiscounted return so far.
+float64 reward
+float64 episode_return
+# Root x position and forward velocity after the step.
+float64 x_position
+float64 x_velocity
+# The action that was applied (after clipping to the action bounds).
+float64[] action
+# Whether the episode ended at this step: terminated (unhealthy state) or truncated (time limit, instability).
+bool terminated
+bool truncated
+# Why the episode ended: "" while running, "unhealthy", "time_limit", "unstable simulation: ..." or "reset".
+string reason

@@ -1,0 +1,1 @@
+"""Perturbation node: motor noise, transition noise and causal-confusion nuisances."""

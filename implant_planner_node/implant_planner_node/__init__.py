@@ -1,0 +1,1 @@
+"""IMPLANT planner node: decision-time planning and the baselines over implant_core."""

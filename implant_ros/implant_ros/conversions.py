@@ -1,0 +1,107 @@
+"""Conversions between ROS messages and implant_core's arrays.
+
+Stamps: the simulator stamps each state with its sim time, kept as an integer number of nanoseconds that grows
+across episodes (never reset), so a stamp identifies one simulator step. Messages that belong to a step
+(commands, state perturbations, nuisance features, planner diagnostics) carry the stamp of the state they were
+computed from. ``std_msgs/Float64MultiArray`` has no header: the stack puts that stamp in the command's
+``layout.dim[0].label`` as ``stamp_ns=<int>``; a command without it is taken as meant for the current step, as a
+plain forward-command client would send it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from implant_core.envs import Environment
+
+STAMP_LABEL = "stamp_ns="
+
+
+def time_from_ns(stamp_ns: int) -> Time:
+    return Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+
+
+def ns_from_time(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def joint_state_from_state(
+    env: Environment, qpos: np.ndarray, qvel: np.ndarray, effort: np.ndarray | None, stamp_ns: int,
+) -> JointState:
+    """A JointState with every named joint's full (unclipped) position and velocity and its actuator effort."""
+    msg = JointState()
+    msg.header.stamp = time_from_ns(stamp_ns)
+    msg.name = list(env.joint_names)
+    msg.position = [float(x) for x in qpos]
+    msg.velocity = [float(x) for x in qvel]
+    if effort is not None:
+        msg.effort = [float(x) for x in effort]
+    return msg
+
+
+def state_from_joint_state(env: Environment, msg: JointState) -> tuple[np.ndarray, np.ndarray]:
+    """The full state (qpos, qvel) of ``env`` from a JointState, joints matched by name (extra ones ignored).
+
+    :raises ValueError: when a joint is missing, the arrays are inconsistent, or a value is not finite.
+    """
+    names = list(msg.name)
+    if len(msg.position) != len(names) or len(msg.velocity) != len(names):
+        raise ValueError(f"joint_states has {len(names)} names but {len(msg.position)} positions and "
+                         f"{len(msg.velocity)} velocities")
+    index = {name: i for i, name in enumerate(names)}
+    missing = [j for j in env.joint_names if j not in index]
+    if missing:
+        raise ValueError(f"joint_states lacks joints {missing} of {env.name}")
+    order = [index[j] for j in env.joint_names]
+    qpos = np.asarray(msg.position, dtype=np.float64)[order]
+    qvel = np.asarray(msg.velocity, dtype=np.float64)[order]
+    if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))):
+        raise ValueError("joint_states holds non-finite positions or velocities")
+    return qpos, qvel
+
+
+def make_command(action: np.ndarray, stamp_ns: int | None) -> Float64MultiArray:
+    """An action command, tagged with the stamp of the state it answers (or untagged when None)."""
+    msg = Float64MultiArray()
+    label = "" if stamp_ns is None else f"{STAMP_LABEL}{stamp_ns}"
+    msg.layout.dim = [MultiArrayDimension(label=label, size=len(action), stride=len(action))]
+    msg.data = [float(x) for x in action]
+    return msg
+
+
+def command_stamp(msg: Float64MultiArray) -> int | None:
+    """The stamp a command is tagged with, or None for an untagged command.
+
+    :raises ValueError: for a label that starts like a tag but does not hold an integer.
+    """
+    if not msg.layout.dim or not msg.layout.dim[0].label.startswith(STAMP_LABEL):
+        return None
+    try:
+        return int(msg.layout.dim[0].label[len(STAMP_LABEL):])
+    except ValueError:
+        raise ValueError(f"malformed command stamp label {msg.layout.dim[0].label!r}") from None
+
+
+def command_action(msg: Float64MultiArray, dim: int) -> np.ndarray:
+    """The action values of a command.
+
+    :raises ValueError: on a wrong length or a non-finite value.
+    """
+    action = np.asarray(msg.data, dtype=np.float64)
+    if action.shape != (dim,):
+        raise ValueError(f"command has {action.size} values, expected {dim}")
+    if not np.all(np.isfinite(action)):
+        raise ValueError(f"command holds non-finite values {action.tolist()}")
+    return action
+
+
+def dt_ns(env: Environment) -> int:
+    """The environment's control period in integer nanoseconds (exact for all three environments)."""
+    value = env.dt * 1e9
+    assert math.isclose(value, round(value), abs_tol=1e-3)
+    return int(round(value))

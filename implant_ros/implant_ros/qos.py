@@ -1,0 +1,17 @@
+"""QoS profiles of the stack's topics.
+
+The lockstep loop waits on every message of the state/command cycle, so a dropped message would stall it:
+those topics are reliable. ``/clock`` follows the ROS convention (best effort, depth 1).
+"""
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+LOOP_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                      durability=DurabilityPolicy.VOLATILE)
+"""joint_states, commands, state perturbations, nuisance features, planner diagnostics, episode steps."""
+
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
+"""/clock, as ROS's convention."""
+
+DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+"""/diagnostics."""

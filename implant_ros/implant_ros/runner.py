@@ -1,0 +1,41 @@
+"""The ``main()`` every node shares: init, spin, shut down cleanly on Ctrl-C or external shutdown."""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+
+def ensure_localhost_discovery() -> None:
+    """Keep DDS discovery on loopback unless the user chose a range (the stack's default)."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
+class ParameterError(ValueError):
+    """A node parameter has a bad value; the message names it."""
+
+
+def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Create the node from ``factory`` and spin it until shutdown; returns the process exit code."""
+    ensure_localhost_discovery()
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except ParameterError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0

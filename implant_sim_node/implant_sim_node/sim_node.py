@@ -1,0 +1,335 @@
+"""Simulator node: one implant_core :class:`Simulation` behind ROS topics and services.
+
+Lockstep (default): publish the state of step t, wait for the command of step t (and, with
+``expect_state_perturbation``, the state perturbation of step t, in any order), step exactly once, publish the
+state of step t+1. Real time: step every dt / real_time_factor seconds of wall time with the last command held.
+
+Bad input never stops the node: NaN/Inf or wrong-length commands are rejected and counted, out-of-bound values
+are clipped to the action bounds and counted, commands tagged with the stamp of a past step are dropped and
+counted, and an unstable simulation ends the episode as truncated (auto-reset starts the next one).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import SetBool
+
+from implant_core.envs import ENV_NAMES, Environment, Simulation, StepResult
+from implant_msgs.msg import EpisodeStep, StatePerturbation
+from implant_msgs.srv import ResetEpisode, StepSimulation
+from implant_ros import topics
+from implant_ros.conversions import (
+    command_action,
+    command_stamp,
+    dt_ns,
+    joint_state_from_state,
+    time_from_ns,
+)
+from implant_ros.qos import CLOCK_QOS, DIAGNOSTICS_QOS, LOOP_QOS
+from implant_ros.runner import ParameterError, run_node
+
+MODES = ("lockstep", "realtime")
+
+
+class SimNode(Node):
+    """MuJoCo simulator of Hopper, HalfCheetah or Walker2d that publishes joint states and takes commands."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("implant_sim", **kwargs)
+        self._declare_parameters()
+        self.env = Environment(self.environment)
+        self.sim = Simulation(self.env, seed=self.seed, max_episode_steps=self.max_episode_steps)
+        self.command_order = self._command_order()
+        self.period_ns = dt_ns(self.env)
+
+        self.tick = 0  # simulator steps since start, over all episodes; stamp = tick * dt
+        self.episode = -1
+        self.episode_seed = self.seed
+        self.episode_over = False
+        self.paused = False
+        self.held_action = np.zeros(self.env.nu)
+        self.pending_action: np.ndarray | None = None
+        self.pending_perturbations: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.counters = {"rejected_commands": 0, "clipped_commands": 0, "stale_commands": 0,
+                         "rejected_perturbations": 0, "stale_perturbations": 0, "missed_deadlines": 0,
+                         "unstable_episodes": 0, "steps": 0}
+        self.realtime_factor_achieved = 0.0
+
+        self.joint_state_pub = self.create_publisher(JointState, topics.JOINT_STATES, LOOP_QOS)
+        self.episode_pub = self.create_publisher(EpisodeStep, topics.EPISODE_STEP, LOOP_QOS)
+        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.create_subscription(Float64MultiArray, topics.SIM_COMMANDS, self.on_command, LOOP_QOS)
+        self.create_subscription(StatePerturbation, topics.STATE_PERTURBATION, self.on_perturbation, LOOP_QOS)
+        self.create_service(ResetEpisode, topics.RESET_SERVICE, self.on_reset)
+        self.create_service(SetBool, topics.PAUSE_SERVICE, self.on_pause)
+        self.create_service(StepSimulation, topics.STEP_SERVICE, self.on_step_service)
+        self.create_timer(self.diagnostics_period, self.publish_diagnostics)
+        if self.mode == "realtime":
+            self.wall_period = self.env.dt / self.real_time_factor
+            self.next_deadline = time.monotonic() + self.wall_period
+            self.rtf_window: tuple[float, int] = (time.monotonic(), 0)
+            self.create_timer(self.wall_period, self.on_realtime_tick)
+
+        self.start_episode(self.seed)
+        self.get_logger().info(
+            f"{self.env.name} in {self.mode} mode, seed {self.seed}, dt {self.env.dt * 1e3:.1f} ms, "
+            f"command order {list(self.env.actuator_names[i] for i in self.command_order)}")
+
+    # ---------------------------------------------------------------- parameters
+    def _declare_parameters(self) -> None:
+        def declare(name: str, default, description: str):
+            return self.declare_parameter(name, default, ParameterDescriptor(description=description)).value
+
+        self.environment = declare("environment", "Hopper", f"environment: one of {', '.join(ENV_NAMES)}")
+        self.seed = declare("seed", 0, "seed of the first episode's initial state (later episodes continue it)")
+        self.mode = declare("mode", "lockstep", "lockstep (step once per command) or realtime (wall-clock rate)")
+        self.real_time_factor = declare("real_time_factor", 1.0, "realtime mode: sim seconds per wall second")
+        self.max_episode_steps = declare("max_episode_steps", 1000, "steps after which an episode is truncated")
+        self.auto_reset = declare("auto_reset", True, "start the next episode when one ends")
+        self.command_joints = declare("command_joints", [""], "actuator names in command order ([''] = model order)")
+        self.expect_state_perturbation = declare(
+            "expect_state_perturbation", False, "lockstep: also wait for each step's state perturbation")
+        self.diagnostics_period = declare("diagnostics_period", 1.0, "seconds between /diagnostics messages")
+
+        if self.environment not in ENV_NAMES:
+            raise ParameterError(f"parameter 'environment': {self.environment!r} is not one of {ENV_NAMES}")
+        if self.mode not in MODES:
+            raise ParameterError(f"parameter 'mode': {self.mode!r} is not one of {MODES}")
+        if not self.real_time_factor > 0:
+            raise ParameterError(f"parameter 'real_time_factor' must be > 0, got {self.real_time_factor}")
+        if self.max_episode_steps <= 0:
+            raise ParameterError(f"parameter 'max_episode_steps' must be > 0, got {self.max_episode_steps}")
+        if self.seed < 0:
+            raise ParameterError(f"parameter 'seed' must be >= 0, got {self.seed}")
+        if not self.diagnostics_period > 0:
+            raise ParameterError(f"parameter 'diagnostics_period' must be > 0, got {self.diagnostics_period}")
+
+    def _command_order(self) -> list[int]:
+        names = [n for n in self.command_joints if n]
+        if not names:
+            return list(range(self.env.nu))
+        if sorted(names) != sorted(self.env.actuator_names):
+            raise ParameterError(f"parameter 'command_joints': {names} is not an ordering of "
+                                 f"{list(self.env.actuator_names)}")
+        return [self.env.actuator_names.index(n) for n in names]
+
+    # ---------------------------------------------------------------- episode
+    @property
+    def stamp_ns(self) -> int:
+        return self.tick * self.period_ns
+
+    def start_episode(self, seed: int | None) -> None:
+        self.sim.reset(seed)
+        self.episode += 1
+        self.episode_seed = -1 if seed is None else seed
+        self.episode_over = False
+        self.pending_action = None
+        self.pending_perturbations.clear()
+        self.held_action = np.zeros(self.env.nu)
+        self.publish_state()
+        self.publish_episode_step(None, reason="reset")
+
+    def joint_state(self) -> JointState:
+        data = self.sim.data
+        effort = np.zeros(self.env.nq)
+        effort[self.env.model.actuator_trnid[:, 0]] = data.actuator_force
+        return joint_state_from_state(self.env, data.qpos, data.qvel, effort, self.stamp_ns)
+
+    def publish_state(self) -> None:
+        self.joint_state_pub.publish(self.joint_state())
+        self.clock_pub.publish(Clock(clock=time_from_ns(self.stamp_ns)))
+
+    def publish_episode_step(self, result: StepResult | None, reason: str = "", action=None) -> None:
+        msg = EpisodeStep()
+        msg.header.stamp = time_from_ns(self.stamp_ns)
+        msg.environment = self.env.name
+        msg.episode = self.episode
+        msg.seed = int(self.episode_seed)
+        msg.step = self.sim.step_index
+        msg.total_steps = self.counters["steps"]
+        msg.episode_return = float(self.sim.episode_return)
+        msg.x_position = float(self.sim.data.qpos[0])
+        if result is not None:
+            msg.reward = result.reward
+            msg.x_velocity = result.info["x_velocity"]
+            msg.terminated, msg.truncated = result.terminated, result.truncated
+            msg.reason = result.info.get("reason", "") if (result.terminated or result.truncated) else ""
+        else:
+            msg.reason = reason
+        if action is not None:
+            msg.action = [float(a) for a in action]
+        self.episode_pub.publish(msg)
+
+    def advance(self, action: np.ndarray, perturbation: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """Step the simulation once with ``action`` (and a state perturbation), then publish the new state."""
+        result = self.sim.step(action)
+        if perturbation is not None and not (result.terminated or result.truncated):
+            self.sim.add_state_delta(*perturbation)
+            if not (np.all(np.isfinite(self.sim.data.qpos)) and np.all(np.isfinite(self.sim.data.qvel))):
+                result.truncated, result.info["reason"] = True, "unstable simulation: non_finite_state"
+        self.tick += 1
+        self.counters["steps"] += 1
+        self.publish_episode_step(result, action=action)
+        if result.truncated and result.info.get("reason", "").startswith("unstable"):
+            self.counters["unstable_episodes"] += 1
+            self.get_logger().warning(f"episode {self.episode} ended: {result.info['reason']}")
+        if result.terminated or result.truncated:
+            if self.auto_reset:
+                self.tick += 1  # the reset state gets a stamp of its own
+                self.start_episode(None)
+                return
+            self.episode_over = True
+        self.publish_state()
+
+    # ---------------------------------------------------------------- inputs
+    def on_command(self, msg: Float64MultiArray) -> None:
+        try:
+            stamp = command_stamp(msg)
+            values = command_action(msg, self.env.nu)
+        except ValueError as error:
+            self.counters["rejected_commands"] += 1
+            self.get_logger().error(f"rejected command: {error}", throttle_duration_sec=1.0)
+            return
+        if stamp is not None and stamp != self.stamp_ns:
+            self.counters["stale_commands"] += 1
+            self.get_logger().warning(f"dropped command for stamp {stamp} (current {self.stamp_ns})",
+                                      throttle_duration_sec=1.0)
+            return
+        action = np.empty(self.env.nu)
+        action[self.command_order] = values
+        clipped = self.env.clip_action(action)
+        if not np.array_equal(clipped, action):
+            self.counters["clipped_commands"] += 1
+        self.held_action = clipped
+        if self.mode == "lockstep":
+            self.pending_action = clipped
+            self.try_lockstep_step()
+
+    def on_perturbation(self, msg: StatePerturbation) -> None:
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        try:
+            delta = self._perturbation_delta(msg)
+        except ValueError as error:
+            self.counters["rejected_perturbations"] += 1
+            self.get_logger().error(f"rejected state perturbation: {error}", throttle_duration_sec=1.0)
+            return
+        if stamp < self.stamp_ns:
+            self.counters["stale_perturbations"] += 1
+            return
+        if self.mode == "realtime":
+            self.pending_perturbations = {self.stamp_ns: delta}
+            return
+        self.pending_perturbations[stamp] = delta
+        self.try_lockstep_step()
+
+    def _perturbation_delta(self, msg: StatePerturbation) -> tuple[np.ndarray, np.ndarray]:
+        names = list(msg.joint_names)
+        if len(msg.delta_position) != len(names) or len(msg.delta_velocity) != len(names):
+            raise ValueError("joint_names, delta_position and delta_velocity differ in length")
+        dqpos, dqvel = np.zeros(self.env.nq), np.zeros(self.env.nv)
+        for name, dp, dv in zip(names, msg.delta_position, msg.delta_velocity):
+            if name not in self.env.joint_names:
+                raise ValueError(f"unknown joint {name!r}")
+            i = self.env.joint_names.index(name)
+            dqpos[i], dqvel[i] = dp, dv
+        if not (np.all(np.isfinite(dqpos)) and np.all(np.isfinite(dqvel))):
+            raise ValueError("non-finite deltas")
+        return dqpos, dqvel
+
+    def try_lockstep_step(self) -> None:
+        if self.paused or self.episode_over or self.pending_action is None:
+            return
+        perturbation = None
+        if self.expect_state_perturbation:
+            perturbation = self.pending_perturbations.pop(self.stamp_ns, None)
+            if perturbation is None:
+                return  # the action waits for its perturbation
+        else:
+            perturbation = self.pending_perturbations.pop(self.stamp_ns, None)
+        action, self.pending_action = self.pending_action, None
+        self.advance(action, perturbation)
+
+    def on_realtime_tick(self) -> None:
+        now = time.monotonic()
+        if now - self.next_deadline > self.wall_period:
+            missed = int((now - self.next_deadline) / self.wall_period)
+            self.counters["missed_deadlines"] += missed
+            self.next_deadline += missed * self.wall_period
+        self.next_deadline += self.wall_period
+        if self.paused or self.episode_over:
+            return
+        perturbation = self.pending_perturbations.pop(self.stamp_ns, None)
+        self.pending_perturbations.clear()
+        self.advance(self.held_action, perturbation)
+        start, steps = self.rtf_window
+        if now - start >= 1.0:
+            self.realtime_factor_achieved = (self.counters["steps"] - steps) * self.env.dt / (now - start)
+            self.rtf_window = (now, self.counters["steps"])
+
+    # ---------------------------------------------------------------- services
+    def on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response) -> ResetEpisode.Response:
+        if request.use_seed and request.seed < 0:
+            response.success, response.message = False, f"seed must be >= 0, got {request.seed}"
+            return response
+        self.tick += 1
+        self.start_episode(int(request.seed) if request.use_seed else None)
+        response.success = True
+        response.message = f"episode {self.episode} started"
+        response.episode = self.episode
+        response.initial_state = self.joint_state()
+        return response
+
+    def on_pause(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        self.paused = bool(request.data)
+        response.success, response.message = True, "paused" if self.paused else "running"
+        if not self.paused and self.mode == "lockstep":
+            self.try_lockstep_step()
+        return response
+
+    def on_step_service(self, request: StepSimulation.Request,
+                        response: StepSimulation.Response) -> StepSimulation.Response:
+        if not self.paused or request.steps == 0:
+            response.success = False
+            response.message = "not paused" if not self.paused else "steps must be > 0"
+            return response
+        taken = 0
+        while taken < request.steps and not self.episode_over:
+            self.pending_action = None
+            self.pending_perturbations.clear()
+            self.advance(self.held_action, None)
+            taken += 1
+        response.success, response.steps_taken = True, taken
+        response.message = f"stepped {taken}"
+        return response
+
+    def publish_diagnostics(self) -> None:
+        status = DiagnosticStatus(level=DiagnosticStatus.OK, name="implant_sim", hardware_id=self.env.name)
+        status.message = f"{self.mode}, episode {self.episode}, step {self.sim.step_index}"
+        values = dict(self.counters)
+        values["real_time_factor_target"] = self.real_time_factor if self.mode == "realtime" else 0.0
+        values["real_time_factor_achieved"] = round(self.realtime_factor_achieved, 4)
+        values["paused"] = self.paused
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        if self.counters["rejected_commands"] or self.counters["missed_deadlines"]:
+            status.level = DiagnosticStatus.WARN
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.diagnostics_pub.publish(msg)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(SimNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

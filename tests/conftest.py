@@ -1,0 +1,70 @@
+"""Shared fixtures: a per-test rclpy context on loopback with a test-unique ROS_DOMAIN_ID, and spin helpers."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+
+# Before anything creates a ROS context (this file is imported first): no DDS traffic leaves loopback.
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+_domain_ids = itertools.count(1 + os.getpid() % 90)
+
+
+def next_domain_id() -> int:
+    """A ROS_DOMAIN_ID no other test of this run uses (valid ids are 0..101; 0 is left to users)."""
+    return 1 + (next(_domain_ids) - 1) % 101
+
+
+@pytest.fixture
+def ros_context(monkeypatch: pytest.MonkeyPatch) -> Iterator[object]:
+    """An initialised rclpy context of its own; shut down after the test even when the test fails."""
+    import rclpy
+    from rclpy.context import Context
+
+    domain_id = next_domain_id()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id))
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    try:
+        yield context
+    finally:
+        if context.ok():
+            rclpy.shutdown(context=context)
+
+
+@pytest.fixture
+def executor(ros_context) -> Iterator[object]:
+    """A single-threaded executor on the test's context; nodes added to it are destroyed afterwards."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    ex = SingleThreadedExecutor(context=ros_context)
+    try:
+        yield ex
+    finally:
+        for node in list(ex.get_nodes()):
+            ex.remove_node(node)
+            node.destroy_node()
+        ex.shutdown()
+
+
+def spin_until(executor, condition: Callable[[], bool], timeout: float = 10.0) -> bool:
+    """Spin ``executor`` until ``condition()`` holds; False when ``timeout`` seconds pass first."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        executor.spin_once(timeout_sec=0.01)
+    return condition()
+
+
+def call_service(executor, client, request, timeout: float = 10.0):
+    """Call a service from a node on ``executor`` and spin until the response arrives."""
+    assert client.wait_for_service(timeout_sec=timeout), f"service {client.srv_name} not available"
+    future = client.call_async(request)
+    assert spin_until(executor, future.done, timeout), f"service {client.srv_name} did not answer"
+    return future.result()

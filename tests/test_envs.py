@@ -1,0 +1,119 @@
+"""implant_core's environment definitions reproduce Gymnasium's v5 environments step for step."""
+
+from __future__ import annotations
+
+import filecmp
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from implant_core.envs import ENV_NAMES, ENV_SPECS, Environment, Simulation
+from implant_core.gym_env import ImplantEnv
+from implant_core.observations import ObservationModel
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_vendored_xml_is_gymnasiums(name):
+    import gymnasium.envs.mujoco as gym_mujoco
+
+    import implant_core
+
+    ours = Path(implant_core.__file__).parent / "assets"
+    assert filecmp.cmp(ours / ENV_SPECS[name].xml_file,
+                       Path(gym_mujoco.__file__).parent / "assets" / ENV_SPECS[name].xml_file, shallow=False)
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_matches_gymnasium_for_1000_steps(name):
+    """Same seed, same actions: identical observation, reward and termination, resets included."""
+    reference = gym.make(ENV_SPECS[name].gym_id)
+    sim = Simulation(name)
+    obs_ref, _ = reference.reset(seed=7)
+    assert np.array_equal(obs_ref, sim.reset(seed=7))
+    rng = np.random.default_rng(1)
+    # Larger-than-bounds actions too: both must pass them to MuJoCo unclipped in the same way.
+    actions = rng.uniform(-1.2, 1.2, size=(1000, sim.env.nu)).astype(np.float32)
+    episodes = 0
+    for t, action in enumerate(actions):
+        obs_ref, reward_ref, terminated_ref, truncated_ref, _ = reference.step(action)
+        result = sim.step(action)
+        assert np.array_equal(obs_ref, result.observation), f"observation differs at step {t}"
+        assert reward_ref == result.reward, f"reward differs at step {t}"
+        assert terminated_ref == result.terminated, f"termination differs at step {t}"
+        assert truncated_ref == result.truncated, f"truncation differs at step {t}"
+        if terminated_ref or truncated_ref:
+            episodes += 1
+            obs_ref, _ = reference.reset()
+            assert np.array_equal(obs_ref, sim.reset())
+    if ENV_SPECS[name].terminates:
+        assert episodes > 1, "random actions should end several episodes, exercising termination and reset"
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_gym_adapter_matches_gymnasium(name):
+    ours, reference = ImplantEnv(name), gym.make(ENV_SPECS[name].gym_id)
+    obs, _ = ours.reset(seed=3)
+    obs_ref, _ = reference.reset(seed=3)
+    assert np.array_equal(obs, obs_ref)
+    for action in np.random.default_rng(0).uniform(-1, 1, (50, ours.action_space.shape[0])).astype(np.float32):
+        a, b = ours.step(action), reference.step(action)
+        assert np.array_equal(a[0], b[0]) and a[1:4] == b[1:4]
+        if a[2] or a[3]:
+            break
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_batched_state_functions_match_single_states(name):
+    env = Environment(name)
+    sim = Simulation(env, seed=0)
+    sim.reset()
+    states = []
+    for action in np.random.default_rng(2).uniform(-1, 1, (40, env.nu)):
+        x_before = sim.data.qpos[0]
+        result = sim.step(action)
+        states.append((x_before, sim.qpos, sim.qvel, action, result.reward, result.terminated))
+        if result.terminated:
+            break
+    x_before, qpos, qvel, actions, rewards, terminated = map(np.array, zip(*states))
+    reward, _ = env.reward(x_before, qpos, qvel, actions)
+    np.testing.assert_allclose(reward, rewards, rtol=0, atol=1e-12)
+    assert np.array_equal(env.terminated(qpos, qvel), terminated)
+    assert env.observation(qpos, qvel).shape == (len(states), env.obs_dim)
+
+
+def test_unstable_simulation_ends_the_episode_as_truncated():
+    sim = Simulation("Hopper", seed=0)
+    sim.reset()
+    sim.set_state(sim.qpos, np.full(sim.env.nv, 1e12))
+    result = sim.step(np.zeros(3))
+    assert result.truncated and result.info["reason"].startswith("unstable simulation")
+
+
+def test_wrong_action_shape_is_an_error():
+    with pytest.raises(ValueError, match="shape"):
+        Simulation("Walker2d", seed=0).step(np.zeros(3))
+
+
+def test_unknown_environment_is_an_error():
+    with pytest.raises(ValueError, match="unknown environment"):
+        Environment("Ant")
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_nuisance_features(name):
+    env = Environment(name)
+    qvel = np.zeros((2, env.nv))
+    qvel[0, 0] = env.spec.velocity_threshold + 0.5
+    state = ObservationModel(env, "state_nuisance")
+    assert state.nuisance(qvel, None).ravel().tolist() == [1.0, 0.0]
+    assert state.nuisance(qvel, None, "test").ravel().tolist() == [0.0, 0.0]
+    action = ObservationModel(env, "action_nuisance")
+    previous = np.linspace(-1, 1, env.nu)
+    assert np.array_equal(action.nuisance(qvel[0], previous), previous)
+    noise = action.nuisance(qvel[0], previous, "test", np.random.default_rng(0))
+    assert noise.shape == (env.nu,) and not np.array_equal(noise, previous)
+    assert np.all(noise >= env.action_low) and np.all(noise <= env.action_high)
+    with pytest.raises(ValueError, match="unknown observation variant"):
+        ObservationModel(env, "pixels")

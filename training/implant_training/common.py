@@ -1,0 +1,113 @@
+"""Shared pieces of the training pipeline: run directories, CSV logs, progress, evaluation."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+from tqdm import tqdm
+
+from implant_core.gym_env import ImplantEnv
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def git_commit() -> str:
+    """The commit of the code that is running (with ``-dirty`` when the tree has changes), or ``unknown``."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True,
+                                check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO_ROOT,
+                               capture_output=True, text=True, check=True).stdout.strip()
+        return commit + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def set_torch_threads(threads: int) -> None:
+    """Limit torch's intra-op threads: on two cores a second spinning thread costs more than it gives."""
+    torch.set_num_threads(max(1, threads))
+
+
+class CsvLog:
+    """Append-only CSV log that survives restarts (the header is written once)."""
+
+    def __init__(self, path: Path, fields: list[str]) -> None:
+        self.path, self.fields = path, fields
+        if not path.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with path.open("w", newline="") as f:
+                csv.writer(f).writerow(fields)
+
+    def write(self, **row: float | int | str) -> None:
+        with self.path.open("a", newline="") as f:
+            csv.writer(f).writerow([row.get(k, "") for k in self.fields])
+
+    def read(self) -> list[dict[str, str]]:
+        with self.path.open(newline="") as f:
+            return list(csv.DictReader(f))
+
+
+def evaluate_policy_fn(
+    act: Callable[[np.ndarray], np.ndarray], env_name: str, episodes: int, seed: int,
+    variant: str = "plain", nuisance_mode: str = "train", max_steps: int | None = None,
+) -> tuple[float, float, list[float]]:
+    """Return mean, std and the list of true returns of ``act`` over ``episodes`` seeded episodes."""
+    env = ImplantEnv(env_name, variant, nuisance_mode, max_episode_steps=max_steps)
+    returns = []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(act(obs))
+            total += reward
+            done = terminated or truncated
+        returns.append(total)
+    return float(np.mean(returns)), float(np.std(returns)), returns
+
+
+class ProgressCallback(BaseCallback):
+    """A tqdm bar over environment steps for SB3's ``learn`` (resumes at the restored step count)."""
+
+    def __init__(self, total: int, description: str) -> None:
+        super().__init__()
+        self.total, self.description = total, description
+        self.bar: tqdm | None = None
+
+    def _on_training_start(self) -> None:
+        self.bar = tqdm(total=self.total, initial=self.model.num_timesteps, desc=self.description,
+                        unit="step", dynamic_ncols=True, mininterval=5.0)
+
+    def _on_step(self) -> bool:
+        assert self.bar is not None
+        self.bar.update(self.model.num_timesteps - self.bar.n)
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def atomic_save(path: Path, save: Callable[[Path], None]) -> None:
+    """Write a file through a temporary name so that an interruption never leaves a half-written checkpoint."""
+    tmp = path.with_name(path.name + ".tmp")
+    save(tmp)
+    os.replace(tmp, path)
+
+
+class Stopwatch:
+    """Wall time accumulated across resumed runs (stored in the checkpoint)."""
+
+    def __init__(self, already: float = 0.0) -> None:
+        self.already, self.start = already, time.monotonic()
+
+    @property
+    def elapsed(self) -> float:
+        return self.already + time.monotonic() - self.start

@@ -1,0 +1,161 @@
+"""``expert``: train a SAC expert on the true reward, with checkpoints that resume after an interruption.
+
+SB3's own ``save``/``load`` cloudpickles parts of the model; our checkpoints hold only tensors and arrays
+(``torch.save`` of state dicts read back with ``weights_only=True``, and an ``.npz`` replay buffer read with
+``allow_pickle=False``), so resuming never unpickles arbitrary objects.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+from implant_core.gym_env import ImplantEnv
+from implant_training.common import (
+    CsvLog,
+    ProgressCallback,
+    Stopwatch,
+    atomic_save,
+    evaluate_policy_fn,
+    git_commit,
+    set_torch_threads,
+)
+
+
+@dataclass
+class ExpertConfig:
+    """Hyperparameters of the SAC expert (SB3 defaults, rl-zoo's learning_starts)."""
+
+    env: str = "Hopper"
+    total_steps: int = 1_000_000
+    seed: int = 0
+    learning_rate: float = 3e-4
+    buffer_size: int = 1_000_000
+    batch_size: int = 256
+    learning_starts: int = 10_000
+    gamma: float = 0.99
+    tau: float = 0.005
+    net_arch: tuple[int, ...] = (256, 256)
+    checkpoint_every: int = 20_000
+    eval_every: int = 10_000
+    eval_episodes: int = 5
+    threads: int = 1
+
+
+# Settings a resumed run may change; every other one must match the run being resumed.
+_RESUMABLE = {"total_steps", "threads", "checkpoint_every", "eval_every", "eval_episodes"}
+CHECKPOINT = "checkpoint.pt"
+BUFFER = "replay_buffer.npz"
+_BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def make_sac(config: ExpertConfig) -> SAC:
+    env = ImplantEnv(config.env)
+    return SAC(
+        "MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=config.buffer_size,
+        batch_size=config.batch_size, learning_starts=config.learning_starts, gamma=config.gamma, tau=config.tau,
+        policy_kwargs={"net_arch": list(config.net_arch)}, seed=config.seed, verbose=0, device="cpu",
+    )
+
+
+def save_checkpoint(model: SAC, out: Path, wall_time: float) -> None:
+    """Save everything needed to continue training: weights, optimisers, entropy coefficient, buffer."""
+    state = {
+        "policy": model.policy.state_dict(),
+        "actor_optimizer": model.actor.optimizer.state_dict(),
+        "critic_optimizer": model.critic.optimizer.state_dict(),
+        "log_ent_coef": model.log_ent_coef.detach().clone(),
+        "ent_coef_optimizer": model.ent_coef_optimizer.state_dict(),
+        "num_timesteps": torch.tensor(model.num_timesteps),
+        "n_updates": torch.tensor(model._n_updates),
+        "wall_time": torch.tensor(wall_time),
+    }
+    buffer = model.replay_buffer
+    filled = buffer.buffer_size if buffer.full else buffer.pos
+    # The buffer goes first: a checkpoint file only ever points at a buffer at least as new as itself.
+    atomic_save(out / BUFFER, lambda p: np.savez(p.open("wb"), pos=buffer.pos, full=buffer.full,
+                                                 **{k: getattr(buffer, k)[:filled] for k in _BUFFER_FIELDS}))
+    atomic_save(out / CHECKPOINT, lambda p: torch.save(state, p))
+
+
+def load_checkpoint(model: SAC, out: Path) -> float:
+    """Restore a checkpoint written by :func:`save_checkpoint` into a freshly built model; returns wall time."""
+    state = torch.load(out / CHECKPOINT, weights_only=True)
+    model.policy.load_state_dict(state["policy"])
+    model.actor.optimizer.load_state_dict(state["actor_optimizer"])
+    model.critic.optimizer.load_state_dict(state["critic_optimizer"])
+    with torch.no_grad():
+        model.log_ent_coef.copy_(state["log_ent_coef"])
+    model.ent_coef_optimizer.load_state_dict(state["ent_coef_optimizer"])
+    model.num_timesteps = int(state["num_timesteps"])
+    model._n_updates = int(state["n_updates"])
+    with np.load(out / BUFFER, allow_pickle=False) as saved:
+        buffer = model.replay_buffer
+        for k in _BUFFER_FIELDS:
+            getattr(buffer, k)[: len(saved[k])] = saved[k]
+        buffer.pos, buffer.full = int(saved["pos"]), bool(saved["full"])
+    return float(state["wall_time"])
+
+
+class CheckpointAndEvaluate(BaseCallback):
+    """Periodic evaluation (logged to ``eval.csv``, best actor kept) and checkpointing."""
+
+    def __init__(self, config: ExpertConfig, out: Path, stopwatch: Stopwatch) -> None:
+        super().__init__()
+        self.config, self.out, self.stopwatch = config, out, stopwatch
+        self.log = CsvLog(out / "eval.csv", ["step", "return_mean", "return_std", "wall_time_s"])
+        rows = self.log.read()
+        self.best = max((float(r["return_mean"]) for r in rows), default=-np.inf)
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        return self.model.predict(obs, deterministic=True)[0]
+
+    def _on_step(self) -> bool:
+        step, config = self.model.num_timesteps, self.config
+        if step % config.eval_every == 0:
+            mean, std, _ = evaluate_policy_fn(self._act, config.env, config.eval_episodes, seed=10_000)
+            self.log.write(step=step, return_mean=round(mean, 2), return_std=round(std, 2),
+                           wall_time_s=round(self.stopwatch.elapsed, 1))
+            if mean > self.best:
+                self.best = mean
+                atomic_save(self.out / "best_actor.pt",
+                            lambda p: torch.save({"actor": self.model.actor.state_dict(),
+                                                  "step": torch.tensor(step),
+                                                  "return_mean": torch.tensor(mean)}, p))
+        if step % config.checkpoint_every == 0:
+            save_checkpoint(self.model, self.out, self.stopwatch.elapsed)
+        return True
+
+
+def train_expert(config: ExpertConfig, out: Path) -> SAC:
+    """Train (or resume training) a SAC expert into ``out``."""
+    set_torch_threads(config.threads)
+    out.mkdir(parents=True, exist_ok=True)
+    config_path = out / "config.json"
+    if config_path.exists():
+        saved = json.loads(config_path.read_text())
+        saved["net_arch"] = tuple(saved["net_arch"])
+        current = asdict(config)
+        changed = {k: (saved.get(k), v) for k, v in current.items() if k not in _RESUMABLE and saved.get(k) != v}
+        if changed:
+            raise SystemExit(f"{out} holds a run with another configuration (saved, requested): {changed}")
+    config_path.write_text(json.dumps({**asdict(config), "commit": git_commit()}, indent=2))
+    model = make_sac(config)
+    wall = 0.0
+    if (out / CHECKPOINT).exists():
+        wall = load_checkpoint(model, out)
+        print(f"resuming {out} from step {model.num_timesteps}")
+    stopwatch = Stopwatch(wall)
+    remaining = config.total_steps - model.num_timesteps
+    if remaining > 0:
+        callbacks = CallbackList([ProgressCallback(config.total_steps, f"SAC {config.env}"),
+                                  CheckpointAndEvaluate(config, out, stopwatch)])
+        model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False)
+        save_checkpoint(model, out, stopwatch.elapsed)
+    return model

@@ -15,3 +15,7 @@ CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, histo
 
 DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 """/diagnostics."""
+
+STATE_QOS = LOOP_QOS
+"""joint_states. Not latched (a latched depth would replay old states to a late joiner); instead the simulator
+re-sends the state that waits for a command when a subscriber joins, so answer each stamp once."""

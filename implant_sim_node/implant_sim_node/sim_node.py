@@ -14,9 +14,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -34,7 +34,7 @@ from implant_ros.conversions import (
     joint_state_from_state,
     time_from_ns,
 )
-from implant_ros.qos import CLOCK_QOS, DIAGNOSTICS_QOS, LOOP_QOS
+from implant_ros.qos import CLOCK_QOS, DIAGNOSTICS_QOS, LOOP_QOS, STATE_QOS
 from implant_ros.runner import ParameterError, run_node
 
 MODES = ("lockstep", "realtime")
@@ -64,7 +64,9 @@ class SimNode(Node):
                          "unstable_episodes": 0, "steps": 0}
         self.realtime_factor_achieved = 0.0
 
-        self.joint_state_pub = self.create_publisher(JointState, topics.JOINT_STATES, LOOP_QOS)
+        self.joint_state_pub = self.create_publisher(
+            JointState, topics.JOINT_STATES, STATE_QOS,
+            event_callbacks=PublisherEventCallbacks(matched=self.on_state_subscriber_matched))
         self.episode_pub = self.create_publisher(EpisodeStep, topics.EPISODE_STEP, LOOP_QOS)
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
@@ -190,6 +192,11 @@ class SimNode(Node):
                 return
             self.episode_over = True
         self.publish_state()
+
+    def on_state_subscriber_matched(self, status) -> None:
+        # A node that joins while the lockstep loop waits would never see the state it must answer.
+        if status.current_count_change > 0 and self.mode == "lockstep" and not self.episode_over:
+            self.publish_state()
 
     # ---------------------------------------------------------------- inputs
     def on_command(self, msg: Float64MultiArray) -> None:

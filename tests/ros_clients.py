@@ -1,0 +1,55 @@
+"""Small client nodes the in-process tests drive the stack's nodes with."""
+
+from __future__ import annotations
+
+import numpy as np
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from implant_msgs.msg import EpisodeStep, StatePerturbation
+from implant_ros import topics
+from implant_ros.conversions import make_command, ns_from_time
+from implant_ros.qos import CLOCK_QOS, LOOP_QOS, STATE_QOS
+
+
+class SimClient(Node):
+    """Records everything the simulator publishes and sends it commands and state perturbations."""
+
+    def __init__(self, context, name: str = "sim_client") -> None:
+        super().__init__(name, context=context)
+        self.states: list[JointState] = []
+        self.steps: list[EpisodeStep] = []
+        self.clock: list[int] = []
+        self.create_subscription(JointState, topics.JOINT_STATES, self.states.append, STATE_QOS)
+        self.create_subscription(EpisodeStep, topics.EPISODE_STEP, self.steps.append, LOOP_QOS)
+        self.create_subscription(Clock, topics.CLOCK, lambda m: self.clock.append(ns_from_time(m.clock)), CLOCK_QOS)
+        self.command_pub = self.create_publisher(Float64MultiArray, topics.SIM_COMMANDS, LOOP_QOS)
+        self.perturbation_pub = self.create_publisher(StatePerturbation, topics.STATE_PERTURBATION, LOOP_QOS)
+
+    @property
+    def last_stamp(self) -> int:
+        return ns_from_time(self.states[-1].header.stamp)
+
+    def send(self, action, tagged: bool = True, stamp: int | None = None) -> None:
+        if stamp is None and tagged:
+            stamp = self.last_stamp
+        self.command_pub.publish(make_command(np.asarray(action, dtype=float), stamp))
+
+    def send_raw(self, values) -> None:
+        msg = Float64MultiArray()
+        msg.data = [float(v) for v in values]
+        self.command_pub.publish(msg)
+
+    def perturb(self, joint_names, dqpos, dqvel, stamp: int | None = None) -> None:
+        msg = StatePerturbation()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.last_stamp if stamp is None else stamp,
+                                                                1_000_000_000)
+        msg.joint_names = list(joint_names)
+        msg.delta_position = [float(x) for x in dqpos]
+        msg.delta_velocity = [float(x) for x in dqvel]
+        self.perturbation_pub.publish(msg)
+
+    def connected(self, count: int = 1) -> bool:
+        return self.command_pub.get_subscription_count() >= count

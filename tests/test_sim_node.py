@@ -1,0 +1,209 @@
+"""Simulator node, in process: lockstep stepping, services, determinism, bad input, real time."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from std_srvs.srv import SetBool
+
+from implant_core.envs import ENV_NAMES, Environment, Simulation
+from implant_msgs.srv import ResetEpisode, StepSimulation
+from implant_ros import topics
+from implant_ros.conversions import dt_ns, ns_from_time, state_from_joint_state
+from implant_ros.runner import ParameterError
+from implant_sim_node.sim_node import SimNode
+from tests.conftest import call_service, spin_until
+from tests.ros_clients import SimClient
+
+
+def start(executor, ros_context, **parameters):
+    sim = SimNode(context=ros_context,
+                  parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()])
+    client = SimClient(ros_context)
+    executor.add_node(sim)
+    executor.add_node(client)
+    assert spin_until(executor, lambda: client.connected() and client.states)
+    return sim, client
+
+
+def drive(executor, client, actions, perturb=None) -> None:
+    """Answer each state with the next action (lockstep), as a planner would."""
+    for i, action in enumerate(actions):
+        count = len(client.states)
+        client.send(action)
+        if perturb is not None:
+            perturb(i)
+        assert spin_until(executor, lambda: len(client.states) > count), f"no state after command {i}"
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_lockstep_200_steps_match_the_direct_run_bit_for_bit(executor, ros_context, name):
+    sim, client = start(executor, ros_context, environment=name, seed=11, max_episode_steps=150)
+    env = Environment(name)
+    actions = np.random.default_rng(5).uniform(-1, 1, (200, env.nu))
+    drive(executor, client, actions)
+
+    direct = Simulation(env, seed=11, max_episode_steps=150)
+    direct.reset()
+    expected = [(direct.qpos, direct.qvel)]
+    for action in actions:
+        result = direct.step(action)
+        if result.terminated or result.truncated:
+            direct.reset()
+        expected.append((direct.qpos, direct.qvel))
+    assert len(client.states) == 201, "exactly one state per command, none skipped or doubled"
+    for t, (msg, (qpos, qvel)) in enumerate(zip(client.states, expected)):
+        got_qpos, got_qvel = state_from_joint_state(env, msg)
+        assert np.array_equal(got_qpos, qpos) and np.array_equal(got_qvel, qvel), f"state {t} differs"
+
+    stamps = [ns_from_time(m.header.stamp) for m in client.states]
+    assert all(b > a for a, b in zip(stamps, stamps[1:])), "state stamps strictly increase"
+    assert spin_until(executor, lambda: len([m for m in client.steps if m.reason != "reset"]) == 200)
+    steps = [m for m in client.steps if m.reason != "reset"]
+    assert [round(m.reward, 12) for m in steps[:3]] != [0.0, 0.0, 0.0]
+    assert any(m.terminated or m.truncated for m in steps), "episodes must end (and reset) within 200 steps"
+    assert any(m.reason == "reset" and m.episode == 1 for m in client.steps)
+    episode_of = {0: 0}
+    for m in client.steps:  # within an episode the step index counts 0, 1, 2, ... without gaps
+        assert m.step == episode_of.get(m.episode, -1) + 1
+        episode_of[m.episode] = m.step
+    assert spin_until(executor, lambda: client.clock and client.clock[-1] == stamps[-1], timeout=2)
+
+
+def test_clock_is_monotonic_and_matches_sim_time(executor, ros_context):
+    sim, client = start(executor, ros_context, environment="Hopper", seed=0)
+    drive(executor, client, np.zeros((30, 3)))
+    spin_until(executor, lambda: client.clock and client.clock[-1] == client.last_stamp, timeout=2)
+    assert client.clock == sorted(client.clock) and len(set(client.clock)) == len(client.clock)
+    assert client.last_stamp == 30 * dt_ns(sim.env)
+
+
+def test_reset_service_restarts_with_the_seed(executor, ros_context):
+    sim, client = start(executor, ros_context, environment="Walker2d", seed=1)
+    drive(executor, client, np.full((10, 6), 0.3))
+    reset = client.create_client(ResetEpisode, topics.RESET_SERVICE)
+    response = call_service(executor, reset, ResetEpisode.Request(use_seed=True, seed=42))
+    assert response.success and response.episode == 1
+    direct = Simulation("Walker2d", seed=42)
+    direct.reset()
+    qpos, qvel = state_from_joint_state(sim.env, response.initial_state)
+    assert np.array_equal(qpos, direct.qpos) and np.array_equal(qvel, direct.qvel)
+    assert spin_until(executor, lambda: client.steps[-1].reason == "reset" and client.steps[-1].seed == 42)
+    bad = call_service(executor, reset, ResetEpisode.Request(use_seed=True, seed=-3))
+    assert not bad.success and "seed" in bad.message
+
+
+def test_pause_and_step_while_paused(executor, ros_context):
+    sim, client = start(executor, ros_context, environment="HalfCheetah", seed=0)
+    pause = client.create_client(SetBool, topics.PAUSE_SERVICE)
+    step = client.create_client(StepSimulation, topics.STEP_SERVICE)
+    refused = call_service(executor, step, StepSimulation.Request(steps=3))
+    assert not refused.success and "not paused" in refused.message
+    assert call_service(executor, pause, SetBool.Request(data=True)).success
+    before = len(client.states)
+    client.send(np.full(6, 0.5))
+    spin_until(executor, lambda: False, timeout=0.3)
+    assert len(client.states) == before, "a paused simulation does not step on a command"
+    response = call_service(executor, step, StepSimulation.Request(steps=5))
+    assert response.success and response.steps_taken == 5
+    assert spin_until(executor, lambda: len(client.states) == before + 5)
+    assert list(client.steps[-1].action) == [0.5] * 6, "stepping while paused holds the last command"
+    assert call_service(executor, pause, SetBool.Request(data=False)).success
+
+
+def test_bad_commands_are_rejected_clipped_or_dropped_and_the_node_keeps_running(executor, ros_context):
+    sim, client = start(executor, ros_context, environment="Hopper", seed=0)
+    count = len(client.states)
+    client.send([np.nan, 0.0, 0.0])
+    client.send([0.0, 0.0])
+    client.send_raw([np.inf, 0, 0, 0])
+    client.send([0.0, 0.0, 0.0], stamp=client.last_stamp + 10 ** 9)  # not the current step
+    assert spin_until(executor, lambda: sim.counters["rejected_commands"] == 3 and sim.counters["stale_commands"] == 1)
+    spin_until(executor, lambda: False, timeout=0.2)
+    assert len(client.states) == count, "rejected commands are not stepped"
+
+    client.send([5.0, -5.0, 0.5])
+    assert spin_until(executor, lambda: len(client.states) == count + 1 and client.steps and client.steps[-1].step)
+    assert list(client.steps[-1].action) == [1.0, -1.0, 0.5] and sim.counters["clipped_commands"] == 1
+
+    stale_stamp = ns_from_time(client.states[-2].header.stamp)
+    client.send([0.0, 0.0, 0.0], stamp=stale_stamp)
+    assert spin_until(executor, lambda: sim.counters["stale_commands"] == 2)
+    client.send([0.1, 0.1, 0.1], tagged=False)  # an untagged command answers the current step
+    assert spin_until(executor, lambda: len(client.states) == count + 2)
+
+
+def test_unstable_simulation_truncates_and_auto_resets(executor, ros_context):
+    sim, client = start(executor, ros_context, environment="Hopper", seed=0, expect_state_perturbation=True)
+    client.perturb(sim.env.joint_names, np.zeros(6), np.full(6, 1e12))
+    client.send([0.0, 0.0, 0.0])
+    assert spin_until(executor, lambda: len(client.states) == 2)
+    client.perturb(sim.env.joint_names, np.zeros(6), np.zeros(6))
+    client.send([0.0, 0.0, 0.0])
+    assert spin_until(executor, lambda: any(m.truncated for m in client.steps))
+    ended = next(m for m in client.steps if m.truncated)
+    assert ended.reason.startswith("unstable simulation")
+    assert spin_until(executor, lambda: client.steps[-1].reason == "reset" and client.steps[-1].episode == 1)
+    assert sim.counters["unstable_episodes"] == 1
+    drive(executor, client, np.zeros((3, 3)),  # and it keeps running
+          perturb=lambda i: client.perturb(sim.env.joint_names, np.zeros(6), np.zeros(6)))
+
+
+@pytest.mark.parametrize("perturbation_first", [False, True])
+def test_lockstep_applies_action_and_perturbation_together(executor, ros_context, perturbation_first):
+    sim, client = start(executor, ros_context, environment="Hopper", seed=4, expect_state_perturbation=True)
+    env = sim.env
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (20, 3))
+    deltas = rng.normal(0, 0.01, (20, 2, 6))
+    for i in range(20):
+        count = len(client.states)
+        first, second = (("p", "a") if perturbation_first else ("a", "p"))
+        for what in (first, second):
+            if what == "a":
+                client.send(actions[i])
+            else:
+                client.perturb(reversed(env.joint_names), deltas[i, 0][::-1], deltas[i, 1][::-1])
+            if what == first:
+                spin_until(executor, lambda: False, timeout=0.02)
+                assert len(client.states) == count, "one without the other must not step"
+        assert spin_until(executor, lambda: len(client.states) == count + 1)
+    direct = Simulation(env, seed=4)
+    direct.reset()
+    for i in range(20):
+        direct.step(actions[i])
+        direct.add_state_delta(deltas[i, 0], deltas[i, 1])
+    qpos, qvel = state_from_joint_state(env, client.states[-1])
+    assert np.array_equal(qpos, direct.qpos) and np.array_equal(qvel, direct.qvel)
+
+
+def test_command_joint_order_parameter(executor, ros_context):
+    env = Environment("Hopper")
+    order = list(reversed(env.actuator_names))
+    sim, client = start(executor, ros_context, environment="Hopper", seed=0, command_joints=order)
+    client.send([0.1, 0.2, 0.3])
+    assert spin_until(executor, lambda: client.steps and client.steps[-1].step == 1)
+    assert list(client.steps[-1].action) == [0.3, 0.2, 0.1]
+
+
+@pytest.mark.parametrize("parameter,value", [("environment", "Ant"), ("mode", "fast"), ("real_time_factor", 0.0),
+                                             ("max_episode_steps", 0), ("command_joints", ["a", "b", "c"])])
+def test_bad_parameters_stop_the_node_with_a_message_naming_them(ros_context, parameter, value):
+    with pytest.raises(ParameterError, match=parameter):
+        SimNode(context=ros_context, parameter_overrides=[Parameter(parameter, value=value)])
+
+
+def test_realtime_mode_holds_the_last_command_and_reports_its_rate(executor, ros_context):
+    sim, client = start(executor, ros_context, environment="HalfCheetah", mode="realtime", real_time_factor=2.0,
+                        seed=0)
+    client.send([0.2] * 6, tagged=False)
+    start_time = time.monotonic()
+    spin_until(executor, lambda: time.monotonic() - start_time > 1.6, timeout=3)
+    steps = sim.counters["steps"]
+    expected = 1.6 * 2.0 / sim.env.dt  # 64 steps at dt = 50 ms and twice real time
+    assert 0.6 * expected <= steps <= 1.2 * expected, steps
+    assert all(list(m.action) == [0.2] * 6 for m in client.steps[3:] if m.action)
+    assert sim.realtime_factor_achieved > 1.0

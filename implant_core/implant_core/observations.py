@@ -12,14 +12,14 @@ publishes the nuisance features at test time) and the planner (which computes th
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
 from implant_core.envs import Environment
 
 
-class ObservationVariant(str, Enum):
+class ObservationVariant(StrEnum):
     """Which observation a policy was trained on."""
 
     PLAIN = "plain"

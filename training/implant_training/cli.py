@@ -1,24 +1,141 @@
-"""Command line of the training pipeline: ``implant-train <subcommand>``."""
+"""Command line of the training pipeline: ``implant-train <subcommand>``.
+
+    implant-train expert --env Hopper --out training_runs/hopper_expert          # SAC, resumable
+    implant-train export-expert --run training_runs/hopper_expert --out models/hopper/expert
+    implant-train demos --expert models/hopper/expert --out models/hopper/demos.npz
+    implant-train bc --demos models/hopper/demos.npz --out models/hopper/bc [--dropout 0.2]
+    implant-train gail --demos models/hopper/demos.npz --run training_runs/hopper_gail --out models/hopper/gail
+        [--expert-noise 0.05] [--nuisance action|state]
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import time
 from pathlib import Path
 
 from implant_core.envs import ENV_NAMES
 
+NUISANCE_VARIANTS = {"none": "plain", "action": "action_nuisance", "state": "state_nuisance"}
+
 
 def _expert(args: argparse.Namespace) -> None:
     from implant_training.expert import ExpertConfig, train_expert
+    from implant_training.plots import plot_run
 
     config = ExpertConfig(env=args.env, total_steps=args.steps, seed=args.seed, threads=args.threads,
                           checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
                           learning_starts=args.learning_starts, buffer_size=args.buffer_size)
     train_expert(config, Path(args.out))
+    plot_run(Path(args.out))
+
+
+def _export_expert(args: argparse.Namespace) -> None:
+    import torch
+
+    from implant_training.expert import CHECKPOINT, ExpertConfig, make_sac
+    from implant_training.export import bundle, evaluate_bundle, make_card, policy_from_sac_actor
+
+    run = Path(args.run)
+    saved = json.loads((run / "config.json").read_text())
+    config = ExpertConfig(**{k: v for k, v in saved.items() if k in ExpertConfig.__dataclass_fields__})
+    config.net_arch = tuple(config.net_arch)
+    config.buffer_size = 1  # only the actor is needed
+    model = make_sac(config)
+    if args.checkpoint == "best":
+        state = torch.load(run / "best_actor.pt", weights_only=True)
+        model.actor.load_state_dict(state["actor"])
+        steps = int(state["step"])
+    else:
+        state = torch.load(run / CHECKPOINT, weights_only=True)
+        model.policy.load_state_dict(state["policy"])
+        steps = int(state["num_timesteps"])
+    wall = float(torch.load(run / CHECKPOINT, weights_only=True)["wall_time"])
+    from implant_core.envs import Environment
+
+    env = Environment(config.env)
+    result = bundle(env, "expert", policy_from_sac_actor(model.actor, env), gamma=config.gamma)
+    result.card = make_card(training_command=f"implant-train expert --env {config.env} --seed {config.seed} "
+                            f"--steps {config.total_steps} --out {run.name}", algorithm="SAC (stable-baselines3)",
+                            seed=config.seed, steps=steps, training_wall_time_s=round(wall),
+                            training_commit=saved.get("commit", "unknown"), checkpoint=args.checkpoint,
+                            evaluation=evaluate_bundle(result, args.eval_episodes))
+    result.save(args.out)
+    print(f"{args.out}: {result.card['evaluation']['return_mean']} ± {result.card['evaluation']['return_std']}")
+
+
+def _demos(args: argparse.Namespace) -> None:
+    from implant_core.bundle import ModelBundle
+    from implant_training.demos import record_demonstrations
+
+    expert = ModelBundle.load(args.expert)
+    demos = record_demonstrations(expert, args.episodes, args.seed)
+    demos.save(Path(args.out))
+    print(f"{args.out}: {len(demos.episode_returns)} trajectories, returns {demos.episode_returns.round(1)}")
+
+
+def _load_training_set(args: argparse.Namespace, variant: str):
+    from implant_training.demos import Demonstrations
+
+    demos = Demonstrations.load(Path(args.demos))
+    obs, actions = demos.training_set(variant, args.trajectories, args.every, seed=args.seed)
+    return demos.environment, obs, actions
+
+
+def _bc(args: argparse.Namespace) -> None:
+    from implant_training.bc import train_bc
+    from implant_training.common import CsvLog
+    from implant_training.export import evaluate_bundle, make_card
+    from implant_training.plots import plot_run
+
+    variant = NUISANCE_VARIANTS[args.nuisance]
+    env_name, obs, actions = _load_training_set(args, variant)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "bc_loss.csv"
+    log_path.unlink(missing_ok=True)
+    start = time.monotonic()
+    result, losses = train_bc(env_name, obs, actions, args.steps, args.lr, args.dropout, args.seed, variant,
+                              CsvLog(log_path, ["step", "loss"]))
+    result.card = make_card(algorithm="behavioural cloning", seed=args.seed, steps=args.steps,
+                            pairs=len(actions), dropout=args.dropout, learning_rate=args.lr,
+                            final_loss=round(losses[-1], 6), training_wall_time_s=round(time.monotonic() - start),
+                            evaluation=evaluate_bundle(result, args.eval_episodes))
+    result.save(out)
+    plot_run(out)
+    print(f"{out}: {result.card['evaluation']['return_mean']} ± {result.card['evaluation']['return_std']}")
+
+
+def _gail(args: argparse.Namespace) -> None:
+    from implant_training.export import evaluate_bundle, make_card
+    from implant_training.gail import GailConfig, train_gail
+    from implant_training.plots import plot_run
+
+    variant = NUISANCE_VARIANTS[args.nuisance]
+    env_name, obs, actions = _load_training_set(args, variant)
+    config = GailConfig(env=env_name, variant=variant, total_steps=args.steps, seed=args.seed,
+                        expert_noise=args.expert_noise, n_steps=args.n_steps, threads=args.threads,
+                        checkpoint_every=args.checkpoint_every)
+    run = Path(args.run)
+    trainer = train_gail(config, obs, actions, run)
+    kind = "gail_expert_noise" if args.expert_noise else "gail"
+    if variant != "plain":
+        kind += f"_{variant}"
+    result = trainer.export(kind, {})
+    result.card = make_card(algorithm="GAIL (TRPO generator, sb3-contrib)", seed=args.seed,
+                            steps=trainer.model.num_timesteps, pairs=len(actions), expert_noise=args.expert_noise,
+                            hyperparameters=config.trpo_kwargs(),
+                            training_wall_time_s=round(trainer.stopwatch.elapsed),
+                            evaluation=evaluate_bundle(result, args.eval_episodes))
+    result.save(args.out)
+    plot_run(run)
+    print(f"{args.out}: {result.card['evaluation']['return_mean']} ± {result.card['evaluation']['return_std']}")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="implant-train", description=__doc__)
+    parser = argparse.ArgumentParser(prog="implant-train", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
 
     expert = sub.add_parser("expert", help="train a SAC expert on the true reward (resumable)")
@@ -32,6 +149,50 @@ def build_parser() -> argparse.ArgumentParser:
     expert.add_argument("--buffer-size", type=int, default=1_000_000)
     expert.add_argument("--out", required=True, help="run directory (resumed if it holds a checkpoint)")
     expert.set_defaults(func=_expert)
+
+    export = sub.add_parser("export-expert", help="export a SAC run's actor as a model bundle")
+    export.add_argument("--run", required=True)
+    export.add_argument("--out", required=True)
+    export.add_argument("--checkpoint", choices=["best", "last"], default="best")
+    export.add_argument("--eval-episodes", type=int, default=10)
+    export.set_defaults(func=_export_expert)
+
+    demos = sub.add_parser("demos", help="roll out an expert bundle and store whole trajectories")
+    demos.add_argument("--expert", required=True, help="expert model bundle")
+    demos.add_argument("--episodes", type=int, default=10)
+    demos.add_argument("--seed", type=int, default=1000)
+    demos.add_argument("--out", required=True, help=".npz file")
+    demos.set_defaults(func=_demos)
+
+    for name, helptext in (("bc", "behavioural cloning (--dropout 0.2 for BC-Dropout)"),
+                           ("gail", "GAIL with a TRPO generator; its critic is IMPLANT's value function")):
+        p = sub.add_parser(name, help=helptext)
+        p.add_argument("--demos", required=True, help=".npz written by `demos`")
+        p.add_argument("--trajectories", type=int, default=4)
+        p.add_argument("--every", type=int, default=20, help="subsampling period")
+        p.add_argument("--nuisance", choices=list(NUISANCE_VARIANTS), default="none",
+                       help="confounded observation for the causal-confusion experiments")
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--eval-episodes", type=int, default=10)
+        p.add_argument("--out", required=True, help="model bundle folder")
+    bc = sub.choices["bc"]
+    bc.add_argument("--steps", type=int, default=20_000)
+    bc.add_argument("--lr", type=float, default=1e-4)
+    bc.add_argument("--dropout", type=float, default=0.0)
+    bc.set_defaults(func=_bc)
+    gail = sub.choices["gail"]
+    gail.add_argument("--steps", type=int, default=1_000_000)
+    gail.add_argument("--expert-noise", type=float, default=0.0)
+    gail.add_argument("--n-steps", type=int, default=None, help="TRPO batch (default: the paper's, Table 5)")
+    gail.add_argument("--threads", type=int, default=1)
+    gail.add_argument("--checkpoint-every", type=int, default=50_000)
+    gail.add_argument("--run", required=True, help="run directory for checkpoints and curves (resumable)")
+    gail.set_defaults(func=_gail)
+
+    plot = sub.add_parser("plot", help="write PNG learning curves for a run directory")
+    plot.add_argument("run")
+    plot.set_defaults(func=lambda a: print(__import__("implant_training.plots", fromlist=["plot_run"])
+                                           .plot_run(Path(a.run))))
     return parser
 
 

@@ -22,6 +22,7 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PYTHON" -m venv "$VENV"
 fi
 PIP=("$VENV/bin/python" -m pip --disable-pip-version-check)
+mkdir -p "$STAMPS"
 
 deps=$(stage_hash constraints.txt)
 if ! up_to_date deps "$deps"; then
@@ -30,7 +31,9 @@ if ! up_to_date deps "$deps"; then
   mark_done deps "$deps"
 fi
 
-msgs=$(stage_hash $(find implant_msgs -path implant_msgs/build -prune -o -type f -print | sort) "$STAMPS/deps")
+# implant_msgs depends on the interface files and on the ROS/build pins only, not on every dependency.
+grep -E '^(ros-|catkin|scikit-build|setuptools)' constraints.txt > "$STAMPS/ros-pins" 2>/dev/null || true
+msgs=$(stage_hash $(find implant_msgs -path implant_msgs/build -prune -o -type f -print | sort) "$STAMPS/ros-pins")
 if ! up_to_date msgs "$msgs"; then
   echo "setup: building implant_msgs"
   rm -rf implant_msgs/build "$VENV/.msgwheel"
@@ -43,7 +46,7 @@ fi
 PACKAGES=(implant_core training implant_sim_node implant_planner_node implant_perturbation_node implant_ros)
 manifests=()
 for p in "${PACKAGES[@]}"; do manifests+=("$p/pyproject.toml" "$p/setup.py" "$p/setup.cfg"); done
-editable=$(stage_hash "${manifests[@]}" "$STAMPS/deps")
+editable=$(stage_hash "${manifests[@]}")
 if ! up_to_date editable "$editable"; then
   echo "setup: installing the project's packages in editable mode"
   args=()

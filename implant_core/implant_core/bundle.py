@@ -83,6 +83,25 @@ class ModelBundle:
     def sample_action(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return self.policy.sample(self.normalizer(obs), rng)
 
+    @classmethod
+    def random(cls, environment: str, variant: ObservationVariant | str = "plain", hidden: int = 100,
+               seed: int = 0, kind: str = "random") -> ModelBundle:
+        """An untrained bundle with random 2-layer tanh networks: for benchmarks (the cost of a decision does
+        not depend on the weights) and as a starting point for hand-made networks in tests."""
+        env = Environment.named(environment)
+        variant = ObservationVariant(variant)
+        obs_dim = ObservationModel(env, variant).dim
+        rng = np.random.default_rng(seed)
+
+        def mlp(sizes: list[int]) -> MLP:
+            return MLP([rng.normal(0, 1 / np.sqrt(i), (o, i)) for i, o in zip(sizes[:-1], sizes[1:])],
+                       [np.zeros(o) for o in sizes[1:]], "tanh")
+
+        policy = GaussianPolicy(mlp([obs_dim, hidden, hidden, env.nu]), np.full(env.nu, -0.5), env.action_low,
+                                env.action_high)
+        return cls(env.name, variant, kind, policy, ObservationNormalizer.identity(obs_dim),
+                   mlp([obs_dim + env.nu, hidden, hidden, 1]), mlp([obs_dim, hidden, hidden, 1]))
+
     # ------------------------------------------------------------------ save / load
     def save(self, folder: str | Path) -> Path:
         """Write the bundle into ``folder`` (created; existing bundle files are replaced)."""
@@ -160,7 +179,7 @@ class ModelBundle:
     @classmethod
     def _from_tensors(cls, folder: Path, manifest: dict, variant: ObservationVariant,
                       tensors: dict[str, np.ndarray]) -> ModelBundle:
-        env = Environment(manifest["environment"])
+        env = Environment.named(manifest["environment"])
         expected_obs = ObservationModel(env, variant).dim
         networks = manifest.get("networks", {})
         try:

@@ -14,6 +14,7 @@ score B rollouts in one call.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from importlib import resources
 from typing import Any
@@ -173,6 +174,12 @@ class Environment:
         assert self.model.njnt == self.nq == self.nv
         assert all(int(self.model.jnt_qposadr[i]) == i for i in range(self.model.njnt))
 
+    @classmethod
+    @functools.cache
+    def named(cls, name: str) -> Environment:
+        """The shared definition of ``name`` (compiled once per process: an MjModel is read-only configuration)."""
+        return cls(name)
+
     @property
     def name(self) -> str:
         return self.spec.name
@@ -267,7 +274,7 @@ class Simulation:
     """
 
     def __init__(self, env: Environment | str, seed: int | None = None, max_episode_steps: int | None = None) -> None:
-        self.env = env if isinstance(env, Environment) else Environment(env)
+        self.env = env if isinstance(env, Environment) else Environment.named(env)
         self.data = mujoco.MjData(self.env.model)
         self.max_episode_steps = self.env.spec.max_episode_steps if max_episode_steps is None else max_episode_steps
         self.rng = np.random.default_rng(seed)

@@ -29,7 +29,7 @@ class ImplantEnv(gym.Env):
         self, name: str = "Hopper", variant: ObservationVariant | str = ObservationVariant.PLAIN,
         nuisance_mode: str = "train", max_episode_steps: int | None = None,
     ) -> None:
-        self.definition = Environment(name)
+        self.definition = Environment.named(name)
         self.obs_model = ObservationModel(self.definition, variant)
         self.nuisance_mode = nuisance_mode
         self.sim = Simulation(self.definition, max_episode_steps=max_episode_steps)

@@ -1,0 +1,270 @@
+"""IMPLANT's decision-time planner (Algorithm 1 of the paper) and the baselines, without ROS.
+
+At every control step, from the current full state s:
+
+1. sample B first actions a_0^(i) from the imitation policy (``reward_only``: uniformly from the action bounds);
+2. roll each out H steps in the planner's own copy of the *training* dynamics (a ``mujoco.batch.Batch`` of B
+   simulations, never the live simulator), later actions from the rollout policy;
+3. score rollout i as R^(i) = sum_{t<H} gamma^t r_phi(s_t, a_t) + gamma^H V_psi(s_H), where r_phi is the learned
+   reward -log(1 - D) and V_psi the generator's critic;
+4. execute a_0^(i*) with i* = argmax_i R^(i) (the lowest index on ties).
+
+Choices, and what this implementation does:
+
+- rollout policy after the first action: ``mean`` (the paper's default), ``sample``, ``uniform`` (random in
+  the action bounds) or ``mixture`` (each rollout step, with probability ``mixture_prob`` a policy sample, else
+  the mean);
+- termination inside the horizon: a rollout whose state becomes terminal (the environment's own rule) keeps the
+  reward of the step that reached it and gets nothing afterwards, no value bootstrap past termination;
+- H = 0 means "value only": each candidate is applied for one transition and scored by V_psi(s_1) alone (the
+  paper's sum would otherwise be V(s_0) for every candidate, which cannot rank them);
+- actions are clipped to the action bounds before they are simulated and scored, as the simulator applies them;
+- confounded bundles: rollout observations get their nuisance features as in training (the previous rollout
+  action; the velocity flag of the rollout state), the current state's from the caller (the perturbation node);
+- seeded: a planner built with the same seed and given the same states makes the same decisions.
+
+Everything is batched: one ``Batch.step`` per horizon step for all B rollouts (MuJoCo's own thread pool, which
+releases the GIL), one policy call per horizon step, and one reward call and one value call per decision.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import mujoco.batch
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from implant_core.bundle import BundleError, ModelBundle
+from implant_core.envs import Environment
+from implant_core.observations import ObservationModel
+
+METHODS = ("implant", "policy", "reward_only", "expert")
+ROLLOUT_POLICIES = ("mean", "sample", "uniform", "mixture")
+FALLBACKS = ("policy_mean", "best_so_far")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """How the planner decides.
+
+    :param method: ``implant`` (plan with the learned reward and value), ``policy`` (the bundle's mean action),
+        ``reward_only`` (GAIL-Reward-Only: uniform random candidates and rollouts, scored with reward and value),
+        or ``expert`` (an expert bundle's mean action).
+    :param budget: B, candidate first actions (one rollout each).
+    :param horizon: H, rollout steps; 0 scores each candidate by the value of the state it leads to.
+    :param gamma: discount of the return estimate (None: the bundle's training discount).
+    :param rollout_policy: how actions after the first are chosen (see module docstring).
+    :param mixture_prob: probability of a policy sample per rollout step with ``rollout_policy='mixture'``.
+    :param seed: seed of the candidate and rollout sampling.
+    :param threads: MuJoCo batch threads (0: all cores).
+    :param deadline_fallback: what a decision past its deadline returns: ``policy_mean`` or ``best_so_far``.
+    """
+
+    method: str = "implant"
+    budget: int = 20
+    horizon: int = 50
+    gamma: float | None = None
+    rollout_policy: str = "mean"
+    mixture_prob: float = 0.5
+    seed: int = 0
+    threads: int = 2
+    deadline_fallback: str = "best_so_far"
+
+    def validate(self) -> None:
+        """:raises ValueError: naming the first bad field."""
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.budget < 1:
+            raise ValueError(f"budget must be >= 1, got {self.budget}")
+        if self.horizon < 0:
+            raise ValueError(f"horizon must be >= 0, got {self.horizon}")
+        if self.gamma is not None and not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {self.gamma}")
+        if self.rollout_policy not in ROLLOUT_POLICIES:
+            raise ValueError(f"rollout_policy must be one of {ROLLOUT_POLICIES}, got {self.rollout_policy!r}")
+        if not 0.0 <= self.mixture_prob <= 1.0:
+            raise ValueError(f"mixture_prob must be in [0, 1], got {self.mixture_prob}")
+        if self.threads < 0:
+            raise ValueError(f"threads must be >= 0, got {self.threads}")
+        if self.deadline_fallback not in FALLBACKS:
+            raise ValueError(f"deadline_fallback must be one of {FALLBACKS}, got {self.deadline_fallback!r}")
+
+    @property
+    def plans(self) -> bool:
+        return self.method in ("implant", "reward_only")
+
+
+@dataclass
+class Decision:
+    """One decision: the action to execute and how it was chosen."""
+
+    action: np.ndarray
+    candidates: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    returns: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    chosen_index: int = -1
+    planning_time_s: float = 0.0
+    deadline_met: bool = True
+    fallback: str = ""
+    horizon_reached: int = 0
+
+
+class RolloutDynamics:
+    """The planner's copy of the training dynamics: B MuJoCo simulations stepped together."""
+
+    def __init__(self, env: Environment, nsim: int, threads: int) -> None:
+        self.env = env
+        self.batch = mujoco.batch.Batch(env.model, nsim=nsim, nthread=threads)
+        self.qpos, self.qvel = self.batch.bind("qpos"), self.batch.bind("qvel")
+        self.ctrl = self.batch.bind("ctrl")
+        self.warmstart = self.batch.bind("qacc_warmstart")
+
+    def restore(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Put every simulation in the state (qpos, qvel), as ``Simulation.set_state`` does for one."""
+        self.batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
+        self.qpos[:] = qpos
+        self.qvel[:] = qvel
+        self.batch.forward()
+
+    def step(self, actions: np.ndarray, ids: np.ndarray | None = None) -> np.ndarray:
+        """Apply ``actions`` (B, nu) for one environment step to the simulations ``ids`` (None: all); returns
+        which simulations went unstable."""
+        self.ctrl[:] = actions
+        unstable = np.zeros(self.batch.nsim, dtype=bool)
+        try:
+            self.batch.step(ids=ids, nstep=self.env.spec.frame_skip)
+        except mujoco.batch.SimulationError as error:
+            unstable[error.ids] = True
+        unstable |= ~(np.isfinite(self.qpos).all(axis=1) & np.isfinite(self.qvel).all(axis=1))
+        return unstable
+
+
+class Planner:
+    """Chooses actions for one environment from one model bundle.
+
+    :param bundle: the trained agent (``implant``/``reward_only`` need its reward and value).
+    :param config: method and planning parameters.
+    """
+
+    def __init__(self, bundle: ModelBundle, config: PlannerConfig | None = None) -> None:
+        self.config = config or PlannerConfig()
+        self.config.validate()
+        self.bundle = bundle
+        self.env = Environment.named(bundle.environment)
+        self.obs_model = ObservationModel(self.env, bundle.variant)
+        self.gamma = bundle.gamma if self.config.gamma is None else self.config.gamma
+        if self.config.plans and (bundle.reward is None or bundle.value is None):
+            raise BundleError(f"method {self.config.method} needs a bundle with a learned reward and value "
+                              f"function; the {bundle.kind} bundle has neither")
+        self.rng = np.random.default_rng(self.config.seed)
+        self.dynamics = RolloutDynamics(self.env, self.config.budget, self.config.threads) \
+            if self.config.plans else None
+        # Spinning OpenBLAS worker threads steal the core MuJoCo's second thread needs; the MLPs here are too
+        # small to gain from BLAS threads anyway.
+        self._blas_limit = threadpool_limits(limits=1, user_api="blas")
+
+    # ------------------------------------------------------------------ the decision
+    def decide(self, qpos: np.ndarray, qvel: np.ndarray, nuisance: np.ndarray | None = None,
+               deadline_s: float | None = None) -> Decision:
+        """Choose the action for the full state (qpos, qvel).
+
+        :param nuisance: the current observation's nuisance features (confounded bundles only).
+        :param deadline_s: seconds the decision may take; past it the planner stops and falls back.
+        """
+        start = time.perf_counter()
+        obs0 = self.obs_model.observe(qpos, qvel, nuisance)
+        if not self.config.plans:
+            action = self.env.clip_action(self.bundle.mean_action(obs0).astype(np.float64))
+            return Decision(action=action, planning_time_s=time.perf_counter() - start)
+        decision = self._plan(qpos, qvel, obs0, start, None if deadline_s is None else start + deadline_s)
+        decision.planning_time_s = time.perf_counter() - start
+        return decision
+
+    def _first_actions(self, obs0: np.ndarray) -> np.ndarray:
+        budget = self.config.budget
+        if self.config.method == "reward_only":
+            return self.rng.uniform(self.env.action_low, self.env.action_high, (budget, self.env.nu))
+        return self.bundle.sample_action(np.broadcast_to(obs0, (budget, obs0.shape[-1])), self.rng)
+
+    def _rollout_actions(self, obs: np.ndarray) -> np.ndarray:
+        kind = "uniform" if self.config.method == "reward_only" else self.config.rollout_policy
+        if kind == "uniform":
+            return self.rng.uniform(self.env.action_low, self.env.action_high, (len(obs), self.env.nu))
+        if kind == "mean":
+            return self.bundle.mean_action(obs)
+        samples = self.bundle.sample_action(obs, self.rng)
+        if kind == "sample":
+            return samples
+        use_sample = self.rng.random(len(obs)) < self.config.mixture_prob
+        return np.where(use_sample[:, None], samples, self.bundle.mean_action(obs))
+
+    def _observe(self, qpos: np.ndarray, qvel: np.ndarray, previous_action: np.ndarray) -> np.ndarray:
+        nuisance = self.obs_model.nuisance(qvel, previous_action, "train")
+        return self.obs_model.observe(qpos, qvel, nuisance)
+
+    def _plan(self, qpos: np.ndarray, qvel: np.ndarray, obs0: np.ndarray, start: float,
+              deadline: float | None) -> Decision:
+        env, horizon, gamma = self.env, self.config.horizon, self.gamma
+        budget = self.config.budget
+        dynamics = self.dynamics
+        assert dynamics is not None
+        dynamics.restore(qpos, qvel)
+
+        candidates = env.clip_action(self._first_actions(obs0).astype(np.float64))
+        obs = np.broadcast_to(obs0, (budget, obs0.shape[-1]))
+        alive = np.ones(budget, dtype=bool)
+        # Rewards are scored in one call after the rollouts: keep each step's inputs and who was alive.
+        step_obs, step_actions, step_alive = [], [], []
+        action = candidates
+        steps = max(horizon, 1)
+        for t in range(steps):
+            if t > 0:
+                action = env.clip_action(self._rollout_actions(obs).astype(np.float64))
+            step_obs.append(obs)
+            step_actions.append(action)
+            step_alive.append(alive.copy())
+            # Finished rollouts are not stepped again: their scores no longer change.
+            unstable = dynamics.step(action, None if alive.all() else np.flatnonzero(alive).astype(np.int32))
+            next_qpos, next_qvel = dynamics.qpos.copy(), dynamics.qvel.copy()
+            obs = self._observe(next_qpos, next_qvel, action)
+            # The step that reaches a terminal state keeps its reward; nothing is added after it.
+            alive &= ~(env.terminated(next_qpos, next_qvel) | unstable)
+            if not alive.any():
+                break
+            if deadline is not None and time.perf_counter() > deadline and t + 1 < steps:
+                return self._late(candidates, obs0, step_obs, step_actions, step_alive, obs, alive, t + 1)
+
+        returns = self._score(step_obs, step_actions, step_alive, obs, alive, horizon)
+        best = int(np.argmax(returns))
+        return Decision(action=candidates[best], candidates=candidates, returns=returns, chosen_index=best,
+                        horizon_reached=horizon)
+
+    def _score(self, step_obs, step_actions, step_alive, final_obs, final_alive, horizon: int) -> np.ndarray:
+        """sum_{t<H} gamma^t r(s_t, a_t) [alive] + gamma^H V(s_H) [alive]; H = 0 scores V(s_1) alone."""
+        gamma = self.gamma
+        budget = len(final_alive)
+        values = self.bundle.state_value(final_obs).astype(np.float64)
+        if horizon == 0:
+            return np.where(final_alive, values, 0.0)
+        obs = np.concatenate(step_obs)
+        rewards = self.bundle.learned_reward(obs, np.concatenate(step_actions)).astype(np.float64)
+        rewards = rewards.reshape(len(step_obs), budget) * np.stack(step_alive)
+        discounts = gamma ** np.arange(len(step_obs))
+        return discounts @ rewards + gamma ** len(step_obs) * np.where(final_alive, values, 0.0)
+
+    def _late(self, candidates, obs0, step_obs, step_actions, step_alive, obs, alive, reached: int) -> Decision:
+        if self.config.deadline_fallback == "best_so_far":
+            returns = self._score(step_obs, step_actions, step_alive, obs, alive, reached)
+            best = int(np.argmax(returns))
+            return Decision(action=candidates[best], candidates=candidates, returns=returns, chosen_index=best,
+                            deadline_met=False, fallback="best_so_far", horizon_reached=reached)
+        action = self.env.clip_action(self.bundle.mean_action(obs0).astype(np.float64))
+        return Decision(action=action, candidates=candidates, deadline_met=False, fallback="policy_mean",
+                        horizon_reached=reached)
+
+    def fallback_action(self, qpos: np.ndarray, qvel: np.ndarray, nuisance: np.ndarray | None = None) -> np.ndarray:
+        """The policy's mean action (what a node publishes when it cannot plan in time)."""
+        obs0 = self.obs_model.observe(qpos, qvel, nuisance)
+        return self.env.clip_action(self.bundle.mean_action(obs0).astype(np.float64))

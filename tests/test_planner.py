@@ -1,0 +1,169 @@
+"""The batched IMPLANT planner against hand-made rewards/values and the plain reference implementation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from implant_core.bundle import BundleError, ModelBundle
+from implant_core.envs import ENV_NAMES, Environment, Simulation
+from implant_core.networks import MLP
+from implant_core.planner import Planner, PlannerConfig
+from implant_core.planner_reference import reference_returns
+
+
+def linear(weights: np.ndarray, bias: float = 0.0) -> MLP:
+    """A one-layer network: weights . x + bias."""
+    return MLP([np.asarray(weights, dtype=np.float64)[None, :]], [np.array([bias])], "tanh")
+
+
+def some_state(name: str, steps: int = 10, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    sim = Simulation(name, seed=seed)
+    sim.reset()
+    for action in np.random.default_rng(seed).uniform(-0.3, 0.3, (steps, sim.env.nu)):
+        sim.step(action)
+    return sim.qpos, sim.qvel
+
+
+def test_argmax_follows_a_hand_made_reward():
+    env = Environment("Hopper")
+    bundle = ModelBundle.random("Hopper", seed=1)
+    # reward logit = 10 * a[0]: the best candidate is the one with the largest first action component.
+    bundle.reward = linear(np.r_[np.zeros(env.obs_dim), 10.0, 0.0, 0.0])
+    bundle.value = linear(np.zeros(env.obs_dim))
+    planner = Planner(bundle, PlannerConfig(budget=16, horizon=1, gamma=0.9, threads=1))
+    qpos, qvel = some_state("Hopper")
+    decision = planner.decide(qpos, qvel)
+    assert decision.chosen_index == int(np.argmax(decision.candidates[:, 0]))
+    np.testing.assert_allclose(decision.returns, np.logaddexp(0, 10 * decision.candidates[:, 0]), rtol=1e-5)
+    assert np.array_equal(decision.action, decision.candidates[decision.chosen_index])
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+@pytest.mark.parametrize("horizon", [0, 1, 7])
+def test_returns_match_the_reference_implementation(name, horizon):
+    bundle = ModelBundle.random(name, seed=3)
+    planner = Planner(bundle, PlannerConfig(budget=6, horizon=horizon, gamma=0.97, threads=2))
+    qpos, qvel = some_state(name)
+    decision = planner.decide(qpos, qvel)
+    expected = reference_returns(bundle, qpos, qvel, decision.candidates, horizon, 0.97)
+    np.testing.assert_allclose(decision.returns, expected, rtol=2e-5, atol=2e-5)
+    assert decision.chosen_index == int(np.argmax(expected))
+
+
+def test_horizon_zero_uses_the_value_alone():
+    env = Environment("Walker2d")
+    bundle = ModelBundle.random("Walker2d", seed=2)
+    bundle.value = linear(np.eye(env.obs_dim)[env.nq - 1])  # V(s) = root forward velocity (first qvel entry)
+    qpos, qvel = some_state("Walker2d")
+    decisions = []
+    for reward_weight in (0.0, 50.0):
+        bundle.reward = linear(np.r_[np.zeros(env.obs_dim), np.full(env.nu, reward_weight)])
+        decisions.append(Planner(bundle, PlannerConfig(budget=10, horizon=0, seed=5, threads=1))
+                         .decide(qpos, qvel))
+    assert np.array_equal(decisions[0].returns, decisions[1].returns), "the reward must not matter at H = 0"
+    sim = Simulation(env)
+    velocities = []
+    for action in decisions[0].candidates:
+        sim.set_state(qpos, qvel)
+        sim.step(action)
+        velocities.append(sim.qvel[0])
+    np.testing.assert_allclose(decisions[0].returns, velocities, rtol=1e-5, atol=1e-6)
+    assert decisions[0].chosen_index == int(np.argmax(velocities))
+
+
+def test_no_value_bootstrap_past_termination():
+    env = Environment("Hopper")
+    bundle = ModelBundle.random("Hopper", seed=0)
+    bundle.reward = linear(np.zeros(env.obs_dim + env.nu), bias=-50.0)  # softplus(-50) ~ 0
+    bundle.value = linear(np.zeros(env.obs_dim), bias=1000.0)
+    qpos, qvel = some_state("Hopper")
+    qvel[2] = -1.5  # pitching: with random actions about half the rollouts fall within the horizon
+    planner = Planner(bundle, PlannerConfig(budget=20, horizon=20, gamma=1.0, threads=1, rollout_policy="uniform"))
+    returns = planner.decide(qpos, qvel).returns
+    fell, survived = returns < 1.0, np.isclose(returns, 1000.0, rtol=1e-4)
+    assert fell.any() and survived.any(), returns
+    assert np.all(fell | survived)
+
+
+def test_planning_changes_nothing_outside_its_copy():
+    sim = Simulation("Hopper", seed=0)
+    sim.reset()
+    sim.step(np.full(3, 0.2))
+    qpos, qvel = sim.qpos, sim.qvel
+    before = (sim.data.qpos.copy(), sim.data.qvel.copy(), sim.data.time, sim.data.qacc_warmstart.copy())
+    planner = Planner(ModelBundle.random("Hopper"), PlannerConfig(budget=8, horizon=10, threads=2))
+    planner.decide(sim.data.qpos, sim.data.qvel)
+    after = (sim.data.qpos.copy(), sim.data.qvel.copy(), sim.data.time, sim.data.qacc_warmstart.copy())
+    assert all(np.array_equal(a, b) for a, b in zip(before, after))
+    assert np.array_equal(qpos, sim.qpos) and np.array_equal(qvel, sim.qvel)
+
+
+@pytest.mark.parametrize("rollout_policy", ["mean", "sample", "uniform", "mixture"])
+def test_same_seed_same_decision(rollout_policy):
+    bundle = ModelBundle.random("HalfCheetah", seed=4)
+    qpos, qvel = some_state("HalfCheetah")
+    runs = []
+    for _ in range(2):
+        planner = Planner(bundle, PlannerConfig(budget=5, horizon=5, seed=9, rollout_policy=rollout_policy))
+        runs.append([planner.decide(qpos, qvel) for _ in range(3)])
+    for a, b in zip(*runs):
+        assert np.array_equal(a.action, b.action) and np.array_equal(a.returns, b.returns)
+    other = Planner(bundle, PlannerConfig(budget=5, horizon=5, seed=10, rollout_policy=rollout_policy))
+    assert not np.array_equal(other.decide(qpos, qvel).candidates, runs[0][0].candidates)
+
+
+def test_policy_and_reward_only_methods():
+    bundle = ModelBundle.random("Hopper", seed=6)
+    qpos, qvel = some_state("Hopper")
+    env = Environment("Hopper")
+    policy = Planner(bundle, PlannerConfig(method="policy")).decide(qpos, qvel)
+    expected = env.clip_action(bundle.mean_action(env.observation(qpos, qvel)).astype(np.float64))
+    assert np.array_equal(policy.action, expected) and policy.chosen_index == -1
+    reward_only = Planner(bundle, PlannerConfig(method="reward_only", budget=30, horizon=3, seed=1))
+    decision = reward_only.decide(qpos, qvel)
+    rng = np.random.default_rng(1)
+    np.testing.assert_array_equal(decision.candidates, rng.uniform(env.action_low, env.action_high, (30, 3)))
+    assert decision.chosen_index == int(np.argmax(decision.returns))
+
+
+def test_planning_needs_reward_and_value():
+    bundle = ModelBundle.random("Hopper")
+    bundle.reward = None
+    with pytest.raises(BundleError, match="learned reward"):
+        Planner(bundle, PlannerConfig(method="implant"))
+    Planner(bundle, PlannerConfig(method="policy"))  # a policy-only bundle is fine for the policy method
+
+
+@pytest.mark.parametrize("field,value", [("method", "mpc"), ("budget", 0), ("horizon", -1), ("gamma", 1.5),
+                                         ("rollout_policy", "greedy"), ("deadline_fallback", "wait")])
+def test_bad_configuration_is_rejected(field, value):
+    with pytest.raises(ValueError, match=field):
+        Planner(ModelBundle.random("Hopper"), PlannerConfig(**{field: value}))
+
+
+@pytest.mark.parametrize("fallback", ["best_so_far", "policy_mean"])
+def test_deadline_is_never_waited_for(fallback):
+    bundle = ModelBundle.random("Walker2d")
+    planner = Planner(bundle, PlannerConfig(budget=20, horizon=200, deadline_fallback=fallback))
+    qpos, qvel = some_state("Walker2d")
+    decision = planner.decide(qpos, qvel, deadline_s=0.002)
+    assert not decision.deadline_met and decision.fallback == fallback
+    assert decision.horizon_reached < 200
+    if fallback == "policy_mean":
+        assert np.array_equal(decision.action, planner.fallback_action(qpos, qvel))
+    else:
+        assert np.array_equal(decision.action, decision.candidates[decision.chosen_index])
+    assert planner.decide(qpos, qvel, deadline_s=60).deadline_met
+
+
+def test_confounded_bundle_plans_with_its_own_observation():
+    env = Environment("Hopper")
+    bundle = ModelBundle.random("Hopper", variant="action_nuisance", seed=2)
+    planner = Planner(bundle, PlannerConfig(budget=4, horizon=6, gamma=0.99, threads=1))
+    qpos, qvel = some_state("Hopper")
+    with pytest.raises(ValueError, match="nuisance"):
+        planner.decide(qpos, qvel)
+    decision = planner.decide(qpos, qvel, nuisance=np.zeros(env.nu))
+    expected = reference_returns(bundle, qpos, qvel, decision.candidates, 6, 0.99)
+    np.testing.assert_allclose(decision.returns, expected, rtol=2e-5, atol=2e-5)

@@ -206,7 +206,7 @@ class Planner:
 
     def _plan(self, qpos: np.ndarray, qvel: np.ndarray, obs0: np.ndarray, start: float,
               deadline: float | None) -> Decision:
-        env, horizon, gamma = self.env, self.config.horizon, self.gamma
+        env, horizon = self.env, self.config.horizon
         budget = self.config.budget
         dynamics = self.dynamics
         assert dynamics is not None

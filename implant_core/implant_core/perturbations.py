@@ -1,0 +1,108 @@
+"""The paper's test-time perturbations (section 4), without ROS: what the perturbation node injects.
+
+- ``motor``: i.i.d. N(0, sigma^2) added to every action dimension on the way to the simulator; the noisy action is
+  clipped to the actuators' control range (MuJoCo clamps controls to it anyway, so clipping here makes the
+  recorded applied action the one that is simulated).
+- ``transition``: i.i.d. N(0, sigma^2) added to every entry of the next state (qpos and qvel, root x included),
+  once per simulator step, through the simulator's state-perturbation input.
+- ``action_nuisance`` / ``state_nuisance``: the causal-confusion features of
+  :class:`implant_core.observations.ObservationModel` (``train`` mode: confounded as in training; ``test``: removed).
+- ``none``: everything passes through unchanged.
+
+One generator, seeded, drives all draws, so a seeded run repeats exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from implant_core.envs import Environment
+from implant_core.observations import NUISANCE_MODES, ObservationModel
+
+KINDS = ("none", "motor", "transition", "action_nuisance", "state_nuisance")
+PAPER_SIGMAS = {"motor": (0.1, 0.2, 0.5, 1.0), "transition": (0.001, 0.002, 0.005, 0.01)}
+
+
+@dataclass(frozen=True)
+class PerturbationConfig:
+    """What to inject.
+
+    :param kind: one of :data:`KINDS`.
+    :param sigma: noise standard deviation (motor, transition).
+    :param threshold: forward velocity of the state-nuisance flag (None: the environment's default).
+    :param mode: ``train`` or ``test`` for the nuisance kinds.
+    :param seed: seed of the noise generator.
+    :param enabled: False passes everything through, whatever the kind.
+    """
+
+    kind: str = "none"
+    sigma: float = 0.0
+    threshold: float | None = None
+    mode: str = "test"
+    seed: int = 0
+    enabled: bool = True
+
+    def validate(self) -> None:
+        """:raises ValueError: naming the first bad field."""
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
+        if not (np.isfinite(self.sigma) and self.sigma >= 0):
+            raise ValueError(f"sigma must be a finite number >= 0, got {self.sigma}")
+        if self.threshold is not None and not np.isfinite(self.threshold):
+            raise ValueError(f"threshold must be finite, got {self.threshold}")
+        if self.mode not in NUISANCE_MODES:
+            raise ValueError(f"mode must be one of {NUISANCE_MODES}, got {self.mode!r}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+
+    @property
+    def active_kind(self) -> str:
+        return self.kind if self.enabled else "none"
+
+
+class Perturber:
+    """Draws and applies the configured perturbation.
+
+    :param env: the environment definition.
+    :param config: the perturbation; :meth:`reconfigure` changes it at run time (the generator continues).
+    """
+
+    def __init__(self, env: Environment, config: PerturbationConfig) -> None:
+        config.validate()
+        self.env, self.config = env, config
+        self.rng = np.random.default_rng(config.seed)
+        self._models = {v: ObservationModel(env, v, config.threshold) for v in ("action_nuisance", "state_nuisance")}
+
+    def reconfigure(self, config: PerturbationConfig) -> None:
+        config.validate()
+        if config.seed != self.config.seed:
+            self.rng = np.random.default_rng(config.seed)
+        self.config = config
+        self._models = {v: ObservationModel(self.env, v, config.threshold) for v in self._models}
+
+    @property
+    def kind(self) -> str:
+        return self.config.active_kind
+
+    def perturb_action(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The action to apply and the noise drawn (empty unless motor noise is active)."""
+        action = np.asarray(action, dtype=np.float64)
+        if self.kind != "motor":
+            return action, np.zeros(0)
+        noise = self.rng.normal(0.0, self.config.sigma, action.shape)
+        return self.env.clip_action(action + noise), noise
+
+    def transition_noise(self) -> tuple[np.ndarray, np.ndarray]:
+        """(dqpos, dqvel) for one simulator step (zeros unless transition noise is active)."""
+        if self.kind != "transition":
+            return np.zeros(self.env.nq), np.zeros(self.env.nv)
+        return (self.rng.normal(0.0, self.config.sigma, self.env.nq),
+                self.rng.normal(0.0, self.config.sigma, self.env.nv))
+
+    def nuisance(self, qvel: np.ndarray, previous_action: np.ndarray | None) -> np.ndarray:
+        """The nuisance features of a state (empty unless a nuisance kind is active)."""
+        if self.kind not in self._models:
+            return np.zeros(0)
+        return self._models[self.kind].nuisance(qvel, previous_action, self.config.mode, self.rng)

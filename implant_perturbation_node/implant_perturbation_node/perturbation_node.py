@@ -1,0 +1,170 @@
+"""Perturbation node: sits between the planner and the simulator and injects implant_core's perturbations.
+
+Action path: ``planner/action`` -> (motor noise) -> ``sim/commands``, tagged with the same stamp. For every
+command it forwards it first publishes that step's ``sim/state_perturbation`` (transition noise, or zeros), so a
+simulator run with ``expect_state_perturbation`` never waits for a perturbation that does not come, whatever
+the kind, also when the kind changes at run time. On every ``joint_states`` message with a nuisance kind
+active it publishes that state's ``perturbation/nuisance`` features. Everything injected is also published on
+``perturbation/applied``. With kind ``none`` (or ``enabled`` false) commands are forwarded unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from implant_core.envs import ENV_NAMES, Environment
+from implant_core.perturbations import KINDS, PerturbationConfig, Perturber
+from implant_msgs.msg import AppliedPerturbation, NuisanceFeatures, StatePerturbation
+from implant_ros import topics
+from implant_ros.conversions import (
+    command_action,
+    command_stamp,
+    dt_ns,
+    make_command,
+    ns_from_time,
+    state_from_joint_state,
+    time_from_ns,
+)
+from implant_ros.qos import LOOP_QOS, STATE_QOS
+from implant_ros.runner import ParameterError, run_node
+
+_RUNTIME = ("kind", "sigma", "threshold", "mode", "seed", "enabled")
+
+
+class PerturbationNode(Node):
+    """Injects motor noise, transition noise or causal-confusion nuisances between planner and simulator."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("implant_perturbation", **kwargs)
+        environment = self._declare("environment", "Hopper", f"environment: one of {', '.join(ENV_NAMES)}")
+        if environment not in ENV_NAMES:
+            raise ParameterError(f"parameter 'environment': {environment!r} is not one of {ENV_NAMES}")
+        self.env = Environment.named(environment)
+        self._declare("kind", "none", f"perturbation: one of {', '.join(KINDS)} (changeable at run time)")
+        self._declare("sigma", 0.0, "noise standard deviation for motor and transition noise")
+        self._declare("threshold", self.env.spec.velocity_threshold, "forward velocity of the state-nuisance flag")
+        self._declare("mode", "test", "nuisance mode: train (confounded) or test (confounding removed)")
+        self._declare("seed", 0, "seed of the noise generator")
+        self._declare("enabled", True, "false passes everything through unchanged")
+        try:
+            self.perturber = Perturber(self.env, self._config({}))
+        except ValueError as error:
+            raise ParameterError(f"parameter {error}") from None
+        self.period_ns = dt_ns(self.env)
+        self.counters = {"forwarded": 0, "rejected_actions": 0, "rejected_states": 0, "nuisance_published": 0}
+        self.last_state_stamp: int | None = None
+        self.last_command: tuple[int, np.ndarray] | None = None
+
+        self.command_pub = self.create_publisher(Float64MultiArray, topics.SIM_COMMANDS, LOOP_QOS)
+        self.state_perturbation_pub = self.create_publisher(StatePerturbation, topics.STATE_PERTURBATION, LOOP_QOS)
+        self.nuisance_pub = self.create_publisher(NuisanceFeatures, topics.NUISANCE_FEATURES, LOOP_QOS)
+        self.applied_pub = self.create_publisher(AppliedPerturbation, topics.APPLIED_PERTURBATION, LOOP_QOS)
+        self.create_subscription(Float64MultiArray, topics.PLANNER_ACTION, self.on_action, LOOP_QOS)
+        self.create_subscription(JointState, topics.JOINT_STATES, self.on_joint_states, STATE_QOS)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.get_logger().info(f"{self.env.name}: {self._describe(self.perturber.config)}")
+
+    def _declare(self, name: str, default, description: str):
+        return self.declare_parameter(name, default, ParameterDescriptor(description=description)).value
+
+    def _config(self, changes: dict) -> PerturbationConfig:
+        values = {name: changes.get(name, self.get_parameter(name).value) for name in _RUNTIME}
+        return PerturbationConfig(kind=values["kind"], sigma=float(values["sigma"]),
+                                  threshold=float(values["threshold"]), mode=values["mode"], seed=int(values["seed"]),
+                                  enabled=bool(values["enabled"]))
+
+    @staticmethod
+    def _describe(config: PerturbationConfig) -> str:
+        return (f"kind {config.active_kind}, sigma {config.sigma}, mode {config.mode}, seed {config.seed}"
+                + ("" if config.enabled else " (disabled)"))
+
+    def on_set_parameters(self, parameters) -> SetParametersResult:
+        """Validate run-time changes; a rejected change leaves the old configuration in force."""
+        changes = {p.name: p.value for p in parameters}
+        if "environment" in changes:
+            return SetParametersResult(successful=False, reason="environment cannot change at run time")
+        try:
+            config = self._config(changes)
+            self.perturber.reconfigure(config)
+        except (ValueError, TypeError) as error:
+            self.get_logger().warning(f"rejected parameter change {changes}: {error}")
+            return SetParametersResult(successful=False, reason=str(error))
+        self.get_logger().info(f"perturbation now {self._describe(config)}")
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ action path
+    def on_action(self, msg: Float64MultiArray) -> None:
+        try:
+            stamp = command_stamp(msg)
+            action = command_action(msg, self.env.nu)
+        except ValueError as error:
+            self.counters["rejected_actions"] += 1
+            self.get_logger().error(f"rejected planner action: {error}", throttle_duration_sec=1.0)
+            return
+        step_stamp = stamp if stamp is not None else (self.last_state_stamp or 0)
+        kind = self.perturber.kind
+        applied, noise = self.perturber.perturb_action(action)
+        dqpos, dqvel = self.perturber.transition_noise()
+        # The perturbation goes first: the simulator steps once it holds both, and must never miss it.
+        perturbation = StatePerturbation()
+        perturbation.header.stamp = time_from_ns(step_stamp)
+        perturbation.joint_names = list(self.env.joint_names)
+        perturbation.delta_position = dqpos.tolist()
+        perturbation.delta_velocity = dqvel.tolist()
+        self.state_perturbation_pub.publish(perturbation)
+        self.command_pub.publish(msg if kind == "none" else make_command(applied, stamp))
+        self.counters["forwarded"] += 1
+        self.last_command = (step_stamp, applied)
+        if kind == "transition":
+            noise = np.concatenate((dqpos, dqvel))
+        self._publish_applied(step_stamp, action, applied, noise)
+
+    def _publish_applied(self, stamp: int, nominal: np.ndarray | None, applied: np.ndarray | None,
+                         noise: np.ndarray) -> None:
+        msg = AppliedPerturbation()
+        msg.header.stamp = time_from_ns(stamp)
+        msg.kind = self.perturber.kind
+        msg.sigma = float(self.perturber.config.sigma) if msg.kind in ("motor", "transition") else 0.0
+        if nominal is not None:
+            msg.nominal_action = nominal.tolist()
+            msg.applied_action = applied.tolist()
+        msg.noise = [float(x) for x in noise]
+        self.applied_pub.publish(msg)
+
+    # ------------------------------------------------------------------ observation path
+    def on_joint_states(self, msg: JointState) -> None:
+        stamp = ns_from_time(msg.header.stamp)
+        self.last_state_stamp = stamp
+        kind = self.perturber.kind
+        if kind not in ("action_nuisance", "state_nuisance"):
+            return
+        try:
+            _, qvel = state_from_joint_state(self.env, msg)
+        except ValueError as error:
+            self.counters["rejected_states"] += 1
+            self.get_logger().error(f"rejected joint_states: {error}", throttle_duration_sec=1.0)
+            return
+        # The previous action belongs to this state only if it was applied in the step that led here; a reset
+        # (the simulator skips one period) or the first state of a run starts from zeros, as in training.
+        previous = None
+        if self.last_command is not None and stamp - self.last_command[0] == self.period_ns:
+            previous = self.last_command[1]
+        features = self.perturber.nuisance(qvel, previous)
+        out = NuisanceFeatures(kind=kind, mode=self.perturber.config.mode, features=features.tolist())
+        out.header.stamp = msg.header.stamp
+        self.nuisance_pub.publish(out)
+        self.counters["nuisance_published"] += 1
+        self._publish_applied(stamp, None, None, features)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(PerturbationNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+

@@ -1,0 +1,135 @@
+"""Training pipeline on tiny budgets: every subcommand runs, losses move, exports match SB3, runs resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from implant_core.bundle import ModelBundle
+from implant_core.envs import Environment
+from implant_training.bc import train_bc
+from implant_training.demos import Demonstrations, record_demonstrations
+from implant_training.expert import ExpertConfig, train_expert
+from implant_training.export import policy_from_sac_actor, policy_from_sb3_actor_critic
+from implant_training.gail import GailConfig, train_gail
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    expert = ModelBundle.random("Hopper", seed=0, kind="expert")
+    expert.policy.mean_net.weights[-1] *= 0.1  # calm actions: episodes of a few dozen steps
+    path = tmp_path_factory.mktemp("demos") / "demos.npz"
+    record_demonstrations(expert, episodes=6, seed=0).save(path)
+    return path
+
+
+def test_training_set_subsamples_every_20_steps_from_a_random_offset():
+    n, nq = 1000, 6
+    demos = Demonstrations("Hopper", np.zeros((4 * n, nq)), np.zeros((4 * n, nq)), np.zeros((4 * n, 11)),
+                           np.arange(4 * n, dtype=float)[:, None].repeat(3, 1), np.zeros(4 * n),
+                           np.arange(0, 4 * n, n), np.zeros(4))
+    obs, actions = demos.training_set(trajectories=4, every=20, seed=1)
+    assert obs.shape == (200, 11) and actions.shape == (200, 3)
+    steps = actions[:, 0].astype(int)
+    for k in range(4):
+        mine = steps[(steps >= k * n) & (steps < (k + 1) * n)] - k * n
+        assert len(mine) == 50 and mine[0] < 20 and np.all(np.diff(mine) == 20)
+    offsets = {int(s) % 20 for s in steps[::50]}
+    assert len(offsets) > 1, "each trajectory draws its own offset"
+
+
+def test_demos_store_whole_trajectories(demos):
+    d = Demonstrations.load(demos, environment="Hopper")
+    assert len(d.episode_returns) == 6
+    for sl, ret in zip(d.episode_slices(), d.episode_returns):
+        assert np.isclose(d.rewards[sl].sum(), ret)
+    env = Environment.named("Hopper")
+    np.testing.assert_array_equal(d.observations, env.observation(d.qpos, d.qvel))
+    with pytest.raises(ValueError, match="not Walker2d"):
+        Demonstrations.load(demos, environment="Walker2d")
+
+
+@pytest.mark.parametrize("dropout", [0.0, 0.2])
+def test_bc_loss_decreases(demos, dropout):
+    obs, actions = Demonstrations.load(demos).training_set(trajectories=4, every=5)
+    bundle, losses = train_bc("Hopper", obs, actions, steps=600, learning_rate=1e-3, dropout=dropout)
+    assert losses[-1] < 0.5 * losses[0]
+    assert bundle.kind == ("bc_dropout" if dropout else "bc")
+    fitted = np.mean((bundle.mean_action(obs) - actions) ** 2)
+    assert fitted < np.mean((actions - actions.mean(0)) ** 2), "BC fits better than the mean action"
+
+
+def test_sac_export_matches_sb3_and_resume_continues(tmp_path):
+    config = ExpertConfig(env="Hopper", total_steps=400, learning_starts=100, buffer_size=1000,
+                          checkpoint_every=200, eval_every=200, eval_episodes=1, batch_size=32, net_arch=(32, 32))
+    model = train_expert(config, tmp_path)
+    obs = np.random.default_rng(0).normal(size=(5, 11))
+    ours = policy_from_sac_actor(model.actor, Environment.named("Hopper")).mean_action(obs)
+    np.testing.assert_allclose(ours, model.predict(obs, deterministic=True)[0], atol=1e-5)
+
+    config.total_steps = 600
+    resumed = train_expert(config, tmp_path)
+    assert resumed.num_timesteps == 600
+    assert [r.split(",")[0] for r in (tmp_path / "eval.csv").read_text().split()[1:]] == ["200", "400", "600"]
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    assert int(state["num_timesteps"]) == 600
+    with pytest.raises(SystemExit, match="another configuration"):
+        train_expert(ExpertConfig(env="Hopper", total_steps=800, seed=1, learning_starts=100, buffer_size=1000,
+                                  batch_size=32, net_arch=(32, 32)), tmp_path)
+
+
+def test_gail_discriminator_separates_expert_from_random_and_exports(demos, tmp_path):
+    obs, actions = Demonstrations.load(demos).training_set(trajectories=4, every=2)
+    config = GailConfig(env="Hopper", total_steps=3 * 512, n_steps=512, checkpoint_every=512,
+                        discriminator_batch_size=64)
+    trainer = train_gail(config, obs, actions, tmp_path)
+    rows = trainer.log.read()
+    assert any(r["expert_accuracy"] for r in rows)
+    bundle = trainer.export("gail", {})
+    rng = np.random.default_rng(0)
+    random_obs = obs + rng.normal(0, 1.0, obs.shape)
+    random_actions = rng.uniform(-1, 1, actions.shape)
+    expert_reward = bundle.learned_reward(obs, actions).mean()
+    random_reward = bundle.learned_reward(random_obs, random_actions).mean()
+    assert expert_reward > random_reward, "D rates expert pairs above random ones"
+    # The exported policy and value are SB3's.
+    policy, value = policy_from_sb3_actor_critic(trainer.model.policy, Environment.named("Hopper"))
+    norm_obs = bundle.normalizer(obs[:5])
+    with torch.no_grad():
+        sb3_values = trainer.model.policy.predict_values(torch.as_tensor(norm_obs)).numpy()[:, 0]
+    np.testing.assert_allclose(bundle.state_value(obs[:5]), sb3_values, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(bundle.mean_action(obs[:5]),
+                               trainer.model.predict(norm_obs, deterministic=True)[0], atol=1e-5)
+    saved = ModelBundle.load(bundle.save(tmp_path / "bundle"), environment="Hopper")
+    assert saved.reward is not None and saved.value is not None
+
+
+def test_interrupted_gail_run_resumes_from_its_checkpoint(demos, tmp_path):
+    run = tmp_path / "run"
+    command = [sys.executable, "-m", "implant_training.cli", "gail", "--demos", str(demos), "--every", "2",
+               "--run", str(run), "--out", str(tmp_path / "bundle"), "--steps", "20480", "--n-steps", "512",
+               "--checkpoint-every", "512", "--eval-episodes", "1"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not (run / "checkpoint.pt").exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.0)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    interrupted_at = int(torch.load(run / "checkpoint.pt", weights_only=True)["num_timesteps"])
+    assert 0 < interrupted_at < 20480
+    command[command.index("--steps") + 1] = str(interrupted_at + 1024)
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert f"resuming {run} from step {interrupted_at}" in result.stdout
+    card = json.loads((tmp_path / "bundle" / "bundle.json").read_text())["card"]
+    assert card["steps"] >= interrupted_at + 1024

@@ -18,6 +18,8 @@ setup(
     license="MIT",
     entry_points={
         "console_scripts": [
+            "implant_recorder = implant_ros.recorder:main",
+            "implant-bag = implant_ros.bag:main",
         ],
     },
 )

@@ -13,6 +13,8 @@ STAMPS=$VENV/.stamps
 stage_hash() { for f in "$@"; do if [ -f "$f" ]; then echo "$f"; cat "$f"; fi; done | sha256sum | cut -d' ' -f1; }
 up_to_date() { [ -f "$STAMPS/$1" ] && [ "$(cat "$STAMPS/$1")" = "$2" ]; }
 mark_done() { mkdir -p "$STAMPS"; echo "$2" > "$STAMPS/$1"; }
+# Build tools are chatty (deprecation banners): keep their output in a log, show it when a stage fails.
+quiet() { "$@" >> "$LOG" 2>&1 || { echo "setup: failed: $*" >&2; tail -n 60 "$LOG" >&2; exit 1; }; }
 
 if [ ! -x "$VENV/bin/python" ]; then
   command -v "$PYTHON" >/dev/null || PYTHON=python3
@@ -23,11 +25,12 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 PIP=("$VENV/bin/python" -m pip --disable-pip-version-check)
 mkdir -p "$STAMPS"
+LOG=$VENV/setup.log
 
 deps=$(stage_hash constraints.txt)
 if ! up_to_date deps "$deps"; then
   echo "setup: installing pinned dependencies (constraints.txt)"
-  "${PIP[@]}" install -q -r constraints.txt
+  quiet "${PIP[@]}" install -r constraints.txt
   mark_done deps "$deps"
 fi
 
@@ -37,9 +40,9 @@ msgs=$(stage_hash $(find implant_msgs -path implant_msgs/build -prune -o -type f
 if ! up_to_date msgs "$msgs"; then
   echo "setup: building implant_msgs"
   rm -rf implant_msgs/build "$VENV/.msgwheel"
-  AMENT_PREFIX_PATH=$VENV CMAKE_PREFIX_PATH=$VENV "${PIP[@]}" wheel -q --no-build-isolation --no-deps \
+  quiet env AMENT_PREFIX_PATH="$VENV" CMAKE_PREFIX_PATH="$VENV" "${PIP[@]}" wheel --no-build-isolation --no-deps \
     -w "$VENV/.msgwheel" ./implant_msgs
-  "${PIP[@]}" install -q --no-deps --force-reinstall "$VENV"/.msgwheel/implant_msgs-*.whl
+  quiet "${PIP[@]}" install --no-deps --force-reinstall "$VENV"/.msgwheel/implant_msgs-*.whl
   mark_done msgs "$msgs"
 fi
 
@@ -53,7 +56,7 @@ if ! up_to_date editable "$editable"; then
   for p in "${PACKAGES[@]}"; do args+=(-e "./$p"); done
   # compat mode puts each project folder on sys.path through a .pth file, so a package always wins over the
   # same-named project folder that a run from the repository root sees as a namespace package.
-  "${PIP[@]}" install -q --no-build-isolation --no-deps --config-settings editable_mode=compat "${args[@]}"
+  quiet "${PIP[@]}" install --no-build-isolation --no-deps --config-settings editable_mode=compat "${args[@]}"
   mark_done editable "$editable"
 fi
 echo "setup: $VENV is up to date (source .venv/bin/activate)"

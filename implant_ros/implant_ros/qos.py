@@ -6,9 +6,12 @@ those topics are reliable. ``/clock`` follows the ROS convention (best effort, d
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-LOOP_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+LOOP_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                       durability=DurabilityPolicy.VOLATILE)
-"""joint_states, commands, state perturbations, nuisance features, planner diagnostics, episode steps."""
+"""joint_states, commands, state perturbations, nuisance features, planner diagnostics, episode steps.
+
+A reliable writer with keep-last history drops samples a slow reader has not acknowledged once its history is
+full, so the depth is generous: bursts (stepping a paused simulator N steps, replaying a bag fast) fit in it."""
 
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
 """/clock, as ROS's convention."""

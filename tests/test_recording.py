@@ -1,0 +1,280 @@
+"""Recorder and bag tools: nothing lost, two independent readers agree with what was published, damage."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.writer import Writer
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from implant_core.bundle import ModelBundle
+from implant_msgs.msg import AppliedPerturbation, EpisodeStep, PlannerDiagnostics
+from implant_msgs.srv import ResetEpisode
+from implant_ros import topics
+from implant_ros.bag import BagError, format_report, info, read_recording, write_report
+from implant_ros.qos import LOOP_QOS
+from implant_ros.recorder import RecorderNode
+from tests.conftest import call_service, spin_until
+from tests.test_stack_nodes import params, start_stack
+
+STACK_TOPICS = ["/joint_states", "/sim/episode_step", "/sim/commands", "/sim/state_perturbation", "/planner/action",
+                "/planner/diagnostics", "/perturbation/applied", "/clock"]
+
+
+class Everything(Node):
+    """Subscribes to the stack's topics and keeps every message, as the ground truth of what was published."""
+
+    def __init__(self, context) -> None:
+        super().__init__("ground_truth", context=context)
+        self.received: dict[str, list] = {}
+        for topic, cls in [("/joint_states", JointState), ("/sim/episode_step", EpisodeStep),
+                           ("/planner/diagnostics", PlannerDiagnostics),
+                           ("/perturbation/applied", AppliedPerturbation)]:
+            self.received[topic] = []
+            self.create_subscription(cls, topic, self.received[topic].append, LOOP_QOS)
+
+
+@pytest.fixture
+def recorded_run(executor, ros_context, tmp_path):
+    """A full (short) episode of sim + perturbation (motor noise) + planner, recorded in process."""
+    bundle = ModelBundle.random("Hopper", seed=7, kind="gail").save(tmp_path / "bundle")
+    nodes = start_stack(executor, ros_context, bundle, sim={"max_episode_steps": 80},
+                        planner={"method": "implant", "budget": 4, "horizon": 3},
+                        perturbation={"kind": "motor", "sigma": 0.1, "seed": 3})
+    recorder = RecorderNode(context=ros_context, parameter_overrides=params(
+        output=str(tmp_path / "run" / "run.mcap"), run_metadata=json.dumps({"environment": "Hopper", "B": 4})))
+    truth = Everything(ros_context)
+    executor.add_node(recorder)
+    executor.add_node(truth)
+    assert spin_until(executor, lambda: set(STACK_TOPICS) <= set(recorder.recorded_topics()), timeout=20)
+    spin_until(executor, lambda: False, timeout=0.5)  # let every subscription match
+    # Start counting from a fresh episode: everything published from here on must be recorded.
+    for topic in truth.received:
+        truth.received[topic].clear()
+    before = recorder.counts()
+    client = nodes["client"]
+    reset = client.create_client(ResetEpisode, topics.RESET_SERVICE)
+    response = call_service(executor, reset, ResetEpisode.Request(use_seed=True, seed=5))
+    assert response.success
+    episode = response.episode
+    done = lambda: any(m.episode == episode and (m.terminated or m.truncated)  # noqa: E731
+                       for m in truth.received["/sim/episode_step"])
+    assert spin_until(executor, done, timeout=60)
+    nodes["sim"].paused = True  # stop stepping; let in-flight messages arrive
+    spin_until(executor, lambda: False, timeout=0.5)
+    after = recorder.counts()
+    executor.remove_node(recorder)
+    recorder.destroy_node()
+    return tmp_path / "run" / "run.mcap", truth, before, after, episode
+
+
+def test_nothing_lost_and_both_readers_agree_with_what_was_published(recorded_run):
+    path, truth, before, after, _ = recorded_run
+    for topic, received in truth.received.items():
+        assert after[topic] - before[topic] == len(received), topic
+    recording = read_recording(path)
+    assert recording.indexed and not recording.damage
+    episode_steps = [m for _, m in recording.decoded("/sim/episode_step")][-len(truth.received["/sim/episode_step"]):]
+    fields = ["episode", "step", "reward", "episode_return", "terminated", "truncated", "reason"]
+    assert [[getattr(m, f) for f in fields] for m in episode_steps] == \
+           [[getattr(m, f) for f in fields] for m in truth.received["/sim/episode_step"]]
+
+    # rosbags: an independent reader and deserializer.
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([path.parent]) as reader:
+        connections = [c for c in reader.connections if c.topic == "/joint_states"]
+        decoded = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=connections)]
+        assert {c.topic for c in reader.connections} >= set(STACK_TOPICS)
+    published = truth.received["/joint_states"]
+    tail = decoded[-len(published):]
+    assert [list(m.position) for m in tail] == [list(m.position) for m in published]
+    assert [(m.header.stamp.sec, m.header.stamp.nanosec) for m in tail] == \
+           [(m.header.stamp.sec, m.header.stamp.nanosec) for m in published]
+
+    published = truth.received["/planner/diagnostics"]
+    diagnostics = [m for _, m in recording.decoded("/planner/diagnostics")][-len(published):]
+    assert [list(m.candidate_returns) for m in diagnostics] == [list(m.candidate_returns) for m in published]
+
+
+def test_rosbag2_conventions(recorded_run):
+    path, *_ = recorded_run
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        assert summary.statistics.chunk_count >= 1
+        assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+        for channel in summary.channels.values():
+            assert channel.message_encoding == "cdr"
+            assert channel.metadata["topic_type_hash"].startswith("RIHS01_")
+            assert "reliability:" in channel.metadata["offered_qos_profiles"]
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert "version: 9" in metadata["rosbag2"]["serialized_metadata"]
+        assert json.loads(metadata["implant_run"]["B"]) == 4
+        compressions = {c.compression for c in summary.chunk_indexes}
+        assert compressions == {"zstd"}
+    assert (path.parent / "metadata.yaml").exists()
+
+
+def test_report_gives_the_known_return(recorded_run, tmp_path):
+    path, truth, *_, number = recorded_run
+    steps = truth.received["/sim/episode_step"]
+    final = next(m for m in steps if m.episode == number and (m.terminated or m.truncated))
+    expected_return = sum(m.reward for m in steps if m.episode == number and m.reason != "reset")
+    result = write_report(read_recording(path), tmp_path / "report")
+    episode = next(e for e in result["episodes"] if e["episode"] == number)
+    assert episode["return"] == pytest.approx(expected_return, rel=1e-9) == final.episode_return
+    assert episode["length"] == final.step
+    assert result["planning"]["decisions"] > 0 and result["planning"]["latency_ms"]["p50"] > 0
+    assert sum(result["planning"]["chosen_index_histogram"].values()) == result["planning"]["decisions"]
+    motor = result["injected_noise"]["motor"]
+    assert abs(motor["std"] - 0.1) < 0.03
+    for name in ("returns.png", "joint_positions.png", "actions.png", "planning_latency.png"):
+        assert (tmp_path / "report" / name).stat().st_size > 1000
+    assert "return" in format_report(result)
+    summary = info(read_recording(path))
+    assert summary["topics"]["/joint_states"]["type"] == "sensor_msgs/msg/JointState"
+
+
+def _publisher_script(domain: int, seconds: float) -> str:
+    return f"""
+import os, time, rclpy
+from sensor_msgs.msg import JointState
+from implant_ros.qos import LOOP_QOS
+rclpy.init(domain_id={domain})
+node = rclpy.create_node('kill_test_publisher')
+pub = node.create_publisher(JointState, 'joint_states', LOOP_QOS)
+deadline = time.monotonic() + 20
+while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+    time.sleep(0.05)
+time.sleep(0.5)
+start = time.monotonic(); n = 0
+while time.monotonic() - start < {seconds}:
+    msg = JointState(name=['j'], position=[float(n)], velocity=[0.0])
+    pub.publish(msg); n += 1
+    print(n, time.monotonic(), flush=True)
+    time.sleep(0.005)
+"""
+
+
+def _start_recorder(tmp_path: Path) -> subprocess.Popen:
+    return subprocess.Popen([str(Path(sys.prefix) / "bin" / "implant_recorder"), "--ros-args", "-p",
+                             f"output:={tmp_path / 'bag' / 'run.mcap'}", "-p", "topics:=[/joint_states]"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT])
+def test_recorder_stopped_by_a_signal(tmp_path, sig, monkeypatch):
+    from tests.conftest import next_domain_id
+
+    domain = next_domain_id()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    recorder = _start_recorder(tmp_path)
+    publisher = subprocess.Popen([sys.executable, "-c", _publisher_script(domain, 3.0)], stdout=subprocess.PIPE,
+                                 text=True)
+    lines = []
+    start = time.monotonic()
+    while time.monotonic() - start < 30:
+        line = publisher.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if len(lines) >= 300:  # about 1.5 s of publishing
+            break
+    os.killpg(recorder.pid, sig)
+    killed_at = time.monotonic()
+    recorder.wait(timeout=30)
+    publisher.kill()
+    sent_before = [float(line.split()[1]) for line in lines]
+    assert len(sent_before) >= 300
+    recording = read_recording(tmp_path / "bag")
+    positions = [m.position[0] for _, m in recording.decoded("/joint_states")]
+    assert positions == list(range(len(positions))), "messages come back in order, none missing"
+    if sig == signal.SIGKILL:
+        assert recording.damage and not recording.indexed
+        safe = sum(1 for t in sent_before if t < killed_at - 1.2)
+        assert len(positions) >= safe, "all but about the last second survive a SIGKILL"
+    else:
+        assert recording.indexed and not recording.damage, "a clean stop finishes the file with its index"
+        assert len(positions) >= len(sent_before) - 5
+
+
+def test_truncated_file_is_read_up_to_the_damage(recorded_run, tmp_path):
+    path, *_ = recorded_run
+    from mcap.reader import make_reader
+
+    complete = read_recording(path)
+    with path.open("rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 2, "the periodic flush writes several chunks"
+    last = chunks[-1]
+    data = path.read_bytes()
+    cut = tmp_path / "cut" / "run.mcap"
+    cut.parent.mkdir()
+    cut.write_bytes(data[: last.chunk_start_offset + last.chunk_length // 2])  # through the last chunk
+    damaged = read_recording(cut)
+    assert "damaged" in damaged.damage and "lost" in damaged.damage
+    intact = [m for m in complete.messages if m.log_time < last.message_start_time]
+    assert len(damaged.messages) >= len(intact) > 0
+    assert len(damaged.messages) < len(complete.messages)
+    assert {(m.topic, m.log_time) for m in damaged.messages} <= {(m.topic, m.log_time) for m in complete.messages}
+    result = subprocess.run([str(Path(sys.prefix) / "bin" / "implant-bag"), "info", str(cut)],
+                            capture_output=True, text=True)
+    assert result.returncode == 0 and "damaged" in result.stderr
+
+
+def test_files_that_are_not_ros2_mcap_get_a_clear_error(tmp_path):
+    text = tmp_path / "notes.mcap"
+    text.write_text("hello")
+    with pytest.raises(BagError, match="not an MCAP file"):
+        read_recording(text)
+    other = tmp_path / "json.mcap"
+    with other.open("wb") as f:
+        writer = Writer(f)
+        writer.start(profile="", library="test")
+        schema = writer.register_schema("point", "jsonschema", b"{}")
+        channel = writer.register_channel("/points", "json", schema)
+        writer.add_message(channel, 1, b'{"x": 1}', 1)
+        writer.finish()
+    with pytest.raises(BagError, match="not a ROS 2 recording"):
+        read_recording(other)
+    with pytest.raises(BagError, match="does not exist"):
+        read_recording(tmp_path / "missing.mcap")
+    result = subprocess.run([str(Path(sys.prefix) / "bin" / "implant-bag"), "info", str(other)],
+                            capture_output=True, text=True)
+    assert result.returncode == 2 and "not a ROS 2 recording" in result.stderr
+
+
+def test_play_republishes_at_recorded_timing(recorded_run, executor, ros_context):
+    from implant_ros.bag import play
+
+    path, *_ = recorded_run
+    recording = read_recording(path)
+    listener = Node("play_listener", context=ros_context)
+    got = []
+    listener.create_subscription(EpisodeStep, "/sim/episode_step", got.append, LOOP_QOS)
+    player = Node("player", context=ros_context)
+    executor.add_node(listener)
+    executor.add_node(player)
+    expected = [m for _, m in recording.decoded("/sim/episode_step")]
+    import threading
+
+    sent = []
+    thread = threading.Thread(target=lambda: sent.append(play(recording, rate=50.0, topics=["/sim/episode_step"],
+                                                              node=player)))
+    thread.start()  # play sleeps between messages while this thread spins the listener
+    spin_until(executor, lambda: not thread.is_alive() and len(got) == len(expected), timeout=30)
+    thread.join()
+    assert sent[0] == len(expected)
+    assert [(m.episode, m.step, m.reward) for m in got] == [(m.episode, m.step, m.reward) for m in expected]

@@ -20,6 +20,7 @@ setup(
         "console_scripts": [
             "implant_recorder = implant_ros.recorder:main",
             "implant-bag = implant_ros.bag:main",
+            "implant-run = implant_ros.launcher:main",
         ],
     },
 )

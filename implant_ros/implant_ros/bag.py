@@ -214,7 +214,8 @@ def report(recording: Recording) -> dict[str, Any]:
         "file": str(recording.path),
         "run": recording.run_metadata(),
         "damage": recording.damage,
-        "episodes": [episodes[k] for k in sorted(episodes)],
+        # An episode announced by a reset but never stepped (the run ended there) is not an episode.
+        "episodes": [episodes[k] for k in sorted(episodes) if episodes[k]["length"] > 0],
         "planning": {
             "methods": sorted(methods), "decisions": len(lat),
             "latency_ms": {"p50": float(np.percentile(lat, 50)), "p95": float(np.percentile(lat, 95)),

@@ -55,7 +55,7 @@ class SimNode(Node):
         self.episode = -1
         self.episode_seed = self.seed
         self.episode_over = False
-        self.paused = False
+        self.paused = bool(self.start_paused)
         self.held_action = np.zeros(self.env.nu)
         self.pending_action: np.ndarray | None = None
         self.pending_perturbations: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -102,6 +102,7 @@ class SimNode(Node):
         self.expect_state_perturbation = declare(
             "expect_state_perturbation", False, "lockstep: also wait for each step's state perturbation")
         self.diagnostics_period = declare("diagnostics_period", 1.0, "seconds between /diagnostics messages")
+        self.start_paused = declare("start_paused", False, "start paused (a launcher unpauses once all are connected)")
 
         if self.environment not in ENV_NAMES:
             raise ParameterError(f"parameter 'environment': {self.environment!r} is not one of {ENV_NAMES}")

@@ -1,0 +1,235 @@
+"""``implant-run``: the whole stack as separate processes from one run configuration.
+
+Starts the simulator, perturbation, planner and recorder nodes, waits until they are connected, runs the
+requested episodes, then shuts every node down cleanly (the recording finished) and prints the report. A node
+that crashes or exits stops the others, and the launcher exits non-zero showing that node's error. Ctrl-C stops
+everything cleanly and keeps the recording.
+
+    implant-run                                   # the README's main job (Hopper, IMPLANT, motor noise 0.1)
+    implant-run --env Walker2d --method policy --perturbation none --episodes 3
+    implant-run --config my_run.yaml --set perturbation.sigma=0.2
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from implant_ros.run_config import RunConfig, describe
+from implant_ros.stack import NODE_NAMES, node_parameters
+
+MODULES = {"sim": "implant_sim_node.sim_node", "perturbation": "implant_perturbation_node.perturbation_node",
+           "planner": "implant_planner_node.planner_node", "recorder": "implant_ros.recorder"}
+
+
+class NodeFailed(RuntimeError):
+    """A node of the stack exited before the run was over."""
+
+    def __init__(self, name: str, code: int | None, log_tail: str) -> None:
+        self.name, self.code, self.log_tail = name, code, log_tail
+        super().__init__(f"node {name} exited with code {code} before the run finished:\n{log_tail}")
+
+
+class Launcher:
+    """Runs one configuration; :meth:`run` returns the report dict (or raises :class:`NodeFailed`)."""
+
+    def __init__(self, config: RunConfig, progress: bool = True) -> None:
+        self.config = config.resolved()
+        self.output = Path(self.config.output)
+        self.domain_id = self.config.domain_id if self.config.domain_id >= 0 else 1 + os.getpid() % 100
+        self.progress = progress
+        self.processes: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, Path] = {}
+
+    # ------------------------------------------------------------------ processes
+    def environment(self) -> dict[str, str]:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain_id), PYTHONUNBUFFERED="1")
+        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        return env
+
+    def start_nodes(self) -> None:
+        self.output.mkdir(parents=True, exist_ok=True)
+        (self.output / "logs").mkdir(exist_ok=True)
+        parameters = node_parameters(self.config)
+        params_file = self.output / "params.yaml"
+        params_file.write_text(yaml.safe_dump({NODE_NAMES[name]: {"ros__parameters": values}
+                                               for name, values in parameters.items()}, sort_keys=False))
+        (self.output / "config.yaml").write_text(yaml.safe_dump(self.config.to_dict(), sort_keys=False))
+        for name in parameters:
+            self.logs[name] = self.output / "logs" / f"{name}.log"
+            with self.logs[name].open("w") as log:
+                self.processes[name] = subprocess.Popen(
+                    [sys.executable, "-m", MODULES[name], "--ros-args", "--params-file", str(params_file)],
+                    stdout=log, stderr=subprocess.STDOUT, env=self.environment())
+        (self.output / "pids.yaml").write_text(yaml.safe_dump({n: p.pid for n, p in self.processes.items()}))
+
+    def check_nodes(self) -> None:
+        for name, process in self.processes.items():
+            code = process.poll()
+            if code is not None:
+                raise NodeFailed(name, code, self.log_tail(name))
+
+    def log_tail(self, name: str, lines: int = 25) -> str:
+        try:
+            return "\n".join(self.logs[name].read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+    def stop_nodes(self, timeout: float = 15.0) -> None:
+        """SIGINT every node (the recorder finishes its file), then kill whatever is left."""
+        for process in self.processes.values():
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout
+        for process in self.processes.values():
+            try:
+                process.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+
+    # ------------------------------------------------------------------ the run
+    def run(self) -> dict:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from std_srvs.srv import SetBool
+        from tqdm import tqdm
+
+        from implant_msgs.srv import ResetEpisode
+        from implant_ros.stack import RunMonitor
+
+        print(f"implant-run: {describe(self.config)}\n  output {self.output} (ROS_DOMAIN_ID {self.domain_id})",
+              flush=True)
+        os.environ.update(ROS_DOMAIN_ID=str(self.domain_id))
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        context = Context()
+        rclpy.init(context=context, domain_id=self.domain_id)
+        monitor = RunMonitor(self.config, context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(monitor)
+
+        def spin_until(condition, timeout: float, what: str) -> None:
+            deadline = time.monotonic() + timeout
+            while not condition():
+                self.check_nodes()
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+                executor.spin_once(timeout_sec=0.05)
+
+        def call(client, request):
+            future = client.call_async(request)
+            spin_until(future.done, 30, f"service {client.srv_name}")
+            return future.result()
+
+        interrupted = False
+        try:
+            self.start_nodes()
+            spin_until(lambda: not monitor.missing_connections(), self.config.startup_timeout_s,
+                       "the nodes to connect")
+            response = call(monitor.reset_client, ResetEpisode.Request(use_seed=True, seed=self.config.seed))
+            monitor.first_episode = response.episode
+            call(monitor.pause_client, SetBool.Request(data=False))
+            total = self.config.episodes * self.config.max_episode_steps
+            bar = tqdm(total=total, desc="run", unit="step", disable=not self.progress, mininterval=1.0)
+            done_steps = 0
+            while not monitor.done:
+                self.check_nodes()
+                executor.spin_once(timeout_sec=0.1)
+                finished = sum(r.length for r in monitor.results)
+                current = finished + (monitor.step if not monitor.done else 0)
+                bar.update(max(0, current - done_steps))
+                done_steps = max(done_steps, current)
+                latency = monitor.latencies[-1] if monitor.latencies else 0.0
+                bar.set_postfix(episode=len(monitor.results) + 1, ret=f"{monitor.episode_return:.1f}",
+                                plan_ms=f"{latency:.1f}", refresh=False)
+            bar.close()
+            call(monitor.pause_client, SetBool.Request(data=True))
+            end = time.monotonic() + 0.5  # let the last messages reach the recorder
+            while time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.05)
+        except KeyboardInterrupt:
+            interrupted = True
+            print("\nimplant-run: interrupted; stopping the nodes and keeping the recording", flush=True)
+        finally:
+            self.stop_nodes()
+            executor.shutdown()
+            monitor.destroy_node()
+            if context.ok():
+                rclpy.shutdown(context=context)
+        results = [r.__dict__ for r in monitor.results]
+        for r in results:
+            print(f"episode {r['episode']}: return {r['episode_return']:.1f} over {r['length']} steps ({r['reason']})")
+        report = {"episodes": results, "output": str(self.output), "interrupted": interrupted}
+        if self.config.record and self.config.report and (self.output / "run.mcap").exists():
+            from implant_ros.bag import format_report, read_recording, write_report
+
+            full = write_report(read_recording(self.output / "run.mcap"), self.output / "report")
+            print(format_report(full))
+            print(f"recording {self.output / 'run.mcap'}; report and plots in {self.output / 'report'}")
+            report["report"] = full
+        return report
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="implant-run", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", help="run configuration YAML (see configs/)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a setting, e.g. perturbation.sigma=0.2 (repeatable)")
+    parser.add_argument("--env", dest="environment")
+    parser.add_argument("--method")
+    parser.add_argument("--bundle")
+    parser.add_argument("--perturbation", help="none | motor | transition | action_nuisance | state_nuisance")
+    parser.add_argument("--sigma", type=float)
+    parser.add_argument("--episodes", type=int)
+    parser.add_argument("--steps", dest="max_episode_steps", type=int, help="max episode steps")
+    parser.add_argument("--mode", help="lockstep | realtime")
+    parser.add_argument("--seed", type=int)
+    parser.add_argument("--output", help="run folder (default runs/<timestamp>)")
+    parser.add_argument("--no-progress", action="store_true")
+    return parser
+
+
+def config_from_args(args: argparse.Namespace) -> RunConfig:
+    overrides = list(args.set)
+    for key in ("environment", "method", "bundle", "episodes", "max_episode_steps", "mode", "seed", "output"):
+        if getattr(args, key) is not None:
+            overrides.append(f"{key}={getattr(args, key)}")
+    if args.perturbation is not None:
+        overrides.append(f"perturbation.kind={args.perturbation}")
+    if args.sigma is not None:
+        overrides.append(f"perturbation.sigma={args.sigma}")
+    return RunConfig.load(args.config, overrides)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        config = config_from_args(args)
+    except (ValueError, OSError) as error:
+        print(f"implant-run: {error}", file=sys.stderr)
+        return 2
+    launcher = Launcher(config, progress=not args.no_progress)
+    try:
+        report = launcher.run()
+    except NodeFailed as error:
+        print(f"implant-run: {error}", file=sys.stderr)
+        return 1
+    except TimeoutError as error:
+        print(f"implant-run: {error}", file=sys.stderr)
+        for name in launcher.processes:
+            print(f"--- {name} log ---\n{launcher.log_tail(name, 10)}", file=sys.stderr)
+        return 1
+    return 130 if report["interrupted"] else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

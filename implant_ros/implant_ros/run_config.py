@@ -1,0 +1,186 @@
+"""The run configuration shared by the launcher, the in-process stack and the container: one YAML file.
+
+Defaults are the README's main job: Hopper, the shipped IMPLANT (GAIL) bundle, lockstep, motor noise sigma 0.1,
+one full episode. A YAML file overrides any of them, and ``--set section.key=value`` overrides the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from implant_core.envs import ENV_NAMES, ENV_SPECS
+from implant_core.perturbations import KINDS
+from implant_core.planner import METHODS
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+MODEL_DIRS = {"Hopper": "hopper", "HalfCheetah": "halfcheetah", "Walker2d": "walker2d"}
+
+
+def default_bundle(environment: str, method: str) -> str:
+    """The shipped bundle a method uses by default: the expert for ``expert``, GAIL otherwise."""
+    agent = "expert" if method == "expert" else "gail"
+    return str(REPO_ROOT / "models" / MODEL_DIRS[environment] / agent)
+
+
+@dataclass
+class PerturbationSettings:
+    kind: str = "motor"
+    sigma: float = 0.1
+    mode: str = "test"
+    threshold: float | None = None
+    seed: int = 0
+
+
+@dataclass
+class RunConfig:
+    """Everything one run of the stack needs.
+
+    :param environment: Hopper, HalfCheetah or Walker2d.
+    :param method: implant, policy, reward_only or expert.
+    :param bundle: model bundle folder ('' = the shipped default for environment and method).
+    :param budget: B (0 = the paper's default for the environment).
+    :param horizon: H (-1 = the paper's default).
+    :param episodes: episodes to run before shutting down.
+    :param max_episode_steps: episode length limit.
+    :param mode: lockstep or realtime.
+    :param output: run folder ('' = runs/<timestamp>); the recording is <output>/run.mcap.
+    :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = derived from the process id).
+    """
+
+    environment: str = "Hopper"
+    method: str = "implant"
+    bundle: str = ""
+    budget: int = 0
+    horizon: int = -1
+    gamma: float = -1.0
+    rollout_policy: str = "mean"
+    seed: int = 0
+    episodes: int = 1
+    max_episode_steps: int = 1000
+    mode: str = "lockstep"
+    real_time_factor: float = 1.0
+    deadline_ms: float = 0.0
+    threads: int = 2
+    perturbation: PerturbationSettings = field(default_factory=PerturbationSettings)
+    record: bool = True
+    compression: str = "zstd"
+    output: str = ""
+    domain_id: int = -1
+    startup_timeout_s: float = 60.0
+    report: bool = True
+
+    def validate(self) -> None:
+        """:raises ValueError: naming the bad setting."""
+        if self.environment not in ENV_NAMES:
+            raise ValueError(f"environment must be one of {ENV_NAMES}, got {self.environment!r}")
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.perturbation.kind not in KINDS:
+            raise ValueError(f"perturbation.kind must be one of {KINDS}, got {self.perturbation.kind!r}")
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if self.mode not in ("lockstep", "realtime"):
+            raise ValueError(f"mode must be lockstep or realtime, got {self.mode!r}")
+        if not -1 <= self.domain_id <= 101:
+            raise ValueError(f"domain_id must be in 0..101 (or -1), got {self.domain_id}")
+
+    def resolved(self) -> RunConfig:
+        """A copy with the defaults filled in (bundle, B, H, output folder, threshold)."""
+        config = dataclasses.replace(self, perturbation=dataclasses.replace(self.perturbation))
+        spec = ENV_SPECS[config.environment]
+        config.bundle = config.bundle or default_bundle(config.environment, config.method)
+        config.budget = config.budget if config.budget > 0 else spec.default_budget
+        config.horizon = config.horizon if config.horizon >= 0 else spec.default_horizon
+        if config.perturbation.threshold is None:
+            config.perturbation.threshold = spec.velocity_threshold
+        if not config.output:
+            config.output = str(REPO_ROOT / "runs" / time.strftime("%Y%m%d-%H%M%S"))
+        return config
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunConfig:
+        data = dict(data)
+        unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ValueError(f"unknown run settings {sorted(unknown)}")
+        perturbation = data.pop("perturbation", {}) or {}
+        unknown = set(perturbation) - {f.name for f in dataclasses.fields(PerturbationSettings)}
+        if unknown:
+            raise ValueError(f"unknown perturbation settings {sorted(unknown)}")
+        return cls(**data, perturbation=PerturbationSettings(**perturbation))
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, overrides: list[str] | None = None) -> RunConfig:
+        """Defaults, then the YAML file, then ``key=value`` overrides (``perturbation.sigma=0.2``)."""
+        data: dict[str, Any] = cls().to_dict()
+        if path is not None:
+            loaded = yaml.safe_load(Path(path).read_text()) or {}
+            if not isinstance(loaded, dict):
+                raise ValueError(f"{path}: a run configuration is a mapping")
+            _merge(data, loaded)
+        for item in overrides or []:
+            key, sep, raw = item.partition("=")
+            if not sep:
+                raise ValueError(f"override {item!r} is not key=value")
+            target = data
+            *parents, leaf = key.split(".")
+            for parent in parents:
+                target = target.setdefault(parent, {})
+            target[leaf] = yaml.safe_load(raw)
+        config = cls.from_dict(data)
+        config.validate()
+        return config
+
+
+def _merge(base: dict, update: dict) -> None:
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            _merge(base[key], value)
+        else:
+            base[key] = value
+
+
+def git_commit() -> str:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True,
+                              check=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def run_metadata(config: RunConfig) -> dict[str, Any]:
+    """What the recording's ``implant_run`` metadata record says about the run: the settings, the seeds,
+    the bundle and its card, and the commit of the code."""
+    manifest_path = Path(config.bundle) / "bundle.json"
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
+    p = config.perturbation
+    return {"environment": config.environment, "method": config.method, "B": config.budget, "H": config.horizon,
+            "gamma": config.gamma, "rollout_policy": config.rollout_policy, "mode": config.mode,
+            "perturbation_kind": p.kind, "perturbation_sigma": p.sigma, "perturbation_mode": p.mode,
+            "seeds": {"episode": config.seed, "planner": config.seed, "perturbation": p.seed},
+            "bundle": config.bundle, "bundle_kind": manifest.get("kind", ""), "bundle_card": manifest.get("card", {}),
+            "commit": git_commit(), "config": config.to_dict()}
+
+
+def describe(config: RunConfig) -> str:
+    p = config.perturbation
+    perturbation = p.kind if p.kind in ("none",) else f"{p.kind} sigma {p.sigma}" if p.kind in (
+        "motor", "transition") else f"{p.kind} ({p.mode})"
+    return (f"{config.environment} / {config.method} (B={config.budget}, H={config.horizon}) / {perturbation} / "
+            f"{config.mode}, {config.episodes} episode(s) of at most {config.max_episode_steps} steps")
+
+
+def dumps(config: RunConfig) -> str:
+    return json.dumps(config.to_dict(), indent=2)

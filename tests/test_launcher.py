@@ -1,0 +1,140 @@
+"""The launcher end to end, a node crash, the in-process stack, and the container files."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from implant_core.bundle import ModelBundle
+from implant_ros.bag import read_recording
+from implant_ros.run_config import RunConfig
+from implant_ros.stack import InProcessStack
+from tests.conftest import next_domain_id
+
+ROOT = Path(__file__).resolve().parents[1]
+RUN = str(Path(sys.prefix) / "bin" / "implant-run")
+
+
+@pytest.fixture(scope="module")
+def cheetah_bundle(tmp_path_factory):
+    return ModelBundle.random("HalfCheetah", seed=2, kind="gail").save(tmp_path_factory.mktemp("b") / "cheetah")
+
+
+def test_launcher_runs_records_and_reports(tmp_path, cheetah_bundle):
+    out = tmp_path / "run"
+    result = subprocess.run([RUN, "--env", "HalfCheetah", "--bundle", str(cheetah_bundle), "--steps", "150",
+                             "--episodes", "2", "--perturbation", "transition", "--sigma", "0.01", "--set",
+                             "budget=2", "--set", "horizon=3", "--set", f"domain_id={next_domain_id()}",
+                             "--output", str(out), "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    recording = read_recording(out / "run.mcap")
+    assert recording.indexed and not recording.damage
+    counts = recording.counts()
+    for topic in ("/joint_states", "/sim/episode_step", "/sim/commands", "/sim/state_perturbation",
+                  "/planner/action", "/planner/diagnostics", "/perturbation/applied", "/clock"):
+        assert counts[topic] > 0, topic
+    assert counts["/planner/diagnostics"] >= 300 and counts["/sim/commands"] >= 300
+    returns = [float(x) for x in re.findall(r"episode \d+: return (-?[\d.]+) over 150 steps", result.stdout)]
+    assert len(returns) >= 2
+    report = yaml.safe_load((out / "report" / "report.json").read_text())
+    assert [round(e["return"], 1) for e in report["episodes"]][:2] == returns[:2]
+    assert report["run"]["environment"] == "HalfCheetah" and report["run"]["perturbation_kind"] == "transition"
+    assert (out / "report" / "returns.png").exists() and (out / "metadata.yaml").exists()
+
+
+def test_a_node_killed_mid_run_fails_the_launcher_naming_it(tmp_path, cheetah_bundle):
+    out = tmp_path / "run"
+    process = subprocess.Popen([RUN, "--env", "HalfCheetah", "--bundle", str(cheetah_bundle), "--steps", "100000",
+                                "--set", "budget=2", "--set", "horizon=20", "--set", f"domain_id={next_domain_id()}",
+                                "--output", str(out), "--no-progress"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (out / "run.mcap").exists():
+        time.sleep(0.2)
+    time.sleep(3.0)  # well into the run
+    pids = yaml.safe_load((out / "pids.yaml").read_text())
+    os.kill(pids["planner"], signal.SIGKILL)
+    stdout, stderr = process.communicate(timeout=120)
+    assert process.returncode not in (0, None)
+    assert "node planner exited" in stderr
+    for name, pid in pids.items():  # the others were stopped
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    recording = read_recording(out / "run.mcap")
+    assert recording.indexed, "the recorder was stopped cleanly and finished its file"
+
+
+def test_in_process_stack_runs_an_episode(tmp_path):
+    bundle = ModelBundle.random("Hopper", seed=1, kind="gail").save(tmp_path / "hopper")
+    config = RunConfig(environment="Hopper", method="implant", bundle=str(bundle), budget=3, horizon=4,
+                       max_episode_steps=50, output=str(tmp_path / "run"))
+    with InProcessStack(config, domain_id=next_domain_id()) as stack:
+        results = stack.run_episodes(2)
+    assert len(results) == 2 and all(0 < r.length <= 50 for r in results)
+    assert results[0].seed == 0
+    recording = read_recording(tmp_path / "run" / "run.mcap")
+    steps = [m for _, m in recording.decoded("/sim/episode_step") if m.episode == results[0].episode]
+    assert steps[-1].episode_return == results[0].episode_return
+
+
+def test_bad_run_configuration_is_a_clear_error(tmp_path):
+    result = subprocess.run([RUN, "--method", "magic"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "method must be one of" in result.stderr
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("planner: {budget: 3}\n")
+    result = subprocess.run([RUN, "--config", str(bad)], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "unknown run settings" in result.stderr
+
+
+def test_dockerfile_installs_through_the_setup_script_and_copies_existing_files():
+    dockerfile = (ROOT / "docker" / "Dockerfile").read_text()
+    assert "python:3.11" in dockerfile and "bookworm" in dockerfile
+    assert re.search(r"^RUN .*scripts/setup\.sh", dockerfile, re.M), "the image installs through scripts/setup.sh"
+    assert re.search(r"^USER (?!root)", dockerfile, re.M), "a non-root user"
+    for line in dockerfile.splitlines():
+        if line.startswith(("COPY", "ADD")) and "--from" not in line:
+            sources = line.split()[1:-1]
+            sources = [s for s in sources if not s.startswith("--")]
+            for source in sources:
+                assert (ROOT / source).exists(), f"{line}: {source} does not exist"
+    compose = yaml.safe_load((ROOT / "docker" / "compose.yaml").read_text())
+    services = compose["services"]
+    assert {"sim", "perturbation", "planner", "recorder"} <= set(services)
+    for service in services.values():
+        environment = service.get("environment", {})
+        assert environment.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST"
+        assert "ROS_DOMAIN_ID" in environment
+
+
+def test_entrypoint_starts_a_node_and_the_stack_outside_the_container(tmp_path, cheetah_bundle):
+    entrypoint = ROOT / "docker" / "entrypoint.sh"
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()), IMPLANT_VENV=sys.prefix)
+    help_text = subprocess.run(["bash", str(entrypoint), "help"], capture_output=True, text=True, env=env)
+    assert help_text.returncode == 0 and "stack" in help_text.stdout
+    bad = subprocess.run(["bash", str(entrypoint), "teleport"], capture_output=True, text=True, env=env)
+    assert bad.returncode == 2 and "unknown command" in bad.stderr
+    node = subprocess.Popen(["bash", str(entrypoint), "sim", "--ros-args", "-p", "environment:=Walker2d"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+                            start_new_session=True)
+    try:
+        line = ""
+        deadline = time.monotonic() + 60
+        while "Walker2d in lockstep mode" not in line and time.monotonic() < deadline:
+            line = node.stdout.readline()
+        assert "Walker2d in lockstep mode" in line
+    finally:
+        os.killpg(node.pid, signal.SIGINT)
+        node.wait(timeout=30)
+    stack = subprocess.run(["bash", str(entrypoint), "stack", "--env", "HalfCheetah", "--bundle", str(cheetah_bundle),
+                            "--method", "policy", "--steps", "50", "--output", str(tmp_path / "run"),
+                            "--no-progress"], capture_output=True, text=True, env=env, timeout=300)
+    assert stack.returncode == 0, stack.stderr[-2000:]
+    assert (tmp_path / "run" / "run.mcap").exists()

@@ -65,7 +65,7 @@ def test_a_node_killed_mid_run_fails_the_launcher_naming_it(tmp_path, cheetah_bu
     stdout, stderr = process.communicate(timeout=120)
     assert process.returncode not in (0, None)
     assert "node planner exited" in stderr
-    for name, pid in pids.items():  # the others were stopped
+    for pid in pids.values():  # the others were stopped
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
     recording = read_recording(out / "run.mcap")

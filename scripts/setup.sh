@@ -46,7 +46,7 @@ if ! up_to_date msgs "$msgs"; then
   mark_done msgs "$msgs"
 fi
 
-PACKAGES=(implant_core training implant_sim_node implant_planner_node implant_perturbation_node implant_ros)
+PACKAGES=(implant_core training evaluation implant_sim_node implant_planner_node implant_perturbation_node implant_ros)
 manifests=()
 for p in "${PACKAGES[@]}"; do manifests+=("$p/pyproject.toml" "$p/setup.py" "$p/setup.cfg"); done
 editable=$(stage_hash "${manifests[@]}")

@@ -122,7 +122,9 @@ def test_policy_and_reward_only_methods():
     assert np.array_equal(policy.action, expected) and policy.chosen_index == -1
     reward_only = Planner(bundle, PlannerConfig(method="reward_only", budget=30, horizon=3, seed=1))
     decision = reward_only.decide(qpos, qvel)
-    rng = np.random.default_rng(1)
+    from implant_core.seeding import PLANNER_STREAM, state_rng
+
+    rng = state_rng(1, PLANNER_STREAM, qpos, qvel)
     np.testing.assert_array_equal(decision.candidates, rng.uniform(env.action_low, env.action_high, (30, 3)))
     assert decision.chosen_index == int(np.argmax(decision.returns))
 

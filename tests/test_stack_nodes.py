@@ -107,9 +107,15 @@ def test_motor_noise_statistics_and_seeded_repeat(executor, ros_context, hopper_
     applied = np.array([m.applied_action for m in recorder.applied[:400]])
     nominal = np.array([m.nominal_action for m in recorder.applied[:400]])
     np.testing.assert_array_equal(applied, np.clip(nominal + noise, -1, 1))
-    # The same seed draws the same noise.
+    # The noise of a step is a function of the seed and the state it was drawn for.
     perturber = Perturber(Environment.named("Hopper"), PerturbationConfig(kind="motor", sigma=sigma, seed=5))
-    np.testing.assert_array_equal(noise[:20], [perturber.perturb_action(a)[1] for a in nominal[:20]])
+    states = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: m for m in nodes["client"].states}
+    env = Environment.named("Hopper")
+    for m, a in zip(recorder.applied[:20], nominal[:20]):
+        qpos, qvel = state_from_joint_state(env, states[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec])
+        np.testing.assert_array_equal(m.noise, perturber.perturb_step(a, qpos, qvel)[1])
+    other = Perturber(env, PerturbationConfig(kind="motor", sigma=sigma, seed=6))
+    assert not np.array_equal(other.perturb_step(nominal[0], qpos, qvel)[1], m.noise)
 
 
 def test_pass_through_is_exact(executor, ros_context):

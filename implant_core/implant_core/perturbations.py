@@ -9,7 +9,8 @@
   :class:`implant_core.observations.ObservationModel` (``train`` mode: confounded as in training; ``test``: removed).
 - ``none``: everything passes through unchanged.
 
-One generator, seeded, drives all draws, so a seeded run repeats exactly.
+Every draw comes from :func:`implant_core.seeding.state_rng`: the noise of a step is a function of the seed and
+the state it is drawn for, so seeded runs repeat exactly, through the nodes or directly.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 
 from implant_core.envs import Environment
 from implant_core.observations import NUISANCE_MODES, ObservationModel
+from implant_core.seeding import NUISANCE_STREAM, PERTURBATION_STREAM, state_rng
 
 KINDS = ("none", "motor", "transition", "action_nuisance", "state_nuisance")
 PAPER_SIGMAS = {"motor": (0.1, 0.2, 0.5, 1.0), "transition": (0.001, 0.002, 0.005, 0.01)}
@@ -72,13 +74,10 @@ class Perturber:
     def __init__(self, env: Environment, config: PerturbationConfig) -> None:
         config.validate()
         self.env, self.config = env, config
-        self.rng = np.random.default_rng(config.seed)
         self._models = {v: ObservationModel(env, v, config.threshold) for v in ("action_nuisance", "state_nuisance")}
 
     def reconfigure(self, config: PerturbationConfig) -> None:
         config.validate()
-        if config.seed != self.config.seed:
-            self.rng = np.random.default_rng(config.seed)
         self.config = config
         self._models = {v: ObservationModel(self.env, v, config.threshold) for v in self._models}
 
@@ -86,23 +85,28 @@ class Perturber:
     def kind(self) -> str:
         return self.config.active_kind
 
-    def perturb_action(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The action to apply and the noise drawn (empty unless motor noise is active)."""
+    def perturb_step(self, action: np.ndarray, qpos: np.ndarray, qvel: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """For the action chosen in state (qpos, qvel): the action to apply, the motor noise drawn (empty
+        unless motor noise is active), and the (dqpos, dqvel) to add after the step (zeros unless transition
+        noise is active)."""
         action = np.asarray(action, dtype=np.float64)
-        if self.kind != "motor":
-            return action, np.zeros(0)
-        noise = self.rng.normal(0.0, self.config.sigma, action.shape)
-        return self.env.clip_action(action + noise), noise
+        kind = self.kind
+        applied, noise = action, np.zeros(0)
+        dqpos, dqvel = np.zeros(self.env.nq), np.zeros(self.env.nv)
+        if kind in ("motor", "transition"):
+            rng = state_rng(self.config.seed, PERTURBATION_STREAM, qpos, qvel)
+            if kind == "motor":
+                noise = rng.normal(0.0, self.config.sigma, action.shape)
+                applied = self.env.clip_action(action + noise)
+            else:
+                dqpos = rng.normal(0.0, self.config.sigma, self.env.nq)
+                dqvel = rng.normal(0.0, self.config.sigma, self.env.nv)
+        return applied, noise, dqpos, dqvel
 
-    def transition_noise(self) -> tuple[np.ndarray, np.ndarray]:
-        """(dqpos, dqvel) for one simulator step (zeros unless transition noise is active)."""
-        if self.kind != "transition":
-            return np.zeros(self.env.nq), np.zeros(self.env.nv)
-        return (self.rng.normal(0.0, self.config.sigma, self.env.nq),
-                self.rng.normal(0.0, self.config.sigma, self.env.nv))
-
-    def nuisance(self, qvel: np.ndarray, previous_action: np.ndarray | None) -> np.ndarray:
+    def nuisance(self, qpos: np.ndarray, qvel: np.ndarray, previous_action: np.ndarray | None) -> np.ndarray:
         """The nuisance features of a state (empty unless a nuisance kind is active)."""
         if self.kind not in self._models:
             return np.zeros(0)
-        return self._models[self.kind].nuisance(qvel, previous_action, self.config.mode, self.rng)
+        return self._models[self.kind].nuisance(qvel, previous_action, self.config.mode,
+                                                state_rng(self.config.seed, NUISANCE_STREAM, qpos, qvel))

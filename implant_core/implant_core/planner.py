@@ -21,7 +21,9 @@ Choices, and what this implementation does:
 - actions are clipped to the action bounds before they are simulated and scored, as the simulator applies them;
 - confounded bundles: rollout observations get their nuisance features as in training (the previous rollout
   action; the velocity flag of the rollout state), the current state's from the caller (the perturbation node);
-- seeded: a planner built with the same seed and given the same states makes the same decisions.
+- seeded: every draw of a decision comes from a generator keyed by the seed and the state
+  (:func:`implant_core.seeding.state_rng`), so a decision is a function of (seed, state): the same in a direct run
+  and through the nodes, whatever else the planner was asked before.
 
 Everything is batched: one ``Batch.step`` per horizon step for all B rollouts (MuJoCo's own thread pool, which
 releases the GIL), one policy call per horizon step, and one reward call and one value call per decision.
@@ -40,6 +42,7 @@ from threadpoolctl import threadpool_limits
 from implant_core.bundle import BundleError, ModelBundle
 from implant_core.envs import Environment
 from implant_core.observations import ObservationModel
+from implant_core.seeding import PLANNER_STREAM, state_rng
 
 METHODS = ("implant", "policy", "reward_only", "expert")
 ROLLOUT_POLICIES = ("mean", "sample", "uniform", "mixture")
@@ -175,6 +178,7 @@ class Planner:
         """
         start = time.perf_counter()
         obs0 = self.obs_model.observe(qpos, qvel, nuisance)
+        self.rng = state_rng(self.config.seed, PLANNER_STREAM, qpos, qvel)
         if not self.config.plans:
             action = self.env.clip_action(self.bundle.mean_action(obs0).astype(np.float64))
             return Decision(action=action, planning_time_s=time.perf_counter() - start)

@@ -58,6 +58,8 @@ class PerturbationNode(Node):
         self.counters = {"forwarded": 0, "rejected_actions": 0, "rejected_states": 0, "nuisance_published": 0}
         self.last_state_stamp: int | None = None
         self.last_command: tuple[int, np.ndarray] | None = None
+        # Recent states by stamp: a step's noise is drawn for the state its command answers.
+        self.states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
         self.command_pub = self.create_publisher(Float64MultiArray, topics.SIM_COMMANDS, LOOP_QOS)
         self.state_perturbation_pub = self.create_publisher(StatePerturbation, topics.STATE_PERTURBATION, LOOP_QOS)
@@ -107,8 +109,13 @@ class PerturbationNode(Node):
             return
         step_stamp = stamp if stamp is not None else (self.last_state_stamp or 0)
         kind = self.perturber.kind
-        applied, noise = self.perturber.perturb_action(action)
-        dqpos, dqvel = self.perturber.transition_noise()
+        state = self.states.get(step_stamp)
+        if state is None:
+            if kind in ("motor", "transition"):
+                self.get_logger().warning(f"no joint_states seen for stamp {step_stamp}: noise keyed by zeros",
+                                          throttle_duration_sec=1.0)
+            state = (np.zeros(self.env.nq), np.zeros(self.env.nv))
+        applied, noise, dqpos, dqvel = self.perturber.perturb_step(action, *state)
         # The perturbation goes first: the simulator steps once it holds both, and must never miss it.
         perturbation = StatePerturbation()
         perturbation.header.stamp = time_from_ns(step_stamp)
@@ -139,21 +146,24 @@ class PerturbationNode(Node):
     def on_joint_states(self, msg: JointState) -> None:
         stamp = ns_from_time(msg.header.stamp)
         self.last_state_stamp = stamp
-        kind = self.perturber.kind
-        if kind not in ("action_nuisance", "state_nuisance"):
-            return
         try:
-            _, qvel = state_from_joint_state(self.env, msg)
+            qpos, qvel = state_from_joint_state(self.env, msg)
         except ValueError as error:
             self.counters["rejected_states"] += 1
             self.get_logger().error(f"rejected joint_states: {error}", throttle_duration_sec=1.0)
+            return
+        self.states[stamp] = (qpos, qvel)
+        if len(self.states) > 64:
+            self.states.pop(min(self.states))
+        kind = self.perturber.kind
+        if kind not in ("action_nuisance", "state_nuisance"):
             return
         # The previous action belongs to this state only if it was applied in the step that led here; a reset
         # (the simulator skips one period) or the first state of a run starts from zeros, as in training.
         previous = None
         if self.last_command is not None and stamp - self.last_command[0] == self.period_ns:
             previous = self.last_command[1]
-        features = self.perturber.nuisance(qvel, previous)
+        features = self.perturber.nuisance(qpos, qvel, previous)
         out = NuisanceFeatures(kind=kind, mode=self.perturber.config.mode, features=features.tolist())
         out.header.stamp = msg.header.stamp
         self.nuisance_pub.publish(out)

@@ -1,0 +1,90 @@
+"""``implant-eval``: run evaluation sweeps on Ray and turn their results into tables and plots.
+
+    implant-eval sweep --envs Hopper --seeds 0 1 2 3 4 --results results/hopper      # the paper's grid
+    implant-eval ablation --env Hopper --horizons 0 10 50 100 --budget 10 --results results/hopper
+    implant-eval tables --results results/hopper
+
+An interrupted sweep resumes: cells that already have a result are not run again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from implant_eval.sweep import METHODS, SETTINGS, grid, run_sweep
+
+
+def _load(results: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted((results / "cells").glob("*.json"))]
+
+
+def _tables(args: argparse.Namespace) -> None:
+    from implant_eval.tables import horizon_plot, improvement, robustness_plot, write_tables
+
+    results = _load(Path(args.results))
+    out = Path(args.results)
+    path = write_tables(results, out, args.title)
+    envs = sorted({r["environment"] for r in results})
+    summary = {}
+    for env in envs:
+        clean = improvement(results, env, ["clean"])
+        perturbed = improvement(results, env, [s for s in SETTINGS if s != "clean"])
+        summary[env] = {"clean": clean, "perturbed": perturbed}
+        for name in (robustness_plot(results, env, out), horizon_plot(results, env, out)):
+            if name:
+                print(f"wrote {name}")
+    (out / "improvement.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"wrote {path}")
+    for env, s in summary.items():
+        for key, value in s.items():
+            if value:
+                low, high = value["ci95"]
+                print(f"{env}: IMPLANT vs the best baseline, {key}: {100 * value['improvement']:+.1f}% "
+                      f"(95% CI {100 * low:+.1f}% .. {100 * high:+.1f}%, {value['settings']} settings)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="implant-eval", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    sweep = sub.add_parser("sweep", help="method x environment x setting x seed")
+    sweep.add_argument("--envs", nargs="+", default=["Hopper"])
+    sweep.add_argument("--methods", nargs="+", default=list(METHODS))
+    sweep.add_argument("--settings", nargs="+", default=list(SETTINGS))
+    sweep.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    ablation = sub.add_parser("ablation", help="IMPLANT's horizon ablation (Figure 3)")
+    ablation.add_argument("--env", default="Hopper")
+    ablation.add_argument("--horizons", nargs="+", type=int, default=[0, 10, 50, 100])
+    ablation.add_argument("--budget", type=int, default=10)
+    ablation.add_argument("--settings", nargs="+", default=["clean", "motor 0.1", "transition 0.005"])
+    ablation.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    for p in (sweep, ablation):
+        p.add_argument("--results", required=True, help="results folder (cells/ inside; resumable)")
+        p.add_argument("--models", default=None, help="models folder (default: the repository's models/)")
+        p.add_argument("--max-steps", type=int, default=1000)
+        p.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray)")
+        p.add_argument("--num-cpus", type=int, default=None, help="local Ray workers (default: all cores)")
+    tables = sub.add_parser("tables", help="Markdown/CSV tables, improvement figures and plots")
+    tables.add_argument("--results", required=True)
+    tables.add_argument("--title", default="IMPLANT on this stack")
+    args = parser.parse_args(argv)
+    if args.command == "tables":
+        _tables(args)
+        return 0
+    if args.command == "sweep":
+        cells = grid(args.envs, args.methods, args.settings, args.seeds, max_steps=args.max_steps)
+    else:
+        cells = grid([args.env], ["IMPLANT"], args.settings, args.seeds, budget=args.budget,
+                     horizons=args.horizons, max_steps=args.max_steps)
+    start = time.monotonic()
+    results = run_sweep(cells, Path(args.results), Path(args.models) if args.models else None, args.address,
+                        args.num_cpus)
+    print(f"{len(results)} of {len(cells)} cells have results ({time.monotonic() - start:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,140 @@
+"""The evaluation sweep: method x environment x setting x seed, one Ray task per cell, resumable.
+
+Each cell runs one episode through implant_core (:func:`implant_eval.episode.run_episode`, shown equal to a
+lockstep run through the nodes by ``tests/test_evaluation.py``) and writes ``<results>/cells/<cell id>.json``.
+A sweep that is interrupted resumes where it stopped: cells with a result file are not run again. Ray runs
+locally by default (``num_cpus`` workers) or on a cluster given its address.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from implant_eval.episode import Setting, run_episode
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+# The paper's methods, as (planner method, bundle agent); nuisance settings use the confounded agents.
+METHODS: dict[str, tuple[str, str]] = {
+    "Expert": ("expert", "expert"),
+    "BC": ("policy", "bc"),
+    "BC-Dropout": ("policy", "bc_dropout"),
+    "GAIL": ("policy", "gail"),
+    "GAIL-Reward-Only": ("reward_only", "gail"),
+    "GAIL-Expert-Noise": ("policy", "gail_expert_noise"),
+    "IMPLANT": ("implant", "gail"),
+}
+CONFOUNDED_AGENTS = {"gail", "bc", "bc_dropout"}
+MODEL_DIRS = {"Hopper": "hopper", "HalfCheetah": "halfcheetah", "Walker2d": "walker2d"}
+
+SETTINGS = {
+    "clean": Setting(),
+    **{f"motor {s:g}": Setting("motor", s) for s in (0.1, 0.2, 0.5, 1.0)},
+    **{f"transition {s:g}": Setting("transition", s) for s in (0.001, 0.002, 0.005, 0.01)},
+    "action_nuisance": Setting("action_nuisance", mode="test"),
+    "state_nuisance": Setting("state_nuisance", mode="test"),
+}
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One episode of the sweep."""
+
+    environment: str
+    method: str
+    setting: str
+    seed: int
+    budget: int | None = None
+    horizon: int | None = None
+    max_steps: int = 1000
+
+    @property
+    def cell_id(self) -> str:
+        parts = [self.environment, self.method, self.setting.replace(" ", "_"), f"seed{self.seed}"]
+        if self.budget is not None:
+            parts.append(f"B{self.budget}")
+        if self.horizon is not None:
+            parts.append(f"H{self.horizon}")
+        if self.max_steps != 1000:
+            parts.append(f"T{self.max_steps}")
+        return "__".join(parts)
+
+    def bundle_path(self, models: Path) -> Path:
+        planner_method, agent = METHODS[self.method]
+        kind = SETTINGS[self.setting].kind
+        if kind in ("action_nuisance", "state_nuisance") and agent in CONFOUNDED_AGENTS:
+            agent = f"{agent}_{kind}"
+        return models / MODEL_DIRS[self.environment] / agent
+
+
+def run_cell(cell: Cell, models: Path, threads: int = 1) -> dict:
+    """Run one cell and return its result record."""
+    from implant_core.bundle import ModelBundle
+
+    planner_method, _ = METHODS[cell.method]
+    path = cell.bundle_path(models)
+    bundle = ModelBundle.load(path, environment=cell.environment)
+    outcome = run_episode(bundle, planner_method, SETTINGS[cell.setting], cell.seed, cell.budget, cell.horizon,
+                          cell.max_steps, threads)
+    return {**asdict(cell), "cell_id": cell.cell_id, "bundle": str(path.relative_to(models.parent))
+            if path.is_relative_to(models.parent) else str(path), **outcome.to_dict()}
+
+
+def grid(environments: list[str], methods: list[str], settings: list[str], seeds: list[int],
+         budget: int | None = None, horizons: list[int | None] | None = None, max_steps: int = 1000) -> list[Cell]:
+    unknown = [m for m in methods if m not in METHODS] + [s for s in settings if s not in SETTINGS]
+    if unknown:
+        raise ValueError(f"unknown methods or settings {unknown}; methods {list(METHODS)}, settings {list(SETTINGS)}")
+    cells = []
+    for env in environments:
+        for method in methods:
+            for setting in settings:
+                for horizon in horizons or [None]:
+                    for seed in seeds:
+                        cells.append(Cell(env, method, setting, seed, budget, horizon, max_steps))
+    return cells
+
+
+def available(cell: Cell, models: Path) -> bool:
+    return (cell.bundle_path(models) / "bundle.json").exists()
+
+
+def run_sweep(cells: list[Cell], results: Path, models: Path | None = None, address: str | None = None,
+              num_cpus: int | None = None, progress: bool = True) -> list[dict]:
+    """Run every cell without a result yet on Ray; returns all results (old and new) of ``cells``."""
+    import ray
+    from tqdm import tqdm
+
+    models = models or REPO_ROOT / "models"
+    out = results / "cells"
+    out.mkdir(parents=True, exist_ok=True)
+    todo = [c for c in cells if not (out / f"{c.cell_id}.json").exists()]
+    skipped = [c for c in todo if not available(c, models)]
+    todo = [c for c in todo if available(c, models)]
+    for c in skipped:
+        print(f"skipping {c.cell_id}: no bundle {c.bundle_path(models)}")
+    if todo:
+        if not ray.is_initialized():
+            ray.init(address=address, num_cpus=None if address else (num_cpus or os.cpu_count()),
+                     include_dashboard=False, log_to_driver=False)
+        # Planning threads per task: one, so that Ray's workers are the parallelism.
+        remote = ray.remote(num_cpus=1)(run_cell)
+        pending = {remote.remote(c, models): c for c in todo}
+        bar = tqdm(total=len(todo), desc="sweep", unit="cell", disable=not progress)
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                cell = pending.pop(ref)
+                record = ray.get(ref)
+                record["finished"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+                tmp = out / f"{cell.cell_id}.json.tmp"
+                tmp.write_text(json.dumps(record, indent=1))
+                tmp.replace(out / f"{cell.cell_id}.json")
+                bar.set_postfix_str(f"{cell.method} {cell.setting}: {record['episode_return']:.0f}")
+                bar.update()
+        bar.close()
+    return [json.loads((out / f"{c.cell_id}.json").read_text()) for c in cells if (out / f"{c.cell_id}.json").exists()]

@@ -1,0 +1,220 @@
+"""Tables (Markdown, CSV) and plots of sweep results, with the paper's numbers beside ours."""
+
+from __future__ import annotations
+
+import csv
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+# The paper's results (mean, std over 5 runs): Tables 1, 2 (action nuisance), 2b (state nuisance) for all
+# environments, and Table 6 (Hopper motor and transition noise).
+_P = {
+    "clean": {
+        "Hopper": {"Expert": (3570, 0), "BC": (127, 85), "BC-Dropout": (169, 105), "GAIL": (3506, 337),
+                   "GAIL-Reward-Only": (319, 123), "GAIL-Expert-Noise": (3602, 46), "IMPLANT": (3633, 50)},
+        "HalfCheetah": {"Expert": (9892, 0), "BC": (-359, 247), "BC-Dropout": (-99, 229), "GAIL": (4059, 728),
+                        "GAIL-Reward-Only": (-284, 77), "IMPLANT": (5240, 924)},
+        "Walker2d": {"Expert": (4585, 0), "BC": (153, 162), "BC-Dropout": (344, 72), "GAIL": (3847, 635),
+                     "GAIL-Reward-Only": (2, 5), "IMPLANT": (4403, 242)},
+    },
+    "action_nuisance": {
+        "Hopper": {"BC": (209, 121), "BC-Dropout": (162, 108), "GAIL": (579, 484), "GAIL-Reward-Only": (515, 302),
+                   "IMPLANT": (1717, 1262)},
+        "HalfCheetah": {"BC": (-297, 308), "BC-Dropout": (-159, 300), "GAIL": (1367, 660),
+                        "GAIL-Reward-Only": (-90, 90), "IMPLANT": (3890, 1080)},
+        "Walker2d": {"BC": (160, 135), "BC-Dropout": (230, 120), "GAIL": (2052, 745), "GAIL-Reward-Only": (114, 191),
+                     "IMPLANT": (3891, 585)},
+    },
+    "state_nuisance": {
+        "Hopper": {"BC": (203, 115), "BC-Dropout": (213, 135), "GAIL": (1733, 1402), "GAIL-Reward-Only": (362, 41),
+                   "IMPLANT": (3642, 85)},
+        "HalfCheetah": {"BC": (-409, 233), "BC-Dropout": (-207, 229), "GAIL": (2492, 748),
+                        "GAIL-Reward-Only": (-38, 131), "IMPLANT": (5465, 889)},
+        "Walker2d": {"BC": (91, 175), "BC-Dropout": (422, 85), "GAIL": (2628, 1237), "GAIL-Reward-Only": (125, 197),
+                     "IMPLANT": (4527, 308)},
+    },
+}
+_HOPPER_NOISE = {  # Table 6, columns sigma 0.1 0.2 0.5 1.0 / 0.001 0.002 0.005 0.01
+    "motor": {"BC": [(114, 64), (117, 61), (179, 105), (123, 82)], "BC-Dropout": [(156, 85), (163, 95), (158, 89),
+                                                                                 (142, 94)],
+              "GAIL": [(2572, 1008), (1360, 687), (598, 243), (252, 128)],
+              "GAIL-Reward-Only": [(293, 87), (268, 92), (160, 113), (49, 54)],
+              "GAIL-Expert-Noise": [(2716, 921), (1449, 667), (618, 264), (218, 136)],
+              "IMPLANT": [(3209, 714), (1764, 856), (596, 234), (269, 130)]},
+    "transition": {"BC": [(123, 81), (116, 65), (137, 98), (114, 84)],
+                   "BC-Dropout": [(175, 113), (165, 99), (161, 98), (151, 101)],
+                   "GAIL": [(3209, 756), (2672, 1012), (1377, 901), (616, 563)],
+                   "GAIL-Reward-Only": [(884, 230), (804, 269), (665, 296), (349, 215)],
+                   "GAIL-Expert-Noise": [(2966, 1089), (2160, 1311), (875, 865), (323, 357)],
+                   "IMPLANT": [(3557, 313), (2844, 915), (1301, 810), (598, 467)]},
+}
+for kind, sigmas in (("motor", (0.1, 0.2, 0.5, 1.0)), ("transition", (0.001, 0.002, 0.005, 0.01))):
+    for i, sigma in enumerate(sigmas):
+        _P.setdefault(f"{kind} {sigma:g}", {})["Hopper"] = {m: v[i] for m, v in _HOPPER_NOISE[kind].items()}
+PAPER = _P
+
+
+def paper_value(setting: str, environment: str, method: str) -> tuple[float, float] | None:
+    return PAPER.get(setting, {}).get(environment, {}).get(method)
+
+
+def aggregate(results: list[dict]) -> dict[tuple[str, str, str, int | None], list[float]]:
+    """(environment, setting, method, horizon) -> episode returns over seeds."""
+    table: dict[tuple, list[float]] = defaultdict(list)
+    for r in results:
+        table[(r["environment"], r["setting"], r["method"], r.get("horizon"))].append(r["episode_return"])
+    return table
+
+
+def _fmt(values: list[float] | None) -> str:
+    if not values:
+        return ""
+    return f"{np.mean(values):.0f} ± {np.std(values):.0f} (n={len(values)})"
+
+
+def write_tables(results: list[dict], out: Path, title: str, note: str = "") -> Path:
+    """A Markdown table per environment (rows: methods; columns: settings, ours and the paper's) and a CSV."""
+    out.mkdir(parents=True, exist_ok=True)
+    table = aggregate([r for r in results if r.get("horizon") is None])
+    envs = sorted({k[0] for k in table})
+    rows_csv = []
+    lines = [f"# {title}", "", note, ""] if note else [f"# {title}", ""]
+    for env in envs:
+        settings = [s for s in _SETTING_ORDER if any(k[0] == env and k[1] == s for k in table)]
+        methods = [m for m in _METHOD_ORDER if any(k[0] == env and k[2] == m for k in table)]
+        lines += [f"## {env}", "", "| method | " + " | ".join(settings) + " |",
+                  "|---|" + "---|" * len(settings)]
+        for method in methods:
+            cells = []
+            for setting in settings:
+                ours = table.get((env, setting, method, None))
+                paper = paper_value(setting, env, method)
+                text = _fmt(ours) or "–"
+                if paper is not None:
+                    text += f"<br>paper {paper[0]:.0f} ± {paper[1]:.0f}"
+                cells.append(text)
+                if ours:
+                    rows_csv.append({"environment": env, "setting": setting, "method": method,
+                                     "mean": round(float(np.mean(ours)), 1), "std": round(float(np.std(ours)), 1),
+                                     "n": len(ours), "paper_mean": paper[0] if paper else "",
+                                     "paper_std": paper[1] if paper else ""})
+            lines.append(f"| {method} | " + " | ".join(cells) + " |")
+        lines.append("")
+    path = out / "results.md"
+    path.write_text("\n".join(lines) + "\n")
+    with (out / "results.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["environment", "setting", "method", "mean", "std", "n", "paper_mean",
+                                               "paper_std"])
+        writer.writeheader()
+        writer.writerows(rows_csv)
+    return path
+
+
+_METHOD_ORDER = ["Expert", "BC", "BC-Dropout", "GAIL", "GAIL-Reward-Only", "GAIL-Expert-Noise", "IMPLANT"]
+_SETTING_ORDER = ["clean", "motor 0.1", "motor 0.2", "motor 0.5", "motor 1", "transition 0.001",
+                  "transition 0.002", "transition 0.005", "transition 0.01", "action_nuisance", "state_nuisance"]
+
+
+def improvement(results: list[dict], environment: str, settings: list[str], rng_seed: int = 0,
+                resamples: int = 2000) -> dict | None:
+    """Mean relative improvement of IMPLANT over the best other imitation method per setting (the paper's
+    headline figure), with a bootstrap 95% interval over seeds."""
+    table = aggregate([r for r in results if r.get("horizon") is None and r["environment"] == environment])
+    rng = np.random.default_rng(rng_seed)
+    per_setting = []
+    for setting in settings:
+        ours = table.get((environment, setting, "IMPLANT", None))
+        others = {m: v for (e, s, m, h), v in table.items() if s == setting and m not in ("IMPLANT", "Expert")}
+        if not ours or not others:
+            continue
+        per_setting.append((np.asarray(ours), [np.asarray(v) for v in others.values()]))
+    if not per_setting:
+        return None
+
+    def statistic(samples):
+        gains = []
+        for ours, others in samples:
+            best = max(o.mean() for o in others)
+            gains.append((ours.mean() - best) / abs(best))
+        return float(np.mean(gains))
+
+    point = statistic(per_setting)
+    boot = []
+    for _ in range(resamples):
+        boot.append(statistic([(rng.choice(o, len(o)), [rng.choice(x, len(x)) for x in xs]) for o, xs in per_setting]))
+    low, high = np.percentile(boot, [2.5, 97.5])
+    return {"improvement": point, "ci95": (float(low), float(high)), "settings": len(per_setting)}
+
+
+def robustness_plot(results: list[dict], environment: str, out: Path) -> Path | None:
+    """Figure 1: return normalised by the expert's clean return, against motor and transition sigma."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    table = aggregate([r for r in results if r.get("horizon") is None and r["environment"] == environment])
+    expert = table.get((environment, "clean", "Expert", None))
+    if not expert:
+        return None
+    scale = float(np.mean(expert))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for ax, kind, sigmas in ((axes[0], "motor", (0.0, 0.1, 0.2, 0.5, 1.0)),
+                             (axes[1], "transition", (0.0, 0.001, 0.002, 0.005, 0.01))):
+        for method in _METHOD_ORDER[1:]:
+            xs, ys, es = [], [], []
+            for sigma in sigmas:
+                setting = "clean" if sigma == 0 else f"{kind} {sigma:g}"
+                values = table.get((environment, setting, method, None))
+                if values:
+                    xs.append(sigma)
+                    ys.append(np.mean(values) / scale)
+                    es.append(np.std(values) / np.sqrt(len(values)) / scale)
+            if len(xs) > 1:
+                ax.errorbar(xs, ys, yerr=es, marker="o", capsize=2, label=method)
+        ax.set_xscale("symlog", linthresh=0.1 if kind == "motor" else 0.001)
+        ax.set_xlabel(f"{kind} noise sigma")
+        ax.set_ylabel("return / expert return")
+        ax.set_title(f"{environment}: {kind} noise")
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    path = out / f"robustness_{environment}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def horizon_plot(results: list[dict], environment: str, out: Path) -> Path | None:
+    """Figure 3: IMPLANT's normalised return against the planning horizon H, per setting."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in results if r.get("horizon") is not None and r["environment"] == environment]
+    if not rows:
+        return None
+    expert = aggregate(results).get((environment, "clean", "Expert", None))
+    scale = float(np.mean(expert)) if expert else 1.0
+    table = aggregate(rows)
+    fig, ax = plt.subplots(figsize=(6, 3.8))
+    for setting in sorted({k[1] for k in table}, key=_SETTING_ORDER.index):
+        hs = sorted(h for (e, s, m, h) in table if s == setting)
+        ys = [np.mean(table[(environment, setting, "IMPLANT", h)]) / scale for h in hs]
+        es = [np.std(table[(environment, setting, "IMPLANT", h)]) / np.sqrt(len(table[(environment, setting,
+                                                                                      "IMPLANT", h)])) / scale
+              for h in hs]
+        ax.errorbar(hs, ys, yerr=es, marker="o", capsize=2, label=setting)
+    ax.set_xlabel("planning horizon H (B = 10)")
+    ax.set_ylabel("return / expert return" if expert else "return")
+    ax.set_title(f"{environment}: effect of the horizon")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out / f"horizon_{environment}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,70 @@
+"""Evaluation: the direct implant_core episode equals a lockstep run through the nodes; a small Ray sweep."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from implant_eval.episode import Setting, run_episode
+from implant_eval.sweep import grid, run_sweep
+from implant_eval.tables import improvement, robustness_plot, write_tables
+
+from implant_core.bundle import ModelBundle
+from implant_ros.run_config import PerturbationSettings, RunConfig
+from implant_ros.stack import InProcessStack
+from tests.conftest import next_domain_id
+
+
+@pytest.mark.parametrize("kind,sigma,variant,mode", [
+    ("motor", 0.3, "plain", "test"),
+    ("transition", 0.01, "plain", "test"),
+    ("action_nuisance", 0.0, "action_nuisance", "test"),
+    ("state_nuisance", 0.0, "state_nuisance", "train"),
+])
+def test_direct_episode_equals_the_lockstep_run_through_the_nodes(tmp_path, kind, sigma, variant, mode):
+    bundle_path = ModelBundle.random("Hopper", variant=variant, seed=4, kind="gail").save(tmp_path / "b")
+    config = RunConfig(environment="Hopper", method="implant", bundle=str(bundle_path), budget=3, horizon=4,
+                       max_episode_steps=60, seed=11, record=False, threads=1,
+                       perturbation=PerturbationSettings(kind=kind, sigma=sigma, mode=mode, seed=11))
+    with InProcessStack(config, domain_id=next_domain_id()) as stack:
+        through_nodes = stack.run_episodes(1)[0]
+    direct = run_episode(ModelBundle.load(bundle_path), "implant", Setting(kind, sigma, mode), seed=11, budget=3,
+                         horizon=4, max_steps=60)
+    assert direct.length == through_nodes.length
+    assert direct.episode_return == through_nodes.episode_return
+
+
+@pytest.fixture
+def models(tmp_path):
+    root = tmp_path / "models" / "hopper"
+    for agent, kind in (("gail", "gail"), ("bc", "bc"), ("expert", "expert")):
+        ModelBundle.random("Hopper", seed=len(agent), kind=kind).save(root / agent)
+    return tmp_path / "models"
+
+
+def test_small_sweep_on_local_ray_resumes_and_tabulates(models, tmp_path):
+    results = tmp_path / "results"
+    cells = grid(["Hopper"], ["Expert", "BC", "GAIL", "IMPLANT", "GAIL-Expert-Noise"], ["clean", "motor 0.1"],
+                 [0, 1], max_steps=25)
+    first = run_sweep(cells, results, models, num_cpus=2, progress=False)
+    assert len(first) == 16, "GAIL-Expert-Noise has no bundle here and is skipped"
+    files = {p.name: p.stat().st_mtime_ns for p in (results / "cells").glob("*.json")}
+    assert len(files) == 16
+    (results / "cells" / sorted(files)[0]).unlink()  # as if the sweep had been interrupted before this cell
+    second = run_sweep(cells, results, models, num_cpus=2, progress=False)
+    assert len(second) == 16
+    after = {p.name: p.stat().st_mtime_ns for p in (results / "cells").glob("*.json")}
+    assert [n for n in after if after[n] != files.get(n)] == [sorted(files)[0]], "only the missing cell ran again"
+    record = json.loads((results / "cells" / sorted(files)[1]).read_text())
+    direct = run_episode(ModelBundle.load(models.parent / record["bundle"]),
+                         {"Expert": "expert", "BC": "policy", "GAIL": "policy", "IMPLANT": "implant"}[record["method"]],
+                         Setting("motor", 0.1) if record["setting"] == "motor 0.1" else Setting(), record["seed"],
+                         max_steps=25)
+    assert direct.episode_return == record["episode_return"]
+    path = write_tables(second, results, "test")
+    text = path.read_text()
+    assert "| IMPLANT |" in text and "paper 3633 ± 50" in text
+    assert (results / "results.csv").read_text().count("\n") == 1 + 8
+    gain = improvement(second, "Hopper", ["clean"])
+    assert gain is not None and gain["ci95"][0] <= gain["improvement"] <= gain["ci95"][1]
+    assert robustness_plot(second, "Hopper", results).exists()

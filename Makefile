@@ -1,8 +1,13 @@
 # The two commands of the README: `make run` (the main job, with the launcher issue) and `make test`.
-.PHONY: setup test lint bench clean
+.PHONY: setup run test lint bench clean
 
 setup:
 	@bash scripts/setup.sh
+
+# The main job: Hopper, the shipped IMPLANT bundle, lockstep, motor noise 0.1, one full episode, recorded to
+# runs/<timestamp>/run.mcap, then the report. Options: make run ARGS="--env Hopper --method policy ...".
+run: setup
+	.venv/bin/implant-run $(ARGS)
 
 test: setup
 	.venv/bin/ruff check .
@@ -12,7 +17,9 @@ lint: setup
 	.venv/bin/ruff check .
 
 bench: setup
+	.venv/bin/python bench/planner_bench.py
 	.venv/bin/python bench/sim_step_overhead.py
+	.venv/bin/python bench/recorder_throughput.py
 
 clean:
 	rm -rf .venv implant_msgs/build ros2_ws/build ros2_ws/install ros2_ws/log

@@ -165,10 +165,13 @@ class Launcher:
             if context.ok():
                 rclpy.shutdown(context=context)
         results = [r.__dict__ for r in monitor.results]
-        for r in results:
-            print(f"episode {r['episode']}: return {r['episode_return']:.1f} over {r['length']} steps ({r['reason']})")
         report = {"episodes": results, "output": str(self.output), "interrupted": interrupted}
-        if self.config.record and self.config.report and (self.output / "run.mcap").exists():
+        with_report = self.config.record and self.config.report and (self.output / "run.mcap").exists()
+        if not with_report:
+            for r in results:
+                print(f"episode {r['episode']}: return {r['episode_return']:.1f} over {r['length']} steps "
+                      f"({r['reason']})")
+        if with_report:
             from implant_ros.bag import format_report, read_recording, write_report
 
             full = write_report(read_recording(self.output / "run.mcap"), self.output / "report")

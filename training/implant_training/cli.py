@@ -85,10 +85,11 @@ def _load_training_set(args: argparse.Namespace, variant: str):
 
 def _bc(args: argparse.Namespace) -> None:
     from implant_training.bc import train_bc
-    from implant_training.common import CsvLog
+    from implant_training.common import CsvLog, set_torch_threads
     from implant_training.export import evaluate_bundle, make_card
     from implant_training.plots import plot_run
 
+    set_torch_threads(args.threads)
     variant = NUISANCE_VARIANTS[args.nuisance]
     env_name, obs, actions = _load_training_set(args, variant)
     out = Path(args.out)
@@ -179,6 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--steps", type=int, default=20_000)
     bc.add_argument("--lr", type=float, default=1e-4)
     bc.add_argument("--dropout", type=float, default=0.0)
+    bc.add_argument("--threads", type=int, default=1)
     bc.set_defaults(func=_bc)
     gail = sub.choices["gail"]
     gail.add_argument("--steps", type=int, default=1_000_000)

@@ -35,8 +35,9 @@ from implant_ros.recorder import RecorderNode  # noqa: E402
 
 def sample(kind: str):
     if kind == "diagnostics":
-        return PlannerDiagnostics(method="implant", budget=20, horizon=50, candidate_actions=[0.1] * 60,
-                                  candidate_returns=[1.0] * 20, chosen_action=[0.1] * 3), "implant_msgs/msg/PlannerDiagnostics"
+        msg = PlannerDiagnostics(method="implant", budget=20, horizon=50, candidate_actions=[0.1] * 60,
+                                 candidate_returns=[1.0] * 20, chosen_action=[0.1] * 3)
+        return msg, "implant_msgs/msg/PlannerDiagnostics"
     return JointState(name=[f"j{i}" for i in range(6)], position=[0.1] * 6, velocity=[0.2] * 6,
                       effort=[0.0] * 6), "sensor_msgs/msg/JointState"
 

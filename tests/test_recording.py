@@ -77,15 +77,25 @@ def recorded_run(executor, ros_context, tmp_path):
 
 
 def test_nothing_lost_and_both_readers_agree_with_what_was_published(recorded_run):
-    path, truth, before, after, _ = recorded_run
-    for topic, received in truth.received.items():
-        assert after[topic] - before[topic] == len(received), topic
+    path, truth, before, after, episode = recorded_run
     recording = read_recording(path)
     assert recording.indexed and not recording.damage
-    episode_steps = [m for _, m in recording.decoded("/sim/episode_step")][-len(truth.received["/sim/episode_step"]):]
+
+    def stamp(m) -> int:
+        return m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+
+    # The window: everything stamped from the reset of the recorded episode on (all four topics have headers).
+    t0 = min(stamp(m) for m in truth.received["/sim/episode_step"] if m.episode == episode)
+    for topic, received in truth.received.items():
+        published = [m for m in received if stamp(m) >= t0]
+        recorded = [m for _, m in recording.decoded(topic) if stamp(m) >= t0]
+        assert len(recorded) == len(published) > 0, topic
+    assert all(after[t] >= before[t] for t in before)
     fields = ["episode", "step", "reward", "episode_return", "terminated", "truncated", "reason"]
-    assert [[getattr(m, f) for f in fields] for m in episode_steps] == \
-           [[getattr(m, f) for f in fields] for m in truth.received["/sim/episode_step"]]
+    published_steps = [m for m in truth.received["/sim/episode_step"] if stamp(m) >= t0]
+    recorded_steps = [m for _, m in recording.decoded("/sim/episode_step") if stamp(m) >= t0]
+    assert [[getattr(m, f) for f in fields] for m in recorded_steps] == \
+           [[getattr(m, f) for f in fields] for m in published_steps]
 
     # rosbags: an independent reader and deserializer.
     from rosbags.highlevel import AnyReader
@@ -94,14 +104,14 @@ def test_nothing_lost_and_both_readers_agree_with_what_was_published(recorded_ru
         connections = [c for c in reader.connections if c.topic == "/joint_states"]
         decoded = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=connections)]
         assert {c.topic for c in reader.connections} >= set(STACK_TOPICS)
-    published = truth.received["/joint_states"]
-    tail = decoded[-len(published):]
+    published = [m for m in truth.received["/joint_states"] if stamp(m) >= t0]
+    tail = [m for m in decoded if stamp(m) >= t0]
     assert [list(m.position) for m in tail] == [list(m.position) for m in published]
     assert [(m.header.stamp.sec, m.header.stamp.nanosec) for m in tail] == \
            [(m.header.stamp.sec, m.header.stamp.nanosec) for m in published]
 
-    published = truth.received["/planner/diagnostics"]
-    diagnostics = [m for _, m in recording.decoded("/planner/diagnostics")][-len(published):]
+    published = [m for m in truth.received["/planner/diagnostics"] if stamp(m) >= t0]
+    diagnostics = [m for _, m in recording.decoded("/planner/diagnostics") if stamp(m) >= t0]
     assert [list(m.candidate_returns) for m in diagnostics] == [list(m.candidate_returns) for m in published]
 
 

@@ -10,19 +10,16 @@ recorder killed with SIGKILL loses at most that much; SIGINT/SIGTERM finish the 
 from __future__ import annotations
 
 import json
-import signal
 import time
 from pathlib import Path
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from implant_ros.bag_writer import COMPRESSIONS, BagWriter
 from implant_ros.interfaces import message_class, qos_yaml
-from implant_ros.runner import ParameterError, ensure_localhost_discovery
+from implant_ros.runner import ParameterError, run_node
 
 ALWAYS_EXCLUDED = ("/parameter_events",)
 
@@ -107,24 +104,7 @@ class RecorderNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    ensure_localhost_discovery()
-    rclpy.init(args=args)
-    # SIGTERM finishes the file like Ctrl-C does.
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
-    node = None
-    try:
-        node = RecorderNode()
-        rclpy.spin(node)
-    except ParameterError as error:
-        print(f"error: {error}")
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(RecorderNode, args)
 
 
 if __name__ == "__main__":

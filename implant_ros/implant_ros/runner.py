@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from collections.abc import Callable
 
@@ -24,6 +25,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Create the node from ``factory`` and spin it until shutdown; returns the process exit code."""
     ensure_localhost_discovery()
     rclpy.init(args=args)
+    # SIGTERM (docker stop, a supervisor) shuts down as cleanly as Ctrl-C does: the recorder finishes its file.
+    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     node = None
     try:
         node = factory()
@@ -36,6 +39,5 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        rclpy.try_shutdown()
     return 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import subprocess
 import time
@@ -111,3 +112,18 @@ class Stopwatch:
     @property
     def elapsed(self) -> float:
         return self.already + time.monotonic() - self.start
+
+
+def claim_run_directory(out: Path, config: dict, resumable: set[str]) -> None:
+    """Record ``config`` in ``out/config.json``; refuse a directory that holds a run with another configuration
+    (only the ``resumable`` settings, such as the step budget, may change when a run is resumed)."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "config.json"
+    if path.exists():
+        saved = json.loads(path.read_text())
+        # JSON has no tuples: compare through a JSON round trip of the requested configuration.
+        requested = json.loads(json.dumps(config))
+        changed = {k: (saved.get(k), v) for k, v in requested.items() if k not in resumable and saved.get(k) != v}
+        if changed:
+            raise SystemExit(f"{out} holds a run with another configuration (saved, requested): {changed}")
+    path.write_text(json.dumps({**config, "commit": git_commit()}, indent=2))

@@ -7,7 +7,6 @@ SB3's own ``save``/``load`` cloudpickles parts of the model; our checkpoints hol
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -22,8 +21,8 @@ from implant_training.common import (
     ProgressCallback,
     Stopwatch,
     atomic_save,
+    claim_run_directory,
     evaluate_policy_fn,
-    git_commit,
     set_torch_threads,
 )
 
@@ -136,16 +135,7 @@ class CheckpointAndEvaluate(BaseCallback):
 def train_expert(config: ExpertConfig, out: Path) -> SAC:
     """Train (or resume training) a SAC expert into ``out``."""
     set_torch_threads(config.threads)
-    out.mkdir(parents=True, exist_ok=True)
-    config_path = out / "config.json"
-    if config_path.exists():
-        saved = json.loads(config_path.read_text())
-        saved["net_arch"] = tuple(saved["net_arch"])
-        current = asdict(config)
-        changed = {k: (saved.get(k), v) for k, v in current.items() if k not in _RESUMABLE and saved.get(k) != v}
-        if changed:
-            raise SystemExit(f"{out} holds a run with another configuration (saved, requested): {changed}")
-    config_path.write_text(json.dumps({**asdict(config), "commit": git_commit()}, indent=2))
+    claim_run_directory(out, asdict(config), _RESUMABLE)
     model = make_sac(config)
     wall = 0.0
     if (out / CHECKPOINT).exists():

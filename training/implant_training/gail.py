@@ -19,7 +19,6 @@ dicts (``torch.load(weights_only=True)``); an interrupted run resumes from the l
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -36,7 +35,14 @@ from implant_core.envs import Environment
 from implant_core.gym_env import ImplantEnv
 from implant_core.networks import ObservationNormalizer
 from implant_training.bc import normalizer_for
-from implant_training.common import CsvLog, ProgressCallback, Stopwatch, atomic_save, set_torch_threads
+from implant_training.common import (
+    CsvLog,
+    ProgressCallback,
+    Stopwatch,
+    atomic_save,
+    claim_run_directory,
+    set_torch_threads,
+)
 from implant_training.export import bundle, linears, mlp_from_linears, policy_from_sb3_actor_critic
 
 # Table 5 of the paper, per environment.
@@ -290,15 +296,7 @@ class GailTrainer:
 
 def train_gail(config: GailConfig, expert_obs: np.ndarray, expert_actions: np.ndarray, out: Path) -> GailTrainer:
     """Train (or resume) a GAIL run in ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
-    config_path = out / "config.json"
-    if config_path.exists():
-        saved = json.loads(config_path.read_text())
-        changed = {k: (saved.get(k), v) for k, v in asdict(config).items()
-                   if k not in _RESUMABLE and saved.get(k) != v}
-        if changed:
-            raise SystemExit(f"{out} holds a GAIL run with another configuration (saved, requested): {changed}")
-    config_path.write_text(json.dumps(asdict(config), indent=2))
+    claim_run_directory(out, asdict(config), _RESUMABLE)
     trainer = GailTrainer(config, expert_obs, expert_actions, out)
     if trainer.load_checkpoint():
         print(f"resuming {out} from step {trainer.model.num_timesteps}")

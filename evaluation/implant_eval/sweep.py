@@ -93,6 +93,8 @@ def grid(environments: list[str], methods: list[str], settings: list[str], seeds
     for env in environments:
         for method in methods:
             for setting in settings:
+                if SETTINGS[setting].kind.endswith("nuisance") and METHODS[method][1] not in CONFOUNDED_AGENTS:
+                    continue  # the expert and GAIL-Expert-Noise have no confounded version to test
                 for horizon in horizons or [None]:
                     for seed in seeds:
                         cells.append(Cell(env, method, setting, seed, budget, horizon, max_steps))

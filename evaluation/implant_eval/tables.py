@@ -179,8 +179,12 @@ def robustness_plot(results: list[dict], environment: str, out: Path) -> Path | 
         ax.set_ylabel("return / expert return")
         ax.set_title(f"{environment}: {kind} noise")
         ax.grid(alpha=0.3)
-    axes[1].legend(fontsize=7)
-    fig.tight_layout()
+    labels: dict[str, object] = {}
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            labels.setdefault(label, handle)
+    fig.legend(list(labels.values()), list(labels), loc="lower center", ncol=len(labels), fontsize=8)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     path = out / f"robustness_{environment}.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -2,11 +2,14 @@
 
     .venv/bin/python bench/planner_bench.py [--horizon 50] [--budgets 2 20 100] [--repeats 5]
 
-floor = B * H * frame_skip * t(mj_step) / cores, with t(mj_step) measured in this run on one core along a
-trajectory of the environment; naive = implant_core.planner_reference (one rollout and one state at a time,
+floor = B * H * frame_skip * t(mj_step) / cores, with t(mj_step) measured in this run on one core, in C calls of
+H environment steps from states along the bundle's trajectory; naive = implant_core.planner_reference (one rollout and one state at a time,
 batch-1 network calls); ours = implant_core.planner.Planner (mujoco.batch on all cores, batched numpy MLPs).
-The cost of a decision does not depend on the weights, so random bundles are used. Ratios are what to compare:
-absolute times drift on shared machines.
+The shipped GAIL bundle of an environment is used where there is one (models/<env>/gail), from a state 100 steps
+into one of its episodes, so that the rollouts survive the horizon as they do in use; elsewhere a random bundle
+(the cost of a step does not depend on the weights, but a random policy's rollouts may fall early: the
+``alive`` column is the fraction of the B*H rollout steps actually simulated, and ``ours/floor`` compares with
+the floor of the full B*H steps). Ratios are what to compare: absolute times drift on shared machines.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import argparse
 import os
 import statistics
 import time
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -25,24 +29,47 @@ from implant_core.planner import Planner, PlannerConfig
 from implant_core.planner_reference import reference_returns
 
 
-def mj_step_seconds(env: Environment, steps: int = 4000) -> float:
-    """Median single-thread cost of one mj_step along a random-action trajectory."""
-    sim = Simulation(env, seed=0)
+def mj_step_seconds(env: Environment, qpos: np.ndarray, qvel: np.ndarray, bundle: ModelBundle,
+                    horizon: int) -> float:
+    """Single-thread cost of one mj_step in the situations the planner simulates: from states along the
+    bundle's own trajectory, ``horizon`` environment steps at a time in one C call (no Python in the timing)."""
+    sim = Simulation(env)
+    sim.set_state(qpos, qvel)
+    starts = []
+    for _ in range(20):
+        action = env.clip_action(bundle.mean_action(sim.observation()).astype(np.float64))
+        starts.append((sim.qpos, sim.qvel, action))
+        if sim.step(action).terminated:
+            break
+    data = mujoco.MjData(env.model)
+    nstep = env.spec.frame_skip * horizon
+    total = 0.0
+    for _ in range(3):
+        for start_qpos, start_qvel, action in starts:
+            mujoco.mj_resetData(env.model, data)
+            data.qpos[:], data.qvel[:], data.ctrl[:] = start_qpos, start_qvel, action
+            mujoco.mj_forward(env.model, data)
+            t0 = time.perf_counter()
+            mujoco.mj_step(env.model, data, nstep=nstep)
+            total += time.perf_counter() - t0
+    return total / (3 * len(starts) * nstep)
+
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+MODEL_DIRS = {"Hopper": "hopper", "HalfCheetah": "halfcheetah", "Walker2d": "walker2d"}
+
+
+def bundle_and_state(name: str) -> tuple[ModelBundle, str, np.ndarray, np.ndarray]:
+    path = MODELS / MODEL_DIRS[name] / "gail"
+    bundle = ModelBundle.load(path) if (path / "bundle.json").exists() else ModelBundle.random(name)
+    sim = Simulation(name, seed=1)
     sim.reset()
-    rng = np.random.default_rng(0)
-    samples = []
-    for _ in range(5):
-        data = sim.data
-        start = time.perf_counter()
-        for i in range(steps):
-            if i % env.spec.frame_skip == 0:
-                data.ctrl[:] = rng.uniform(-1, 1, env.nu)
-            mujoco.mj_step(env.model, data)
-            if env.terminated(data.qpos, data.qvel):
-                sim.reset()
-                data = sim.data
-        samples.append((time.perf_counter() - start) / steps)
-    return statistics.median(samples)
+    for _ in range(100):
+        result = sim.step(sim.env.clip_action(bundle.mean_action(sim.observation()).astype(np.float64)))
+        if result.terminated:
+            sim.reset()
+            break
+    return bundle, "gail" if bundle.kind == "gail" else "random", sim.qpos, sim.qvel
 
 
 def median_time(fn, repeats: int) -> float:
@@ -65,27 +92,23 @@ def main() -> None:
     args = parser.parse_args()
     cores = args.threads
     print(f"cores={cores} horizon={args.horizon}  (times in ms; ratio = time / floor)")
-    print(f"{'env':<12}{'B':>5}{'floor':>10}{'naive':>10}{'ours':>10}{'naive/floor':>13}{'ours/floor':>12}"
-          f"{'speedup':>9}")
+    print(f"{'env':<12}{'bundle':<8}{'B':>5}{'alive':>7}{'floor':>9}{'naive':>9}{'ours':>9}{'naive/floor':>13}"
+          f"{'ours/floor':>12}{'speedup':>9}")
     for name in args.envs:
-        env = Environment(name)
-        t_step = mj_step_seconds(env)
-        sim = Simulation(env, seed=1)
-        sim.reset()
-        for action in np.random.default_rng(1).uniform(-0.3, 0.3, (5, env.nu)):
-            sim.step(action)
-        qpos, qvel = sim.qpos, sim.qvel
-        bundle = ModelBundle.random(name)
+        env = Environment.named(name)
+        bundle, kind, qpos, qvel = bundle_and_state(name)
+        t_step = mj_step_seconds(env, qpos, qvel, bundle, args.horizon)
         for budget in args.budgets:
             floor = budget * args.horizon * env.spec.frame_skip * t_step / cores
             planner = Planner(bundle, PlannerConfig(budget=budget, horizon=args.horizon, threads=cores,
                                                     gamma=0.99))
             ours = median_time(lambda: planner.decide(qpos, qvel), args.repeats)
-            candidates = planner.decide(qpos, qvel).candidates
-            naive = median_time(lambda: reference_returns(bundle, qpos, qvel, candidates, args.horizon, 0.99),
-                                max(1, args.repeats // 2))
-            print(f"{name:<12}{budget:>5}{floor * 1e3:>10.1f}{naive * 1e3:>10.1f}{ours * 1e3:>10.1f}"
-                  f"{naive / floor:>13.2f}{ours / floor:>12.2f}{naive / ours:>9.1f}", flush=True)
+            decision = planner.decide(qpos, qvel)
+            alive = decision.simulated_steps / (budget * args.horizon)
+            naive = median_time(lambda: reference_returns(bundle, qpos, qvel, decision.candidates, args.horizon,
+                                                          0.99), max(1, args.repeats // 2))
+            print(f"{name:<12}{kind:<8}{budget:>5}{alive:>7.2f}{floor * 1e3:>9.1f}{naive * 1e3:>9.1f}"
+                  f"{ours * 1e3:>9.1f}{naive / floor:>13.2f}{ours / floor:>12.2f}{naive / ours:>9.1f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
 
 import rclpy  # noqa: E402
 from rclpy.context import Context  # noqa: E402
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -38,8 +39,11 @@ class ZeroClient(Node):
         super().__init__("zero_client", context=context)
         self.zeros = np.zeros(nu)
         self.states = 0
-        self.pub = self.create_publisher(Float64MultiArray, topics.SIM_COMMANDS, LOOP_QOS)
-        self.create_subscription(JointState, topics.JOINT_STATES, self.answer, STATE_QOS)
+        # Like the simulator's hot path, without the default QoS-event handlers (extra wait-set entities).
+        self.pub = self.create_publisher(Float64MultiArray, topics.SIM_COMMANDS, LOOP_QOS,
+                                         event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+        self.create_subscription(JointState, topics.JOINT_STATES, self.answer, STATE_QOS,
+                                 event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
 
     def answer(self, msg: JointState) -> None:
         self.states += 1

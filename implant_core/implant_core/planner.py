@@ -112,6 +112,7 @@ class Decision:
     deadline_met: bool = True
     fallback: str = ""
     horizon_reached: int = 0
+    simulated_steps: int = 0  # environment steps actually simulated (finished rollouts stop early)
 
 
 class RolloutDynamics:
@@ -223,6 +224,7 @@ class Planner:
         step_obs, step_actions, step_alive = [], [], []
         action = candidates
         steps = max(horizon, 1)
+        simulated = 0
         for t in range(steps):
             if t > 0:
                 action = env.clip_action(self._rollout_actions(obs).astype(np.float64))
@@ -230,6 +232,7 @@ class Planner:
             step_actions.append(action)
             step_alive.append(alive.copy())
             # Finished rollouts are not stepped again: their scores no longer change.
+            simulated += int(alive.sum())
             unstable = dynamics.step(action, None if alive.all() else np.flatnonzero(alive).astype(np.int32))
             next_qpos, next_qvel = dynamics.qpos.copy(), dynamics.qvel.copy()
             obs = self._observe(next_qpos, next_qvel, action)
@@ -238,12 +241,14 @@ class Planner:
             if not alive.any():
                 break
             if deadline is not None and time.perf_counter() > deadline and t + 1 < steps:
-                return self._late(candidates, obs0, step_obs, step_actions, step_alive, obs, alive, t + 1)
+                late = self._late(candidates, obs0, step_obs, step_actions, step_alive, obs, alive, t + 1)
+                late.simulated_steps = simulated
+                return late
 
         returns = self._score(step_obs, step_actions, step_alive, obs, alive, horizon)
         best = int(np.argmax(returns))
         return Decision(action=candidates[best], candidates=candidates, returns=returns, chosen_index=best,
-                        horizon_reached=horizon)
+                        horizon_reached=horizon, simulated_steps=simulated)
 
     def _score(self, step_obs, step_actions, step_alive, final_obs, final_alive, horizon: int) -> np.ndarray:
         """sum_{t<H} gamma^t r(s_t, a_t) [alive] + gamma^H V(s_H) [alive]; H = 0 scores V(s_1) alone."""

@@ -37,10 +37,10 @@ def joint_state_from_state(
     msg = JointState()
     msg.header.stamp = time_from_ns(stamp_ns)
     msg.name = list(env.joint_names)
-    msg.position = [float(x) for x in qpos]
-    msg.velocity = [float(x) for x in qvel]
+    msg.position = np.asarray(qpos, dtype=np.float64).tolist()
+    msg.velocity = np.asarray(qvel, dtype=np.float64).tolist()
     if effort is not None:
-        msg.effort = [float(x) for x in effort]
+        msg.effort = np.asarray(effort, dtype=np.float64).tolist()
     return msg
 
 
@@ -70,7 +70,7 @@ def make_command(action: np.ndarray, stamp_ns: int | None) -> Float64MultiArray:
     msg = Float64MultiArray()
     label = "" if stamp_ns is None else f"{STAMP_LABEL}{stamp_ns}"
     msg.layout.dim = [MultiArrayDimension(label=label, size=len(action), stride=len(action))]
-    msg.data = [float(x) for x in action]
+    msg.data = np.asarray(action, dtype=np.float64).tolist()
     return msg
 
 

@@ -16,7 +16,7 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -64,14 +64,21 @@ class SimNode(Node):
                          "unstable_episodes": 0, "steps": 0}
         self.realtime_factor_achieved = 0.0
 
+        # The stack's QoS profiles are fixed, so the default incompatible-QoS event handlers are left out of the
+        # hot path: each one is an extra entity in every executor wait (about 0.1 ms a step).
+        quiet_pub, quiet_sub = PublisherEventCallbacks(use_default_callbacks=False), \
+            SubscriptionEventCallbacks(use_default_callbacks=False)
         self.joint_state_pub = self.create_publisher(
             JointState, topics.JOINT_STATES, STATE_QOS,
-            event_callbacks=PublisherEventCallbacks(matched=self.on_state_subscriber_matched))
-        self.episode_pub = self.create_publisher(EpisodeStep, topics.EPISODE_STEP, LOOP_QOS)
-        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
+            event_callbacks=PublisherEventCallbacks(matched=self.on_state_subscriber_matched,
+                                                    use_default_callbacks=False))
+        self.episode_pub = self.create_publisher(EpisodeStep, topics.EPISODE_STEP, LOOP_QOS, event_callbacks=quiet_pub)
+        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS, event_callbacks=quiet_pub)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self.create_subscription(Float64MultiArray, topics.SIM_COMMANDS, self.on_command, LOOP_QOS)
-        self.create_subscription(StatePerturbation, topics.STATE_PERTURBATION, self.on_perturbation, LOOP_QOS)
+        self.create_subscription(Float64MultiArray, topics.SIM_COMMANDS, self.on_command, LOOP_QOS,
+                                 event_callbacks=quiet_sub)
+        self.create_subscription(StatePerturbation, topics.STATE_PERTURBATION, self.on_perturbation, LOOP_QOS,
+                                 event_callbacks=quiet_sub)
         self.create_service(ResetEpisode, topics.RESET_SERVICE, self.on_reset)
         self.create_service(SetBool, topics.PAUSE_SERVICE, self.on_pause)
         self.create_service(StepSimulation, topics.STEP_SERVICE, self.on_step_service)
@@ -150,9 +157,13 @@ class SimNode(Node):
 
     def publish_state(self) -> None:
         self.joint_state_pub.publish(self.joint_state())
-        self.clock_pub.publish(Clock(clock=time_from_ns(self.stamp_ns)))
+        # Messages nobody subscribes to are not built (a lockstep step costs a few tenths of a millisecond).
+        if self.clock_pub.get_subscription_count():
+            self.clock_pub.publish(Clock(clock=time_from_ns(self.stamp_ns)))
 
     def publish_episode_step(self, result: StepResult | None, reason: str = "", action=None) -> None:
+        if not self.episode_pub.get_subscription_count():
+            return
         msg = EpisodeStep()
         msg.header.stamp = time_from_ns(self.stamp_ns)
         msg.environment = self.env.name

@@ -2,9 +2,10 @@
 
     .venv/bin/python bench/planner_bench.py [--horizon 50] [--budgets 2 20 100] [--repeats 5]
 
-floor = B * H * frame_skip * t(mj_step) / cores, with t(mj_step) measured in this run on one core, in C calls of
-H environment steps from states along the bundle's trajectory; naive = implant_core.planner_reference (one rollout and one state at a time,
-batch-1 network calls); ours = implant_core.planner.Planner (mujoco.batch on all cores, batched numpy MLPs).
+floor = B * H * frame_skip * t(mj_step) / cores, with t(mj_step) measured in this run on one core, in C calls
+of H environment steps from states along the bundle's trajectory; naive = implant_core.planner_reference (one
+rollout and one state at a time, batch-1 network calls); ours = implant_core.planner.Planner (mujoco.batch on
+all cores, batched numpy MLPs).
 The shipped GAIL bundle of an environment is used where there is one (models/<env>/gail), from a state 100 steps
 into one of its episodes, so that the rollouts survive the horizon as they do in use; elsewhere a random bundle
 (the cost of a step does not depend on the weights, but a random policy's rollouts may fall early: the

@@ -24,7 +24,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from implant_core.bundle import ModelBundle
+from implant_core.bundle import ModelBundle, shipped_bundle_path
 from implant_core.envs import ENV_NAMES, Environment, Simulation
 from implant_core.planner import Planner, PlannerConfig
 from implant_core.planner_reference import reference_returns
@@ -57,11 +57,10 @@ def mj_step_seconds(env: Environment, qpos: np.ndarray, qvel: np.ndarray, bundle
 
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
-MODEL_DIRS = {"Hopper": "hopper", "HalfCheetah": "halfcheetah", "Walker2d": "walker2d"}
 
 
 def bundle_and_state(name: str) -> tuple[ModelBundle, str, np.ndarray, np.ndarray]:
-    path = MODELS / MODEL_DIRS[name] / "gail"
+    path = shipped_bundle_path(MODELS, name, "gail")
     bundle = ModelBundle.load(path) if (path / "bundle.json").exists() else ModelBundle.random(name)
     sim = Simulation(name, seed=1)
     sim.reset()

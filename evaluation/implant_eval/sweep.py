@@ -14,6 +14,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from implant_core.bundle import shipped_bundle_path
 from implant_eval.episode import Setting, run_episode
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -29,7 +30,6 @@ METHODS: dict[str, tuple[str, str]] = {
     "IMPLANT": ("implant", "gail"),
 }
 CONFOUNDED_AGENTS = {"gail", "bc", "bc_dropout"}
-MODEL_DIRS = {"Hopper": "hopper", "HalfCheetah": "halfcheetah", "Walker2d": "walker2d"}
 
 SETTINGS = {
     "clean": Setting(),
@@ -68,7 +68,7 @@ class Cell:
         kind = SETTINGS[self.setting].kind
         if kind in ("action_nuisance", "state_nuisance") and agent in CONFOUNDED_AGENTS:
             agent = f"{agent}_{kind}"
-        return models / MODEL_DIRS[self.environment] / agent
+        return shipped_bundle_path(models, self.environment, agent)
 
 
 def run_cell(cell: Cell, models: Path, threads: int = 1) -> dict:

@@ -33,6 +33,27 @@ WEIGHTS = "weights.safetensors"
 CARD = "card.md"
 
 
+def code_commit(path: str | Path | None = None) -> str:
+    """The git commit of the code at ``path`` (default: this package's checkout), ``-dirty`` when tracked files
+    changed, or ``unknown`` outside a checkout: the provenance bundle cards and recordings carry."""
+    import subprocess
+
+    where = Path(path) if path is not None else Path(__file__).resolve().parent
+    try:
+        def git(*args: str) -> str:
+            return subprocess.run(["git", *args], cwd=where, capture_output=True, text=True, check=True,
+                                  timeout=10).stdout.strip()
+
+        return git("rev-parse", "HEAD") + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def shipped_bundle_path(models: str | Path, environment: str, agent: str) -> Path:
+    """Where ``models/`` keeps an agent of an environment: ``models/<environment in lower case>/<agent>``."""
+    return Path(models) / environment.lower() / agent
+
+
 class BundleError(ValueError):
     """A model bundle is missing, incomplete, corrupted, or for another environment or observation variant."""
 

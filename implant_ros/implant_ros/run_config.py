@@ -15,18 +15,18 @@ from typing import Any
 
 import yaml
 
+from implant_core.bundle import code_commit, shipped_bundle_path
 from implant_core.envs import ENV_NAMES, ENV_SPECS
 from implant_core.perturbations import KINDS
 from implant_core.planner import METHODS
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-MODEL_DIRS = {"Hopper": "hopper", "HalfCheetah": "halfcheetah", "Walker2d": "walker2d"}
 
 
 def default_bundle(environment: str, method: str) -> str:
     """The shipped bundle a method uses by default: the expert for ``expert``, GAIL otherwise."""
     agent = "expert" if method == "expert" else "gail"
-    return str(REPO_ROOT / "models" / MODEL_DIRS[environment] / agent)
+    return str(shipped_bundle_path(REPO_ROOT / "models", environment, agent))
 
 
 @dataclass
@@ -150,16 +150,6 @@ def _merge(base: dict, update: dict) -> None:
             base[key] = value
 
 
-def git_commit() -> str:
-    import subprocess
-
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True,
-                              check=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
 def run_metadata(config: RunConfig) -> dict[str, Any]:
     """What the recording's ``implant_run`` metadata record says about the run: the settings, the seeds,
     the bundle and its card, and the commit of the code."""
@@ -171,7 +161,7 @@ def run_metadata(config: RunConfig) -> dict[str, Any]:
             "perturbation_kind": p.kind, "perturbation_sigma": p.sigma, "perturbation_mode": p.mode,
             "seeds": {"episode": config.seed, "planner": config.seed, "perturbation": p.seed},
             "bundle": config.bundle, "bundle_kind": manifest.get("kind", ""), "bundle_card": manifest.get("card", {}),
-            "commit": git_commit(), "config": config.to_dict()}
+            "commit": code_commit(), "config": config.to_dict()}
 
 
 def describe(config: RunConfig) -> str:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -15,21 +14,8 @@ import torch
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm import tqdm
 
+from implant_core.bundle import code_commit
 from implant_core.gym_env import ImplantEnv
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
-
-
-def git_commit() -> str:
-    """The commit of the code that is running (with ``-dirty`` when the tree has changes), or ``unknown``."""
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True,
-                                check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO_ROOT,
-                               capture_output=True, text=True, check=True).stdout.strip()
-        return commit + ("-dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def set_torch_threads(threads: int) -> None:
@@ -126,4 +112,4 @@ def claim_run_directory(out: Path, config: dict, resumable: set[str]) -> None:
         changed = {k: (saved.get(k), v) for k, v in requested.items() if k not in resumable and saved.get(k) != v}
         if changed:
             raise SystemExit(f"{out} holds a run with another configuration (saved, requested): {changed}")
-    path.write_text(json.dumps({**config, "commit": git_commit()}, indent=2))
+    path.write_text(json.dumps({**config, "commit": code_commit()}, indent=2))

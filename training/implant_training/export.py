@@ -10,11 +10,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from implant_core.bundle import ModelBundle
+from implant_core.bundle import ModelBundle, code_commit
 from implant_core.envs import Environment
 from implant_core.networks import MLP, GaussianPolicy, ObservationNormalizer
 from implant_core.observations import ObservationVariant
-from implant_training.common import git_commit
 
 
 def mlp_from_linears(layers: list[nn.Linear], activation: str) -> MLP:
@@ -29,7 +28,7 @@ def linears(module: nn.Module) -> list[nn.Linear]:
 
 def make_card(command: str | None = None, **fields: Any) -> dict[str, Any]:
     """Provenance every bundle carries: the command that made it, commit, date, and the given fields."""
-    return {"command": command or " ".join(["implant-train", *sys.argv[1:]]), "commit": git_commit(),
+    return {"command": command or " ".join(["implant-train", *sys.argv[1:]]), "commit": code_commit(),
             "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **fields}
 
 

@@ -22,13 +22,14 @@ def _load(results: Path) -> list[dict]:
 
 
 def _tables(args: argparse.Namespace) -> None:
-    from implant_eval.tables import horizon_plot, improvement, robustness_plot, write_tables
+    from implant_eval.tables import compact_table, horizon_plot, improvement, robustness_plot, write_tables
 
     results = _load(Path(args.results))
     out = Path(args.results)
     path = write_tables(results, out, args.title)
     envs = sorted({r["environment"] for r in results})
     summary = {}
+    (out / "summary.md").write_text("".join(f"## {env}\n\n" + compact_table(results, env) + "\n" for env in envs))
     for env in envs:
         clean = improvement(results, env, ["clean"])
         perturbed = improvement(results, env, [s for s in SETTINGS if s != "clean"])

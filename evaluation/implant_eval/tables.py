@@ -112,6 +112,34 @@ def write_tables(results: list[dict], out: Path, title: str, note: str = "") -> 
     return path
 
 
+def compact_table(results: list[dict], environment: str) -> str:
+    """Settings as rows, methods as columns: ``mean ± std [paper mean]``, the best imitation method in bold."""
+    table = aggregate([r for r in results if r.get("horizon") is None and r["environment"] == environment])
+    methods = [m for m in _METHOD_ORDER if any(k[2] == m for k in table)]
+    settings = [s for s in _SETTING_ORDER if any(k[1] == s for k in table)]
+    lines = ["| setting | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    for setting in settings:
+        means = {m: np.mean(v) for (e, s, m, h), v in table.items() if s == setting and m != "Expert"}
+        best = max(means, key=means.get) if means else None
+        cells = []
+        for method in methods:
+            values = table.get((environment, setting, method, None))
+            if not values:
+                cells.append("–")
+                continue
+            text = f"{np.mean(values):.0f} ± {np.std(values):.0f}"
+            if method == best:
+                text = f"**{text}**"
+            if len(values) != 5:
+                text += f" (n={len(values)})"
+            paper = paper_value(setting, environment, method)
+            if paper is not None:
+                text += f" [{paper[0]:.0f}]"
+            cells.append(text)
+        lines.append(f"| {setting} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 _METHOD_ORDER = ["Expert", "BC", "BC-Dropout", "GAIL", "GAIL-Reward-Only", "GAIL-Expert-Noise", "IMPLANT"]
 _SETTING_ORDER = ["clean", "motor 0.1", "motor 0.2", "motor 0.5", "motor 1", "transition 0.001",
                   "transition 0.002", "transition 0.005", "transition 0.01", "action_nuisance", "state_nuisance"]

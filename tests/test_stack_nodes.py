@@ -244,3 +244,15 @@ def test_planner_refuses_a_bundle_for_another_environment(ros_context, hopper_bu
         PlannerNode(context=ros_context, parameter_overrides=params(bundle=str(tmp_path / "nothing")))
     with pytest.raises(ParameterError, match="method"):
         PlannerNode(context=ros_context, parameter_overrides=params(bundle=str(hopper_bundle), method="magic"))
+
+
+def test_planner_node_never_waits_for_a_late_plan(executor, ros_context, hopper_bundle):
+    nodes = start_stack(executor, ros_context, hopper_bundle,
+                        planner={"budget": 20, "horizon": 400, "deadline_ms": 2.0, "deadline_fallback": "policy_mean"})
+    recorder = nodes["recorder"]
+    assert spin_until(executor, lambda: len(recorder.diagnostics) >= 5, timeout=60)
+    for msg in recorder.diagnostics[:5]:
+        assert not msg.deadline_met and msg.fallback == "policy_mean" and msg.chosen_index == -1
+        assert msg.planning_time_ms < 200, "the plan was cut short at the deadline"
+    assert nodes["planner"].counters["deadline_misses"] >= 5
+    assert recorder.diagnostics[4].deadline_misses >= 5

@@ -132,7 +132,7 @@ class Launcher:
         interrupted = False
         try:
             self.start_nodes()
-            spin_until(lambda: not monitor.missing_connections(), self.config.startup_timeout_s,
+            spin_until(monitor.connected, self.config.startup_timeout_s,
                        "the nodes to connect")
             response = call(monitor.reset_client, ResetEpisode.Request(use_seed=True, seed=self.config.seed))
             monitor.first_episode = response.episode

@@ -105,6 +105,20 @@ class RunMonitor(Node):
         self.reset_client = self.create_client(ResetEpisode, topics.RESET_SERVICE)
         self.pause_client = self.create_client(SetBool, topics.PAUSE_SERVICE)
 
+    # The graph shows a subscription as soon as its node announces it; the publishing node's DDS participant
+    # matches it a little later, and messages sent before that are not delivered to it. A connection counts once
+    # it has been in the graph this long.
+    SETTLE_S = 1.0
+
+    def connected(self) -> bool:
+        """True once every expected subscription has been in the graph for SETTLE_S seconds."""
+        if self.missing_connections():
+            self._connected_since = None
+            return False
+        if getattr(self, "_connected_since", None) is None:
+            self._connected_since = time.monotonic()
+        return time.monotonic() - self._connected_since >= self.SETTLE_S
+
     def missing_connections(self) -> list[str]:
         missing = []
         for topic, nodes in self.expected.items():
@@ -178,10 +192,10 @@ class InProcessStack:
 
     def wait_connected(self, timeout: float | None = None) -> None:
         deadline = time.monotonic() + (timeout or self.config.startup_timeout_s)
-        while (missing := self.monitor.missing_connections()) and time.monotonic() < deadline:
+        while not self.monitor.connected():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"the stack did not connect: missing {self.monitor.missing_connections()}")
             time.sleep(0.05)
-        if missing:
-            raise TimeoutError(f"the stack did not connect: missing {missing}")
 
     def run_episodes(self, episodes: int | None = None, timeout: float = 3600.0) -> list[EpisodeResult]:
         """Start from a fresh seeded episode and run ``episodes`` (default: the config's) in lockstep."""

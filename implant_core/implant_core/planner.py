@@ -162,7 +162,6 @@ class Planner:
         if self.config.plans and (bundle.reward is None or bundle.value is None):
             raise BundleError(f"method {self.config.method} needs a bundle with a learned reward and value "
                               f"function; the {bundle.kind} bundle has neither")
-        self.rng = np.random.default_rng(self.config.seed)
         self.dynamics = RolloutDynamics(self.env, self.config.budget, self.config.threads) \
             if self.config.plans else None
         # Spinning OpenBLAS worker threads steal the core MuJoCo's second thread needs; the MLPs here are too
@@ -179,37 +178,37 @@ class Planner:
         """
         start = time.perf_counter()
         obs0 = self.obs_model.observe(qpos, qvel, nuisance)
-        self.rng = state_rng(self.config.seed, PLANNER_STREAM, qpos, qvel)
         if not self.config.plans:
             action = self.env.clip_action(self.bundle.mean_action(obs0).astype(np.float64))
             return Decision(action=action, planning_time_s=time.perf_counter() - start)
-        decision = self._plan(qpos, qvel, obs0, start, None if deadline_s is None else start + deadline_s)
+        rng = state_rng(self.config.seed, PLANNER_STREAM, qpos, qvel)
+        decision = self._plan(qpos, qvel, obs0, rng, start, None if deadline_s is None else start + deadline_s)
         decision.planning_time_s = time.perf_counter() - start
         return decision
 
-    def _first_actions(self, obs0: np.ndarray) -> np.ndarray:
+    def _first_actions(self, obs0: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         budget = self.config.budget
         if self.config.method == "reward_only":
-            return self.rng.uniform(self.env.action_low, self.env.action_high, (budget, self.env.nu))
-        return self.bundle.sample_action(np.broadcast_to(obs0, (budget, obs0.shape[-1])), self.rng)
+            return rng.uniform(self.env.action_low, self.env.action_high, (budget, self.env.nu))
+        return self.bundle.sample_action(np.broadcast_to(obs0, (budget, obs0.shape[-1])), rng)
 
-    def _rollout_actions(self, obs: np.ndarray) -> np.ndarray:
+    def _rollout_actions(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         kind = "uniform" if self.config.method == "reward_only" else self.config.rollout_policy
         if kind == "uniform":
-            return self.rng.uniform(self.env.action_low, self.env.action_high, (len(obs), self.env.nu))
+            return rng.uniform(self.env.action_low, self.env.action_high, (len(obs), self.env.nu))
         if kind == "mean":
             return self.bundle.mean_action(obs)
-        samples = self.bundle.sample_action(obs, self.rng)
+        samples = self.bundle.sample_action(obs, rng)
         if kind == "sample":
             return samples
-        use_sample = self.rng.random(len(obs)) < self.config.mixture_prob
+        use_sample = rng.random(len(obs)) < self.config.mixture_prob
         return np.where(use_sample[:, None], samples, self.bundle.mean_action(obs))
 
     def _observe(self, qpos: np.ndarray, qvel: np.ndarray, previous_action: np.ndarray) -> np.ndarray:
         nuisance = self.obs_model.nuisance(qvel, previous_action, "train")
         return self.obs_model.observe(qpos, qvel, nuisance)
 
-    def _plan(self, qpos: np.ndarray, qvel: np.ndarray, obs0: np.ndarray, start: float,
+    def _plan(self, qpos: np.ndarray, qvel: np.ndarray, obs0: np.ndarray, rng: np.random.Generator, start: float,
               deadline: float | None) -> Decision:
         env, horizon = self.env, self.config.horizon
         budget = self.config.budget
@@ -217,7 +216,7 @@ class Planner:
         assert dynamics is not None
         dynamics.restore(qpos, qvel)
 
-        candidates = env.clip_action(self._first_actions(obs0).astype(np.float64))
+        candidates = env.clip_action(self._first_actions(obs0, rng).astype(np.float64))
         obs = np.broadcast_to(obs0, (budget, obs0.shape[-1]))
         alive = np.ones(budget, dtype=bool)
         # Rewards are scored in one call after the rollouts: keep each step's inputs and who was alive.
@@ -227,7 +226,7 @@ class Planner:
         simulated = 0
         for t in range(steps):
             if t > 0:
-                action = env.clip_action(self._rollout_actions(obs).astype(np.float64))
+                action = env.clip_action(self._rollout_actions(obs, rng).astype(np.float64))
             step_obs.append(obs)
             step_actions.append(action)
             step_alive.append(alive.copy())

@@ -21,11 +21,10 @@ from implant_core.perturbations import KINDS, PerturbationConfig, Perturber
 from implant_msgs.msg import AppliedPerturbation, NuisanceFeatures, StatePerturbation
 from implant_ros import topics
 from implant_ros.conversions import (
-    command_action,
-    command_stamp,
     dt_ns,
     make_command,
     ns_from_time,
+    parse_command,
     state_from_joint_state,
     time_from_ns,
 )
@@ -101,8 +100,7 @@ class PerturbationNode(Node):
     # ------------------------------------------------------------------ action path
     def on_action(self, msg: Float64MultiArray) -> None:
         try:
-            stamp = command_stamp(msg)
-            action = command_action(msg, self.env.nu)
+            stamp, action = parse_command(msg, self.env.nu)
         except ValueError as error:
             self.counters["rejected_actions"] += 1
             self.get_logger().error(f"rejected planner action: {error}", throttle_duration_sec=1.0)

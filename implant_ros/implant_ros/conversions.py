@@ -100,6 +100,14 @@ def command_action(msg: Float64MultiArray, dim: int) -> np.ndarray:
     return action
 
 
+def parse_command(msg: Float64MultiArray, dim: int) -> tuple[int | None, np.ndarray]:
+    """The stamp (None when untagged) and the action of a command.
+
+    :raises ValueError: on a malformed stamp label, a wrong length or a non-finite value.
+    """
+    return command_stamp(msg), command_action(msg, dim)
+
+
 def dt_ns(env: Environment) -> int:
     """The environment's control period in integer nanoseconds (exact for all three environments)."""
     value = env.dt * 1e9

@@ -28,10 +28,9 @@ from implant_msgs.msg import EpisodeStep, StatePerturbation
 from implant_msgs.srv import ResetEpisode, StepSimulation
 from implant_ros import topics
 from implant_ros.conversions import (
-    command_action,
-    command_stamp,
     dt_ns,
     joint_state_from_state,
+    parse_command,
     time_from_ns,
 )
 from implant_ros.qos import CLOCK_QOS, DIAGNOSTICS_QOS, LOOP_QOS, STATE_QOS
@@ -213,8 +212,7 @@ class SimNode(Node):
     # ---------------------------------------------------------------- inputs
     def on_command(self, msg: Float64MultiArray) -> None:
         try:
-            stamp = command_stamp(msg)
-            values = command_action(msg, self.env.nu)
+            stamp, values = parse_command(msg, self.env.nu)
         except ValueError as error:
             self.counters["rejected_commands"] += 1
             self.get_logger().error(f"rejected command: {error}", throttle_duration_sec=1.0)
@@ -268,13 +266,9 @@ class SimNode(Node):
     def try_lockstep_step(self) -> None:
         if self.paused or self.episode_over or self.pending_action is None:
             return
-        perturbation = None
-        if self.expect_state_perturbation:
-            perturbation = self.pending_perturbations.pop(self.stamp_ns, None)
-            if perturbation is None:
-                return  # the action waits for its perturbation
-        else:
-            perturbation = self.pending_perturbations.pop(self.stamp_ns, None)
+        if self.expect_state_perturbation and self.stamp_ns not in self.pending_perturbations:
+            return  # the action waits for its perturbation
+        perturbation = self.pending_perturbations.pop(self.stamp_ns, None)
         action, self.pending_action = self.pending_action, None
         self.advance(action, perturbation)
 

@@ -68,3 +68,35 @@ def test_small_sweep_on_local_ray_resumes_and_tabulates(models, tmp_path):
     gain = improvement(second, "Hopper", ["clean"])
     assert gain is not None and gain["ci95"][0] <= gain["improvement"] <= gain["ci95"][1]
     assert robustness_plot(second, "Hopper", results).exists()
+
+
+def _record(env: str, method: str, setting: str, seed: int, episode_return: float) -> dict:
+    return {"environment": env, "method": method, "setting": setting, "seed": seed, "horizon": None,
+            "episode_return": episode_return}
+
+
+def test_improvement_over_several_environments_averages_every_environment_setting_pair():
+    results = []
+    for seed, jitter in enumerate((-1.0, 0.0, 1.0)):
+        results += [_record("Hopper", "IMPLANT", "clean", seed, 1200 + jitter),
+                    _record("Hopper", "GAIL", "clean", seed, 1000 + jitter),
+                    _record("Hopper", "BC", "clean", seed, 100 + jitter),
+                    _record("Walker2d", "IMPLANT", "clean", seed, 900 + jitter),
+                    _record("Walker2d", "GAIL", "clean", seed, 1000 + jitter),
+                    _record("Walker2d", "Expert", "clean", seed, 5000 + jitter)]
+    hopper = improvement(results, "Hopper", ["clean"])["improvement"]
+    walker = improvement(results, "Walker2d", ["clean"])["improvement"]
+    both = improvement(results, ["Hopper", "Walker2d"], ["clean"])
+    assert hopper == pytest.approx(0.2) and walker == pytest.approx(-0.1), "against the best non-expert baseline"
+    assert both["improvement"] == pytest.approx((hopper + walker) / 2) and both["settings"] == 2
+    assert improvement(results, ["Hopper"], ["motor 0.1"]) is None
+
+
+def test_paper_numbers_cover_the_noise_tables_of_every_environment():
+    from implant_eval.tables import paper_value
+
+    assert paper_value("motor 0.2", "Walker2d", "IMPLANT") == (2816, 1019)  # Table 8
+    assert paper_value("transition 0.01", "HalfCheetah", "GAIL") == (3506, 640)  # Table 7
+    assert paper_value("transition 0.005", "Hopper", "GAIL") == (1377, 901)  # Table 6
+    assert paper_value("clean", "HalfCheetah", "GAIL-Expert-Noise") == (3481, 635)
+    assert paper_value("motor 0.3", "Hopper", "IMPLANT") is None

@@ -3,6 +3,7 @@
     implant-eval sweep --envs Hopper --seeds 0 1 2 3 4 --results results/hopper      # the paper's grid
     implant-eval ablation --env Hopper --horizons 0 10 50 100 --budget 10 --results results/hopper
     implant-eval tables --results results/hopper
+    implant-eval tables --results results/hopper results/walker2d results/halfcheetah --out results  # all envs
 
 An interrupted sweep resumes: cells that already have a result are not run again.
 """
@@ -24,8 +25,12 @@ def _load(results: Path) -> list[dict]:
 def _tables(args: argparse.Namespace) -> None:
     from implant_eval.tables import compact_table, horizon_plot, improvement, robustness_plot, write_tables
 
-    results = _load(Path(args.results))
-    out = Path(args.results)
+    folders = [Path(f) for f in args.results]
+    results = [r for folder in folders for r in _load(folder)]
+    if args.out is None and len(folders) > 1:
+        raise SystemExit("implant-eval tables: several --results folders need --out")
+    out = Path(args.out) if args.out else folders[0]
+    out.mkdir(parents=True, exist_ok=True)
     path = write_tables(results, out, args.title)
     envs = sorted({r["environment"] for r in results})
     summary = {}
@@ -37,6 +42,9 @@ def _tables(args: argparse.Namespace) -> None:
         for name in (robustness_plot(results, env, out), horizon_plot(results, env, out)):
             if name:
                 print(f"wrote {name}")
+    if len(envs) > 1:
+        summary["all"] = {"clean": improvement(results, envs, ["clean"]),
+                          "perturbed": improvement(results, envs, [s for s in SETTINGS if s != "clean"])}
     (out / "improvement.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"wrote {path}")
     for env, s in summary.items():
@@ -69,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray)")
         p.add_argument("--num-cpus", type=int, default=None, help="local Ray workers (default: all cores)")
     tables = sub.add_parser("tables", help="Markdown/CSV tables, improvement figures and plots")
-    tables.add_argument("--results", required=True)
+    tables.add_argument("--results", nargs="+", required=True, help="one or more results folders")
+    tables.add_argument("--out", default=None, help="where tables and plots go (default: the one results folder)")
     tables.add_argument("--title", default="IMPLANT on this stack")
     args = parser.parse_args(argv)
     if args.command == "tables":

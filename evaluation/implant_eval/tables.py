@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-# The paper's results (mean, std over 5 runs): Tables 1, 2 (action nuisance), 2b (state nuisance) for all
-# environments, and Table 6 (Hopper motor and transition noise).
+# The paper's results (mean, std over 5 runs): Tables 1, 2 (action nuisance), 2b (state nuisance) and the
+# motor / transition noise Tables 6 (Hopper), 7 (HalfCheetah), 8 (Walker2d).
 _P = {
     "clean": {
         "Hopper": {"Expert": (3570, 0), "BC": (127, 85), "BC-Dropout": (169, 105), "GAIL": (3506, 337),
@@ -36,23 +36,57 @@ _P = {
                      "IMPLANT": (4527, 308)},
     },
 }
-_HOPPER_NOISE = {  # Table 6, columns sigma 0.1 0.2 0.5 1.0 / 0.001 0.002 0.005 0.01
-    "motor": {"BC": [(114, 64), (117, 61), (179, 105), (123, 82)], "BC-Dropout": [(156, 85), (163, 95), (158, 89),
-                                                                                 (142, 94)],
-              "GAIL": [(2572, 1008), (1360, 687), (598, 243), (252, 128)],
-              "GAIL-Reward-Only": [(293, 87), (268, 92), (160, 113), (49, 54)],
-              "GAIL-Expert-Noise": [(2716, 921), (1449, 667), (618, 264), (218, 136)],
-              "IMPLANT": [(3209, 714), (1764, 856), (596, 234), (269, 130)]},
-    "transition": {"BC": [(123, 81), (116, 65), (137, 98), (114, 84)],
-                   "BC-Dropout": [(175, 113), (165, 99), (161, 98), (151, 101)],
-                   "GAIL": [(3209, 756), (2672, 1012), (1377, 901), (616, 563)],
-                   "GAIL-Reward-Only": [(884, 230), (804, 269), (665, 296), (349, 215)],
-                   "GAIL-Expert-Noise": [(2966, 1089), (2160, 1311), (875, 865), (323, 357)],
-                   "IMPLANT": [(3557, 313), (2844, 915), (1301, 810), (598, 467)]},
+_NOISE = {  # Tables 6, 7, 8: columns sigma 0.1 0.2 0.5 1.0 (motor) / 0.001 0.002 0.005 0.01 (transition)
+    "Hopper": {
+        "motor": {"BC": [(114, 64), (117, 61), (179, 105), (123, 82)],
+                  "BC-Dropout": [(156, 85), (163, 95), (158, 89), (142, 94)],
+                  "GAIL": [(2572, 1008), (1360, 687), (598, 243), (252, 128)],
+                  "GAIL-Reward-Only": [(293, 87), (268, 92), (160, 113), (49, 54)],
+                  "GAIL-Expert-Noise": [(2716, 921), (1449, 667), (618, 264), (218, 136)],
+                  "IMPLANT": [(3209, 714), (1764, 856), (596, 234), (269, 130)]},
+        "transition": {"BC": [(123, 81), (116, 65), (137, 98), (114, 84)],
+                       "BC-Dropout": [(175, 113), (165, 99), (161, 98), (151, 101)],
+                       "GAIL": [(3209, 756), (2672, 1012), (1377, 901), (616, 563)],
+                       "GAIL-Reward-Only": [(884, 230), (804, 269), (665, 296), (349, 215)],
+                       "GAIL-Expert-Noise": [(2966, 1089), (2160, 1311), (875, 865), (323, 357)],
+                       "IMPLANT": [(3557, 313), (2844, 915), (1301, 810), (598, 467)]},
+    },
+    "HalfCheetah": {
+        "motor": {"BC": [(-375, 238), (-355, 241), (-409, 175), (-873, 102)],
+                  "BC-Dropout": [(-114, 232), (-145, 252), (-272, 196), (-811, 193)],
+                  "GAIL": [(3722, 650), (2960, 420), (1134, 270), (-413, 226)],
+                  "GAIL-Reward-Only": [(-269, 111), (-293, 106), (-399, 97), (-833, 77)],
+                  "GAIL-Expert-Noise": [(3314, 500), (2806, 405), (1190, 262), (-411, 193)],
+                  "IMPLANT": [(4317, 486), (3259, 382), (1182, 237), (-416, 217)]},
+        "transition": {"BC": [(-368, 244), (-360, 271), (-402, 214), (-426, 208)],
+                       "BC-Dropout": [(-138, 209), (-115, 220), (-128, 219), (-139, 192)],
+                       "GAIL": [(4113, 600), (4066, 748), (3865, 687), (3506, 640)],
+                       "GAIL-Reward-Only": [(-271, 107), (-266, 109), (-287, 107), (-293, 117)],
+                       "GAIL-Expert-Noise": [(3527, 527), (3429, 616), (3330, 633), (3064, 683)],
+                       "IMPLANT": [(5212, 544), (5080, 486), (4716, 498), (4087, 444)]},
+    },
+    "Walker2d": {
+        "motor": {"BC": [(152, 163), (144, 161), (55, 76), (10, 13)],
+                  "BC-Dropout": [(350, 80), (345, 133), (211, 139), (25, 37)],
+                  "GAIL": [(3603, 830), (2626, 1214), (608, 300), (185, 155)],
+                  "GAIL-Reward-Only": [(32, 94), (25, 78), (12, 33), (3, 9)],
+                  "GAIL-Expert-Noise": [(3456, 822), (2570, 1285), (572, 328), (171, 166)],
+                  "IMPLANT": [(3666, 991), (2816, 1019), (596, 336), (214, 148)]},
+        "transition": {"BC": [(162, 171), (156, 167), (145, 166), (119, 153)],
+                       "BC-Dropout": [(338, 102), (327, 124), (302, 175), (261, 168)],
+                       "GAIL": [(3835, 671), (3689, 921), (2096, 1412), (856, 938)],
+                       "GAIL-Reward-Only": [(18, 67), (22, 79), (41, 95), (18, 67)],
+                       "GAIL-Expert-Noise": [(3422, 779), (3317, 879), (2387, 1272), (1147, 876)],
+                       "IMPLANT": [(4373, 307), (4202, 671), (2653, 1337), (1293, 1098)]},
+    },
 }
-for kind, sigmas in (("motor", (0.1, 0.2, 0.5, 1.0)), ("transition", (0.001, 0.002, 0.005, 0.01))):
-    for i, sigma in enumerate(sigmas):
-        _P.setdefault(f"{kind} {sigma:g}", {})["Hopper"] = {m: v[i] for m, v in _HOPPER_NOISE[kind].items()}
+# GAIL-Expert-Noise without perturbation appears only in Tables 7 and 8 (sigma 0 column).
+_P["clean"]["HalfCheetah"]["GAIL-Expert-Noise"] = (3481, 635)
+_P["clean"]["Walker2d"]["GAIL-Expert-Noise"] = (3437, 787)
+for environment, kinds in _NOISE.items():
+    for kind, sigmas in (("motor", (0.1, 0.2, 0.5, 1.0)), ("transition", (0.001, 0.002, 0.005, 0.01))):
+        for i, sigma in enumerate(sigmas):
+            _P.setdefault(f"{kind} {sigma:g}", {})[environment] = {m: v[i] for m, v in kinds[kind].items()}
 PAPER = _P
 
 
@@ -113,10 +147,13 @@ def write_tables(results: list[dict], out: Path, title: str, note: str = "") -> 
 
 
 def compact_table(results: list[dict], environment: str) -> str:
-    """Settings as rows, methods as columns: ``mean ± std [paper mean]``, the best imitation method in bold."""
+    """Settings as rows, methods as columns: ``mean ± std [paper mean]``, the best imitation method in bold; a cell
+    with fewer or more seeds than most says ``(n=...)``."""
     table = aggregate([r for r in results if r.get("horizon") is None and r["environment"] == environment])
     methods = [m for m in _METHOD_ORDER if any(k[2] == m for k in table)]
     settings = [s for s in _SETTING_ORDER if any(k[1] == s for k in table)]
+    counts = [len(v) for v in table.values()]
+    usual = max(set(counts), key=counts.count) if counts else 0
     lines = ["| setting | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
     for setting in settings:
         means = {m: np.mean(v) for (e, s, m, h), v in table.items() if s == setting and m != "Expert"}
@@ -130,7 +167,7 @@ def compact_table(results: list[dict], environment: str) -> str:
             text = f"{np.mean(values):.0f} ± {np.std(values):.0f}"
             if method == best:
                 text = f"**{text}**"
-            if len(values) != 5:
+            if len(values) != usual:
                 text += f" (n={len(values)})"
             paper = paper_value(setting, environment, method)
             if paper is not None:
@@ -145,19 +182,22 @@ _SETTING_ORDER = ["clean", "motor 0.1", "motor 0.2", "motor 0.5", "motor 1", "tr
                   "transition 0.002", "transition 0.005", "transition 0.01", "action_nuisance", "state_nuisance"]
 
 
-def improvement(results: list[dict], environment: str, settings: list[str], rng_seed: int = 0,
+def improvement(results: list[dict], environment: str | list[str], settings: list[str], rng_seed: int = 0,
                 resamples: int = 2000) -> dict | None:
     """Mean relative improvement of IMPLANT over the best other imitation method per setting (the paper's
-    headline figure), with a bootstrap 95% interval over seeds."""
-    table = aggregate([r for r in results if r.get("horizon") is None and r["environment"] == environment])
+    headline figure), with a bootstrap 95% interval over seeds. Several environments average over every
+    (environment, setting) pair, as the paper's headline does."""
+    environments = [environment] if isinstance(environment, str) else list(environment)
     rng = np.random.default_rng(rng_seed)
     per_setting = []
-    for setting in settings:
-        ours = table.get((environment, setting, "IMPLANT", None))
-        others = {m: v for (e, s, m, h), v in table.items() if s == setting and m not in ("IMPLANT", "Expert")}
-        if not ours or not others:
-            continue
-        per_setting.append((np.asarray(ours), [np.asarray(v) for v in others.values()]))
+    for env in environments:
+        table = aggregate([r for r in results if r.get("horizon") is None and r["environment"] == env])
+        for setting in settings:
+            ours = table.get((env, setting, "IMPLANT", None))
+            others = {m: v for (e, s, m, h), v in table.items() if s == setting and m not in ("IMPLANT", "Expert")}
+            if not ours or not others:
+                continue
+            per_setting.append((np.asarray(ours), [np.asarray(v) for v in others.values()]))
     if not per_setting:
         return None
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import filecmp
 from pathlib import Path
 
 import gymnasium as gym
@@ -13,6 +12,8 @@ from implant_core.envs import ENV_NAMES, ENV_SPECS, Environment, Simulation
 from implant_core.gym_env import ImplantEnv
 from implant_core.observations import ObservationModel
 
+_GYMNASIUM_ONLY_XML = {"HalfCheetah": ' settotalmass="14"'}  # applied by implant_core.envs instead (no warning)
+
 
 @pytest.mark.parametrize("name", ENV_NAMES)
 def test_vendored_xml_is_gymnasiums(name):
@@ -20,9 +21,20 @@ def test_vendored_xml_is_gymnasiums(name):
 
     import implant_core
 
-    ours = Path(implant_core.__file__).parent / "assets"
-    assert filecmp.cmp(ours / ENV_SPECS[name].xml_file,
-                       Path(gym_mujoco.__file__).parent / "assets" / ENV_SPECS[name].xml_file, shallow=False)
+    ours = (Path(implant_core.__file__).parent / "assets" / ENV_SPECS[name].xml_file).read_text()
+    theirs = (Path(gym_mujoco.__file__).parent / "assets" / ENV_SPECS[name].xml_file).read_text()
+    ours = "\n".join(line for line in ours.splitlines() if "implant_core.envs applies" not in line)
+    assert ours == "\n".join(theirs.replace(_GYMNASIUM_ONLY_XML.get(name, ""), "").splitlines())
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_compiled_model_is_gymnasiums_array_for_array(name):
+    theirs = gym.make(ENV_SPECS[name].gym_id).unwrapped.model
+    ours = Environment(name).model
+    fields = [f for f in dir(ours) if not f.startswith("_") and isinstance(getattr(ours, f), np.ndarray)]
+    assert "body_mass" in fields and "body_inertia" in fields
+    differing = [f for f in fields if not np.array_equal(getattr(ours, f), getattr(theirs, f), equal_nan=True)]
+    assert differing == []
 
 
 @pytest.mark.parametrize("name", ENV_NAMES)

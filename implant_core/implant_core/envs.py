@@ -53,6 +53,9 @@ class EnvSpec:
         chosen so that an expert crosses it on most steps and a falling agent does not).
     :param default_budget: the paper's planning budget B for this environment.
     :param default_horizon: the paper's planning horizon H for this environment.
+    :param total_mass: scale the bodies' masses and inertias to this total after compiling, or None. Gymnasium's
+        XML asks the compiler for it (``settotalmass``, deprecated in MuJoCo, which warns on every load); our copy
+        calls ``mj_setTotalmass`` instead, which compiles to the same model, array for array.
     """
 
     name: str
@@ -72,6 +75,7 @@ class EnvSpec:
     default_budget: int
     default_horizon: int
     max_episode_steps: int = 1000
+    total_mass: float | None = None
 
     @property
     def terminates(self) -> bool:
@@ -115,6 +119,7 @@ ENV_SPECS: dict[str, EnvSpec] = {
         velocity_threshold=6.0,
         default_budget=2,
         default_horizon=10,
+        total_mass=14.0,
     ),
     "Walker2d": EnvSpec(
         name="Walker2d",
@@ -156,6 +161,9 @@ class Environment:
         self.spec: EnvSpec = ENV_SPECS[name]
         with resources.as_file(ASSETS / self.spec.xml_file) as path:
             self.model: mujoco.MjModel = mujoco.MjModel.from_xml_path(str(path))
+        if self.spec.total_mass is not None:
+            mujoco.mj_setTotalmass(self.model, self.spec.total_mass)
+            mujoco.mj_setConst(self.model, mujoco.MjData(self.model))
         self.nq, self.nv, self.nu = self.model.nq, self.model.nv, self.model.nu
         self.dt: float = self.model.opt.timestep * self.spec.frame_skip
         bounds = self.model.actuator_ctrlrange.copy()

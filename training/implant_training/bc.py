@@ -53,9 +53,9 @@ def train_bc(env_name: str, observations: np.ndarray, actions: np.ndarray, steps
         loss.backward()
         optimizer.step()
         if step % 100 == 0 or step == steps - 1:
-            losses.append(float(loss))
+            losses.append(loss.item())
             if log is not None:
-                log.write(step=step, loss=round(float(loss), 6))
+                log.write(step=step, loss=round(losses[-1], 6))
     net.eval()
     with torch.no_grad():
         residual = (net(x) - y).std(dim=0).clamp_min(1e-3).numpy()

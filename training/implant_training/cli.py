@@ -38,6 +38,11 @@ def _export_expert(args: argparse.Namespace) -> None:
     from implant_training.export import bundle, evaluate_bundle, make_card, policy_from_sac_actor
 
     run = Path(args.run)
+    wanted = run / ("best_actor.pt" if args.checkpoint == "best" else CHECKPOINT)
+    if not (run / "config.json").exists() or not wanted.exists():
+        raise SystemExit(f"implant-train export-expert: {run} has no {wanted.name}"
+                         + (" yet (it is written at the first evaluation; --checkpoint last exports the latest "
+                            "checkpoint)" if args.checkpoint == "best" and (run / CHECKPOINT).exists() else ""))
     saved = json.loads((run / "config.json").read_text())
     config = ExpertConfig(**{k: v for k, v in saved.items() if k in ExpertConfig.__dataclass_fields__})
     config.net_arch = tuple(config.net_arch)

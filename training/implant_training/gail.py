@@ -114,8 +114,8 @@ def discriminator_loss(disc: Discriminator, expert_obs, expert_act, policy_obs, 
     bce = nn.functional.binary_cross_entropy_with_logits(logits, labels)
     p = torch.sigmoid(logits)
     entropy = -(p * nn.functional.logsigmoid(logits) + (1 - p) * nn.functional.logsigmoid(-logits)).mean()
-    stats = {"disc_loss": float(bce), "expert_accuracy": float((expert_logits > 0).float().mean()),
-             "generator_accuracy": float((policy_logits < 0).float().mean())}
+    stats = {"disc_loss": bce.item(), "expert_accuracy": (expert_logits > 0).float().mean().item(),
+             "generator_accuracy": (policy_logits < 0).float().mean().item()}
     return bce - entropy_coef * entropy, stats
 
 

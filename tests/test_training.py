@@ -86,6 +86,21 @@ def test_sac_export_matches_sb3_and_resume_continues(tmp_path):
                                   batch_size=32, net_arch=(32, 32)), tmp_path)
 
 
+def test_export_expert_of_a_run_without_its_checkpoint_says_so(tmp_path):
+    from implant_training.cli import main
+
+    with pytest.raises(SystemExit, match="has no best_actor.pt"):
+        main(["export-expert", "--run", str(tmp_path / "nothing"), "--out", str(tmp_path / "bundle")])
+    config = ExpertConfig(env="Hopper", total_steps=150, learning_starts=100, buffer_size=1000, checkpoint_every=150,
+                          eval_every=10_000, batch_size=32, net_arch=(32, 32))
+    train_expert(config, tmp_path / "run")
+    with pytest.raises(SystemExit, match="--checkpoint last exports the latest"):
+        main(["export-expert", "--run", str(tmp_path / "run"), "--out", str(tmp_path / "bundle")])
+    assert main(["export-expert", "--run", str(tmp_path / "run"), "--out", str(tmp_path / "bundle"),
+                 "--checkpoint", "last", "--eval-episodes", "1"]) in (0, None)
+    assert ModelBundle.load(tmp_path / "bundle", environment="Hopper").card["steps"] == 150
+
+
 def test_gail_discriminator_separates_expert_from_random_and_exports(demos, tmp_path):
     obs, actions = Demonstrations.load(demos).training_set(trajectories=4, every=2)
     config = GailConfig(env="Hopper", total_steps=3 * 512, n_steps=512, checkpoint_every=512,

@@ -146,6 +146,10 @@ def test_report_gives_the_known_return(recorded_run, tmp_path):
     episode = next(e for e in result["episodes"] if e["episode"] == number)
     assert episode["return"] == pytest.approx(expected_return, rel=1e-9) == final.episode_return
     assert episode["length"] == final.step
+    assert episode["end"] == final.reason != "incomplete"
+    ended = {m.episode for _, m in read_recording(path).decoded("/sim/episode_step") if m.terminated or m.truncated}
+    for e in result["episodes"]:  # an episode the recording stopped in is labelled, not passed off as finished
+        assert (e["end"] == "incomplete") == (e["episode"] not in ended)
     assert result["planning"]["decisions"] > 0 and result["planning"]["latency_ms"]["p50"] > 0
     assert sum(result["planning"]["chosen_index_histogram"].values()) == result["planning"]["decisions"]
     motor = result["injected_noise"]["motor"]

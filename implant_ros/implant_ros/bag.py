@@ -209,6 +209,10 @@ def report(recording: Recording) -> dict[str, Any]:
     for _, msg in recording.decoded("/perturbation/applied"):
         if msg.kind in ("motor", "transition"):
             noise_by_kind[msg.kind].extend(msg.noise)
+    for e in episodes.values():
+        # The run stopped during it: a lockstep run that ends on an episode boundary records the first step of the
+        # auto-reset episode before the simulator is paused; Ctrl-C stops any episode midway.
+        e["end"] = e["end"] or "incomplete"
     lat = np.asarray(latencies)
     return {
         "file": str(recording.path),
@@ -395,8 +399,7 @@ def format_report(result: dict[str, Any]) -> str:
     """A short human summary of a report."""
     lines = []
     for e in result["episodes"]:
-        lines.append(f"episode {e['episode']}: return {e['return']:.1f} over {e['length']} steps"
-                     + (f" ({e['end']})" if e["end"] else ""))
+        lines.append(f"episode {e['episode']}: return {e['return']:.1f} over {e['length']} steps ({e['end']})")
     lat = result["planning"].get("latency_ms")
     if lat:
         lines.append(f"planning ({', '.join(result['planning']['methods'])}): {result['planning']['decisions']} "

@@ -189,12 +189,12 @@ def report(recording: Recording) -> dict[str, Any]:
     """Per-episode return and length, planning latency and deadline misses, chosen candidates, injected noise."""
     episodes: dict[int, dict[str, Any]] = {}
     for _, msg in recording.decoded("/sim/episode_step"):
-        if msg.reason == "reset" and msg.step == 0:
-            episodes.setdefault(msg.episode, {"episode": msg.episode, "seed": msg.seed, "return": 0.0,
-                                              "length": 0, "end": ""})
-            continue
+        # "incomplete" until the episode's last step says how it ended: the recording may stop during one (a
+        # lockstep run records the first step of the auto-reset episode before the pause; Ctrl-C stops any).
         e = episodes.setdefault(msg.episode, {"episode": msg.episode, "seed": msg.seed, "return": 0.0,
-                                              "length": 0, "end": ""})
+                                              "length": 0, "end": "incomplete"})
+        if msg.reason == "reset" and msg.step == 0:
+            continue
         e["return"], e["length"] = float(msg.episode_return), int(msg.step)
         if msg.terminated or msg.truncated:
             e["end"] = msg.reason
@@ -209,10 +209,6 @@ def report(recording: Recording) -> dict[str, Any]:
     for _, msg in recording.decoded("/perturbation/applied"):
         if msg.kind in ("motor", "transition"):
             noise_by_kind[msg.kind].extend(msg.noise)
-    for e in episodes.values():
-        # The run stopped during it: a lockstep run that ends on an episode boundary records the first step of the
-        # auto-reset episode before the simulator is paused; Ctrl-C stops any episode midway.
-        e["end"] = e["end"] or "incomplete"
     lat = np.asarray(latencies)
     return {
         "file": str(recording.path),

@@ -49,11 +49,11 @@ def _export_expert(args: argparse.Namespace) -> None:
     config.buffer_size = 1  # only the actor is needed
     model = make_sac(config)
     if args.checkpoint == "best":
-        state = torch.load(run / "best_actor.pt", weights_only=True)
+        state = torch.load(wanted, weights_only=True)
         model.actor.load_state_dict(state["actor"])
         steps = int(state["step"])
     else:
-        state = torch.load(run / CHECKPOINT, weights_only=True)
+        state = torch.load(wanted, weights_only=True)
         model.policy.load_state_dict(state["policy"])
         steps = int(state["num_timesteps"])
     wall = float(torch.load(run / CHECKPOINT, weights_only=True)["wall_time"])

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import signal
 import sys
 from collections.abc import Callable
 
@@ -24,9 +23,10 @@ class ParameterError(ValueError):
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Create the node from ``factory`` and spin it until shutdown; returns the process exit code."""
     ensure_localhost_discovery()
+    # rclpy's own handlers (SignalHandlerOptions.ALL, the default) take SIGTERM (docker stop, a supervisor) as they
+    # take Ctrl-C: the context shuts down from C, spin raises, and the recorder finishes its file. A Python handler
+    # calling rclpy.try_shutdown() instead can run while the main thread holds rclpy's locks, and hang.
     rclpy.init(args=args)
-    # SIGTERM (docker stop, a supervisor) shuts down as cleanly as Ctrl-C does: the recorder finishes its file.
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     node = None
     try:
         node = factory()

@@ -1,12 +1,17 @@
 # The two commands of the README: `make run` (the main job, with the launcher issue) and `make test`.
-.PHONY: setup run test lint bench clean
+.PHONY: setup setup-runtime run test lint bench clean
 
+# Everything: training, evaluation, tests (requirements/full.txt). PYTHON=python3.12 picks the interpreter.
 setup:
-	@bash scripts/setup.sh
+	@bash scripts/setup.sh full
+
+# Only what running the stack needs (requirements/runtime.txt): no torch, stable-baselines3 or Ray.
+setup-runtime:
+	@bash scripts/setup.sh runtime
 
 # The main job: Hopper, the shipped IMPLANT bundle, lockstep, motor noise 0.1, one full episode, recorded to
 # runs/<timestamp>/run.mcap, then the report. Options: make run ARGS="--env Hopper --method policy ...".
-run: setup
+run: setup-runtime
 	.venv/bin/implant-run $(ARGS)
 
 test: setup

@@ -10,7 +10,8 @@ RUN apt-get update \
 
 RUN useradd --create-home --uid 1000 implant
 WORKDIR /home/implant/implant
-COPY --chown=implant:implant constraints.txt Makefile pyproject.toml ./
+COPY --chown=implant:implant Makefile pyproject.toml ./
+COPY --chown=implant:implant requirements requirements
 COPY --chown=implant:implant scripts scripts
 COPY --chown=implant:implant implant_core implant_core
 COPY --chown=implant:implant implant_msgs implant_msgs
@@ -19,6 +20,7 @@ COPY --chown=implant:implant implant_sim_node implant_sim_node
 COPY --chown=implant:implant implant_planner_node implant_planner_node
 COPY --chown=implant:implant implant_perturbation_node implant_perturbation_node
 COPY --chown=implant:implant training training
+COPY --chown=implant:implant evaluation evaluation
 COPY --chown=implant:implant configs configs
 COPY --chown=implant:implant models models
 COPY --chown=implant:implant docker/entrypoint.sh docker/entrypoint.sh

@@ -292,3 +292,119 @@ def test_play_republishes_at_recorded_timing(recorded_run, executor, ros_context
     thread.join()
     assert sent[0] == len(expected)
     assert [(m.episode, m.step, m.reward) for m in got] == [(m.episode, m.step, m.reward) for m in expected]
+
+
+# ------------------------------------------------------------------------------------ Foxglove's own readers
+FOXGLOVE = Path(__file__).resolve().parent / "foxglove"
+
+
+def _foxglove_reader() -> Path:
+    """tests/foxglove with its pinned npm packages installed (npm ci, once per lock file)."""
+    import shutil
+
+    if shutil.which("node") is None or shutil.which("npm") is None:
+        pytest.skip("Node.js and npm are not installed: Foxglove's readers (npm packages) cannot run")
+    stamp = FOXGLOVE / "node_modules" / ".lock-installed"
+    lock = (FOXGLOVE / "package-lock.json").read_text()
+    if not stamp.is_file() or stamp.read_text() != lock:
+        result = subprocess.run(["npm", "ci", "--no-audit", "--no-fund", "--ignore-scripts"], cwd=FOXGLOVE,
+                                capture_output=True, text=True, timeout=600)
+        assert result.returncode == 0, result.stdout + result.stderr
+        stamp.write_text(lock)
+    return FOXGLOVE / "decode.mjs"
+
+
+def _plain(value):
+    """A decoded ROS message (mcap-ros2-support's dynamic classes) as JSON-like data, for comparison."""
+    if hasattr(value, "__slots__"):
+        return {k: _plain(getattr(value, k)) for k in value.__slots__}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, bytes):
+        return list(value)
+    return value
+
+
+def _close(a, b) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) or isinstance(b, float):
+        return a == b or (a != a and b != b) or abs(a - b) <= 1e-12 * max(1.0, abs(a))
+    return a == b
+
+
+def test_schemas_name_dependencies_as_rosbag2_does():
+    from implant_ros.interfaces import ros2msg_schema
+
+    def dependencies(type_name):
+        return [line[5:] for line in ros2msg_schema(type_name).splitlines() if line.startswith("MSG: ")]
+
+    assert dependencies("sensor_msgs/msg/JointState") == ["std_msgs/Header", "builtin_interfaces/Time"]
+    # Unqualified fields belong to the file's own package; dependencies in sorted order, depth first.
+    assert dependencies("std_msgs/msg/Float64MultiArray") == ["std_msgs/MultiArrayLayout",
+                                                               "std_msgs/MultiArrayDimension"]
+    assert dependencies("diagnostic_msgs/msg/DiagnosticArray") == [
+        "diagnostic_msgs/DiagnosticStatus", "diagnostic_msgs/KeyValue", "std_msgs/Header", "builtin_interfaces/Time"]
+    text = ros2msg_schema("std_msgs/msg/Header")
+    header = (Path(sys.prefix) / "share" / "std_msgs" / "msg" / "Header.msg").read_text()
+    time_msg = (Path(sys.prefix) / "share" / "builtin_interfaces" / "msg" / "Time.msg").read_text()
+    assert text == header + "\n" + "=" * 80 + "\nMSG: builtin_interfaces/Time\n" + time_msg
+
+
+def test_every_recorded_message_decodes_in_foxglove_readers(recorded_run):
+    """What Foxglove does with a bag: @mcap/core reads it, @foxglove/rosmsg parses each schema,
+    @foxglove/rosmsg2-serialization decodes each message; the values equal mcap-ros2-support's and rosbags'."""
+    from rosbags.typesys import Stores, get_typestore
+    from rosbags.typesys.msg import get_types_from_msg
+
+    path, *_ = recorded_run
+    script = _foxglove_reader()
+    result = subprocess.run(["node", str(script), str(path)], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    foxglove = [json.loads(line) for line in result.stdout.splitlines()]
+    recording = read_recording(path)
+    assert len(foxglove) == len(recording.messages) > 0
+    types = {m["schema"] for m in foxglove}
+    assert {"sensor_msgs/msg/JointState", "implant_msgs/msg/EpisodeStep", "implant_msgs/msg/PlannerDiagnostics",
+            "implant_msgs/msg/AppliedPerturbation", "std_msgs/msg/Float64MultiArray"} <= types
+    python = {(m.topic, m.log_time): _plain(decoded) for m, decoded in recording.decoded()}
+    mismatched = [(m["topic"], m["log_time"]) for m in foxglove
+                  if not _close(m["message"], python[(m["topic"], int(m["log_time"]))])]
+    assert not mismatched, f"{len(mismatched)} messages decode differently, first {mismatched[:3]}"
+    # rosbags reads the same schema texts (its own .msg parser) and the same values.
+    store = get_typestore(Stores.EMPTY)
+    for m in recording.messages:
+        if m.type_name not in store.types:
+            store.register(get_types_from_msg(m.schema.data.decode(), m.type_name))
+    for m in recording.messages[:200]:
+        decoded = store.deserialize_cdr(m.data, m.type_name)
+        assert decoded.__msgtype__ == m.type_name
+
+
+def test_info_reads_like_ros2_bag_info_and_survives_a_closed_pipe(recorded_run):
+    path, *_ = recorded_run
+    bag = str(Path(sys.prefix) / "bin" / "implant-bag")
+    table = subprocess.run([bag, "info", str(path)], capture_output=True, text=True, timeout=60)
+    assert table.returncode == 0, table.stderr
+    lines = table.stdout.splitlines()
+    for field_name in ("Files:", "Bag size:", "Storage id:", "Duration:", "Start:", "End:", "Messages:",
+                       "Compression:", "Topic information:"):
+        assert any(line.startswith(field_name) for line in lines), field_name
+    assert "zstd" in next(line for line in lines if line.startswith("Compression:"))
+    summary = json.loads(subprocess.run([bag, "info", "--json", str(path)], capture_output=True, text=True,
+                                        timeout=60).stdout)
+    joint_line = next(line for line in lines if "Topic: /joint_states " in line)
+    assert "Type: sensor_msgs/msg/JointState" in joint_line
+    assert f"Count: {summary['topics']['/joint_states']['count']}" in joint_line.replace("Count:  ", "Count: ")
+    assert joint_line.endswith("Serialization Format: cdr")
+    assert summary["messages"] == sum(t["count"] for t in summary["topics"].values())
+    assert summary["size_bytes"] == path.stat().st_size
+    piped = subprocess.run(f"'{bag}' info --json '{path}' | head -n 2", shell=True, capture_output=True, text=True,
+                           timeout=60)
+    assert len(piped.stdout.splitlines()) == 2
+    # A reader that leaves at once (`true` reads nothing): every write meets a closed pipe.
+    closed = subprocess.run(f"'{bag}' info '{path}' | true", shell=True, capture_output=True, text=True, timeout=60)
+    for result in (piped, closed):
+        assert "Traceback" not in result.stderr and "BrokenPipe" not in result.stderr, result.stderr

@@ -40,7 +40,8 @@ def test_colcon_builds_every_package(tmp_path):
         assert (install / node / "lib" / node / node).exists(), f"console entry point of {node}"
     # The generated interfaces import from the install tree (as after `source install/setup.bash`).
     msgs = install / "implant_msgs"
-    run_env = dict(env, PYTHONPATH=str(msgs / "lib" / "python3.11" / "site-packages"),
+    site = msgs / "lib" / f"python{sys.version_info[0]}.{sys.version_info[1]}" / "site-packages"
+    run_env = dict(env, PYTHONPATH=str(site),
                    LD_LIBRARY_PATH=str(msgs / "lib"))
     # Let the child run the ROS wheels' bootstrap itself: it adds their library folders to LD_LIBRARY_PATH.
     run_env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)

@@ -10,11 +10,13 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import sys
 import time
 from collections import Counter, defaultdict
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +54,7 @@ class Recording:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     damage: str = ""
     indexed: bool = True
+    compression: list[str] = field(default_factory=list)  # of the chunks, from the summary (empty: unknown)
 
     def decoded(self, topic: str | None = None) -> Iterator[tuple[RawMessage, Any]]:
         """Decoded messages (of one topic, or all) in log-time order."""
@@ -105,6 +108,7 @@ def read_recording(path: str | Path) -> Recording:
             if summary is None:
                 raise McapError("no summary")
             _check_ros2(path, header.profile, summary.schemas.values(), summary.channels.values())
+            recording.compression = sorted({c.compression or "none" for c in summary.chunk_indexes})
             for schema, channel, message in reader.iter_messages(log_time_order=True):
                 recording.messages.append(_raw(schema, channel, message))
             recording.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
@@ -167,17 +171,69 @@ def _scan(recording: Recording) -> None:
 
 # ---------------------------------------------------------------------------------------------------- info
 def info(recording: Recording) -> dict[str, Any]:
-    """Topics, types, counts, duration and run metadata."""
+    """What ``ros2 bag info`` tells (file, size, duration, start and end, counts, compression, topics with their
+    type and serialization format), plus the run's metadata and any damage."""
     times = [m.log_time for m in recording.messages]
-    types = recording.types()
+    counts = recording.counts()
+    topics = {}
+    for m in recording.messages:
+        if m.topic not in topics:
+            topics[m.topic] = {"type": m.type_name, "count": counts[m.topic],
+                               "serialization_format": m.channel.message_encoding}
     return {
         "file": str(recording.path),
+        "size_bytes": recording.path.stat().st_size,
+        "storage": "mcap",
         "messages": len(recording.messages),
         "duration_s": (max(times) - min(times)) / 1e9 if times else 0.0,
-        "topics": {t: {"type": types[t], "count": n} for t, n in sorted(recording.counts().items())},
+        "start_ns": min(times) if times else None,
+        "end_ns": max(times) if times else None,
+        "compression": recording.compression or ["unknown (no summary)"],
+        "topics": dict(sorted(topics.items())),
         "run": recording.run_metadata(),
         "damage": recording.damage,
     }
+
+
+def _human_size(size: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if size < 1024 or unit == "GiB":
+            return f"{size:.1f} {unit}" if unit != "B" else f"{int(size)} B"
+        size /= 1024
+    raise AssertionError("unreachable")
+
+
+def _human_time(ns: int | None) -> str:
+    if ns is None:
+        return "-"
+    stamp = datetime.fromtimestamp(ns / 1e9, tz=UTC)
+    return f"{stamp:%b %d %Y %H:%M:%S}.{ns % 1_000_000_000 // 1_000_000:03d} UTC ({ns / 1e9:.9f})"
+
+
+def format_info(summary: dict[str, Any]) -> str:
+    """``implant-bag info``'s table, laid out as ``ros2 bag info``'s."""
+    rows = [("Files", Path(summary["file"]).name), ("Bag size", _human_size(summary["size_bytes"])),
+            ("Storage id", summary["storage"]), ("Duration", f"{summary['duration_s']:.3f}s"),
+            ("Start", _human_time(summary["start_ns"])), ("End", _human_time(summary["end_ns"])),
+            ("Messages", str(summary["messages"])), ("Compression", ", ".join(summary["compression"]))]
+    width = max(len(name) for name, _ in rows + [("Topic information", "")]) + 2
+    lines = [f"{name + ':':<{width}}{value}" for name, value in rows]
+    topic_width = max((len(t) for t in summary["topics"]), default=0)
+    type_width = max((len(t["type"]) for t in summary["topics"].values()), default=0)
+    count_width = max((len(str(t["count"])) for t in summary["topics"].values()), default=0)
+    for i, (topic, t) in enumerate(summary["topics"].items()):
+        label = "Topic information:" if i == 0 else ""
+        lines.append(f"{label:<{width}}Topic: {topic:<{topic_width}} | Type: {t['type']:<{type_width}} | "
+                     f"Count: {t['count']:>{count_width}} | Serialization Format: {t['serialization_format']}")
+    if not summary["topics"]:
+        lines.append(f"{'Topic information:':<{width}}(none)")
+    for i, (key, value) in enumerate(summary["run"].items()):
+        label = "Run:" if i == 0 else ""
+        text = value if isinstance(value, str) else json.dumps(value)
+        lines.append(f"{label:<{width}}{key}: {text}")
+    if summary["damage"]:
+        lines.append(f"{'Damage:':<{width}}{summary['damage']}")
+    return "\n".join(lines)
 
 
 # -------------------------------------------------------------------------------------------------- report
@@ -346,10 +402,20 @@ def play(recording: Recording, rate: float = 1.0, loop: bool = False, topics: li
 
 # ----------------------------------------------------------------------------------------------------- CLI
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except BrokenPipeError:  # `implant-bag info ... | head`: the reader left; say nothing more
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
+
+
+def _main(argv: list[str] | None) -> int:
     parser = argparse.ArgumentParser(prog="implant-bag", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    p_info = sub.add_parser("info", help="topics, types, counts, duration, run metadata")
+    p_info = sub.add_parser("info", help="size, duration, topics, types, counts, run metadata (as ros2 bag info)")
     p_info.add_argument("bag")
+    p_info.add_argument("--json", action="store_true", help="print the summary as JSON (for scripts)")
     p_report = sub.add_parser("report", help="returns, planning latency, noise statistics; JSON, CSV and PNG")
     p_report.add_argument("bag")
     p_report.add_argument("--out", help="output folder (default: <bag folder>/report)")
@@ -367,7 +433,9 @@ def main(argv: list[str] | None = None) -> int:
     if recording.damage:
         print(f"warning: {recording.damage}", file=sys.stderr)
     if args.command == "info":
-        print(json.dumps(info(recording), indent=2))
+        summary = info(recording)
+        print(json.dumps(summary, indent=2) if args.json else format_info(summary))
+        sys.stdout.flush()
     elif args.command == "report":
         out = Path(args.out) if args.out else recording.path.parent / "report"
         result = write_report(recording, out)

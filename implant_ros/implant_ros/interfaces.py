@@ -9,11 +9,11 @@ import functools
 import importlib
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
 from rclpy.qos import QoSProfile
-from rosidl_parser.definition import AbstractNestedType, NamespacedType
 
 SCHEMA_SEPARATOR = "=" * 80
 
@@ -47,30 +47,48 @@ def _definition_file(type_name: str, suffix: str) -> Path:
                      f"{sys.prefix})")
 
 
-def _nested_types(cls: type) -> list[str]:
-    names = []
-    for slot in cls.SLOT_TYPES:
-        while isinstance(slot, AbstractNestedType):
-            slot = slot.value_type
-        if isinstance(slot, NamespacedType):
-            names.append("/".join(slot.namespaces + [slot.name]))
-    return names
+# rosbag2_cpp's LocalMessageDefinitionSource: a field's type is the first word of a line; an unqualified one belongs
+# to the package of the file it appears in. Dependencies are named as the field spells them ("std_msgs/Header"),
+# which is the name Foxglove's parser matches a field against.
+_MSG_FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
+_PACKAGE_TYPENAME = re.compile(r"^([a-zA-Z0-9_]+)/(?:msg/|srv/)?([a-zA-Z0-9_]+)$")
+_PRIMITIVE_TYPES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
+                    "uint32", "int64", "uint64", "string"}
+
+
+def _msg_dependencies(text: str, package: str) -> list[str]:
+    found = set()
+    for match in _MSG_FIELD_TYPE.finditer(text):
+        name = match.group(1)
+        if name not in _PRIMITIVE_TYPES:
+            found.add(name if "/" in name else f"{package}/{name}")
+    return sorted(found)  # rosbag2 keeps them in a std::set
+
+
+def _msg_text(type_name: str) -> tuple[str, str]:
+    match = _PACKAGE_TYPENAME.match(type_name)
+    if match is None:
+        raise ValueError(f"{type_name!r} is not a message type name (pkg/msg/Type or pkg/Type)")
+    package, name = match.groups()
+    return package, _definition_file(f"{package}/msg/{name}", ".msg").read_text()
 
 
 @functools.cache
 def ros2msg_schema(type_name: str) -> str:
-    """The rosbag2-style ``ros2msg`` schema: the type's .msg text, then every nested type's, each after a line of
-    80 ``=`` and ``MSG: pkg/msg/Type``."""
-    parts = [_definition_file(type_name, ".msg").read_text()]
-    seen, queue = {type_name}, list(_nested_types(message_class(type_name)))
-    while queue:
-        nested = queue.pop(0)
-        if nested in seen:
-            continue
-        seen.add(nested)
-        parts.append(f"{SCHEMA_SEPARATOR}\nMSG: {nested}\n{_definition_file(nested, '.msg').read_text()}")
-        queue.extend(_nested_types(message_class(nested)))
-    return "\n".join(p.rstrip("\n") for p in parts) + "\n"
+    """The ``ros2msg`` schema text exactly as rosbag2 writes it: the type's .msg text, then, depth first, each
+    dependency's after a line of 80 ``=`` and ``MSG: pkg/Type`` (the name as the field spells it)."""
+    seen: set[str] = set()
+
+    def append(name: str) -> str:
+        package, text = _msg_text(name)
+        for dependency in _msg_dependencies(text, package):
+            if dependency not in seen:
+                seen.add(dependency)
+                text += f"\n{SCHEMA_SEPARATOR}\nMSG: {dependency}\n" + append(dependency)
+        return text
+
+    message_class(type_name)  # a clear error for a type that is not installed
+    return append(type_name)
 
 
 @functools.cache

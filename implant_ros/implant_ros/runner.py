@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -20,8 +21,22 @@ class ParameterError(ValueError):
     """A node parameter has a bad value; the message names it."""
 
 
+def _wants_help(args: list[str]) -> bool:
+    own = args[: args.index("--ros-args")] if "--ros-args" in args else args
+    return any(a in ("-h", "--help") for a in own[1:])
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """Create the node from ``factory`` and spin it until shutdown; returns the process exit code."""
+    """Create the node from ``factory`` and spin it until shutdown; returns the process exit code.
+
+    ``--help`` (before any ``--ros-args``) prints how to start the node and what it does, and exits.
+    """
+    argv = sys.argv if args is None else args
+    if _wants_help(argv):
+        doc = sys.modules[factory.__module__].__doc__ or ""
+        print(f"usage: {Path(argv[0]).name} [--ros-args -p NAME:=VALUE ... -r FROM:=TO ...]\n\n{doc.strip()}\n\n"
+              "Parameters, topics and services: docs/ (simulator.md, planner.md, perturbations.md, recording.md).")
+        return 0
     ensure_localhost_discovery()
     # rclpy's own handlers (SignalHandlerOptions.ALL, the default) take SIGTERM (docker stop, a supervisor) as they
     # take Ctrl-C: the context shuts down from C, spin raises, and the recorder finishes its file. A Python handler

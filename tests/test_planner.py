@@ -153,10 +153,50 @@ def test_deadline_is_never_waited_for(fallback):
     assert not decision.deadline_met and decision.fallback == fallback
     assert decision.horizon_reached < 200
     if fallback == "policy_mean":
-        assert np.array_equal(decision.action, planner.fallback_action(qpos, qvel))
+        policy = Planner(bundle, PlannerConfig(method="policy")).decide(qpos, qvel)
+        assert np.array_equal(decision.action, policy.action)
     else:
         assert np.array_equal(decision.action, decision.candidates[decision.chosen_index])
     assert planner.decide(qpos, qvel, deadline_s=60).deadline_met
+
+
+@pytest.mark.parametrize("horizon", [0, 1, 2])
+def test_a_deadline_passed_in_the_last_step_or_the_scoring_is_reported_missed(horizon):
+    planner = Planner(ModelBundle.random("Hopper"), PlannerConfig(budget=20, horizon=horizon))
+    qpos, qvel = some_state("Hopper")
+    decision = planner.decide(qpos, qvel, deadline_s=1e-6)
+    assert decision.planning_time_s > 1e-6
+    assert not decision.deadline_met
+
+
+def test_a_newer_state_preempts_the_plan_with_the_best_candidate_so_far():
+    planner = Planner(ModelBundle.random("Hopper", seed=3), PlannerConfig(budget=8, horizon=40))
+    qpos, qvel = some_state("Hopper")
+    checks = []
+    decision = planner.decide(qpos, qvel, should_stop=lambda: checks.append(1) or len(checks) >= 5)
+    assert decision.fallback == "preempted" and decision.deadline_met
+    assert decision.horizon_reached == 5 and decision.plan.shape == (5, 3)
+    # Cut at depth 5, it is the plan an H=5 decision makes (the same draws, value bootstrapped at depth 5).
+    short = planner.decide(qpos, qvel, horizon=5)
+    np.testing.assert_array_equal(decision.returns, short.returns)
+    np.testing.assert_array_equal(decision.action, short.action)
+
+
+def test_warm_start_puts_the_shifted_plan_in_candidate_zero_and_leaves_the_others():
+    bundle = ModelBundle.random("Hopper", seed=4)
+    planner = Planner(bundle, PlannerConfig(budget=6, horizon=8, gamma=0.99, threads=1))
+    qpos, qvel = some_state("Hopper")
+    cold = planner.decide(qpos, qvel)
+    nominal = np.full((8, 3), 0.3)
+    warm = planner.decide(qpos, qvel, nominal=nominal)
+    np.testing.assert_array_equal(warm.candidates[0], nominal[0])
+    np.testing.assert_array_equal(warm.candidates[1:], cold.candidates[1:])
+    np.testing.assert_array_equal(warm.returns[1:], cold.returns[1:])
+    # Candidate 0's score is that of the nominal sequence itself.
+    expected = reference_returns(bundle, qpos, qvel, warm.candidates[:1], 8, 0.99, nominal=nominal)
+    np.testing.assert_allclose(warm.returns[0], expected[0], rtol=2e-5, atol=2e-5)
+    if warm.chosen_index == 0:
+        np.testing.assert_array_equal(warm.plan, nominal)
 
 
 def test_confounded_bundle_plans_with_its_own_observation():

@@ -32,6 +32,7 @@ releases the GIL), one policy call per horizon step, and one reward call and one
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import mujoco
@@ -113,6 +114,8 @@ class Decision:
     fallback: str = ""
     horizon_reached: int = 0
     simulated_steps: int = 0  # environment steps actually simulated (finished rollouts stop early)
+    # The chosen candidate's actions over the horizon reached (first action included): what a warm start shifts.
+    plan: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
 
 class RolloutDynamics:
@@ -123,7 +126,6 @@ class RolloutDynamics:
         self.batch = mujoco.batch.Batch(env.model, nsim=nsim, nthread=threads)
         self.qpos, self.qvel = self.batch.bind("qpos"), self.batch.bind("qvel")
         self.ctrl = self.batch.bind("ctrl")
-        self.warmstart = self.batch.bind("qacc_warmstart")
 
     def restore(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
         """Put every simulation in the state (qpos, qvel), as ``Simulation.set_state`` does for one."""
@@ -170,20 +172,36 @@ class Planner:
 
     # ------------------------------------------------------------------ the decision
     def decide(self, qpos: np.ndarray, qvel: np.ndarray, nuisance: np.ndarray | None = None,
-               deadline_s: float | None = None) -> Decision:
+               deadline_s: float | None = None, *, horizon: int | None = None, nominal: np.ndarray | None = None,
+               should_stop: Callable[[], bool] | None = None, started_at: float | None = None) -> Decision:
         """Choose the action for the full state (qpos, qvel).
 
+        With only the first three arguments this is the paper's Algorithm 1 (what lockstep runs and sweeps use);
+        the keyword arguments are for planning in real time (:mod:`implant_core.realtime`).
+
         :param nuisance: the current observation's nuisance features (confounded bundles only).
-        :param deadline_s: seconds the decision may take; past it the planner stops and falls back.
+        :param deadline_s: seconds the decision may take (from ``started_at``); past it the planner stops and
+            falls back.
+        :param horizon: rollout steps of this decision (None: the configured H).
+        :param nominal: a warm start, (L, nu) actions: candidate 0 follows them for its first L steps instead of
+            the policy (the other candidates are drawn as usual).
+        :param should_stop: checked after every horizon step; True stops the plan as a deadline does (a newer state
+            preempts the plan in progress).
+        :param started_at: ``time.perf_counter()`` at which the deadline's clock started (default: now).
         """
-        start = time.perf_counter()
+        start = time.perf_counter() if started_at is None else started_at
         obs0 = self.obs_model.observe(qpos, qvel, nuisance)
         if not self.config.plans:
             action = self.env.clip_action(self.bundle.mean_action(obs0).astype(np.float64))
-            return Decision(action=action, planning_time_s=time.perf_counter() - start)
+            return Decision(action=action, planning_time_s=time.perf_counter() - start, plan=action[None])
         rng = state_rng(self.config.seed, PLANNER_STREAM, qpos, qvel)
-        decision = self._plan(qpos, qvel, obs0, rng, start, None if deadline_s is None else start + deadline_s)
-        decision.planning_time_s = time.perf_counter() - start
+        deadline = None if deadline_s is None else start + deadline_s
+        decision = self._plan(qpos, qvel, obs0, rng, deadline, self.config.horizon if horizon is None else horizon,
+                              nominal, should_stop)
+        finished = time.perf_counter()
+        decision.planning_time_s = finished - start
+        # The last rollout step and the scoring can run past the deadline too.
+        decision.deadline_met = decision.deadline_met and (deadline is None or finished <= deadline)
         return decision
 
     def _first_actions(self, obs0: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -208,15 +226,18 @@ class Planner:
         nuisance = self.obs_model.nuisance(qvel, previous_action, "train")
         return self.obs_model.observe(qpos, qvel, nuisance)
 
-    def _plan(self, qpos: np.ndarray, qvel: np.ndarray, obs0: np.ndarray, rng: np.random.Generator, start: float,
-              deadline: float | None) -> Decision:
-        env, horizon = self.env, self.config.horizon
+    def _plan(self, qpos: np.ndarray, qvel: np.ndarray, obs0: np.ndarray, rng: np.random.Generator,
+              deadline: float | None, horizon: int, nominal: np.ndarray | None,
+              should_stop: Callable[[], bool] | None) -> Decision:
+        env = self.env
         budget = self.config.budget
         dynamics = self.dynamics
         assert dynamics is not None
         dynamics.restore(qpos, qvel)
 
         candidates = env.clip_action(self._first_actions(obs0, rng).astype(np.float64))
+        if nominal is not None and len(nominal):
+            candidates[0] = env.clip_action(nominal[0])
         obs = np.broadcast_to(obs0, (budget, obs0.shape[-1]))
         alive = np.ones(budget, dtype=bool)
         # Rewards are scored in one call after the rollouts: keep each step's inputs and who was alive.
@@ -227,6 +248,8 @@ class Planner:
         for t in range(steps):
             if t > 0:
                 action = env.clip_action(self._rollout_actions(obs, rng).astype(np.float64))
+                if nominal is not None and t < len(nominal):
+                    action[0] = env.clip_action(nominal[t])
             step_obs.append(obs)
             step_actions.append(action)
             step_alive.append(alive.copy())
@@ -239,15 +262,20 @@ class Planner:
             alive &= ~(env.terminated(next_qpos, next_qvel) | unstable)
             if not alive.any():
                 break
-            if deadline is not None and time.perf_counter() > deadline and t + 1 < steps:
-                late = self._late(candidates, obs0, step_obs, step_actions, step_alive, obs, alive, t + 1)
-                late.simulated_steps = simulated
-                return late
+            if t + 1 < steps:
+                if deadline is not None and time.perf_counter() > deadline:
+                    late = self._late(candidates, obs0, step_obs, step_actions, step_alive, obs, alive, t + 1)
+                    late.simulated_steps = simulated
+                    return late
+                if should_stop is not None and should_stop():
+                    late = self._late(candidates, obs0, step_obs, step_actions, step_alive, obs, alive, t + 1)
+                    late.simulated_steps, late.deadline_met, late.fallback = simulated, True, "preempted"
+                    return late
 
         returns = self._score(step_obs, step_actions, step_alive, obs, alive, horizon)
         best = int(np.argmax(returns))
         return Decision(action=candidates[best], candidates=candidates, returns=returns, chosen_index=best,
-                        horizon_reached=horizon, simulated_steps=simulated)
+                        horizon_reached=horizon, simulated_steps=simulated, plan=_plan_of(step_actions, best))
 
     def _score(self, step_obs, step_actions, step_alive, final_obs, final_alive, horizon: int) -> np.ndarray:
         """sum_{t<H} gamma^t r(s_t, a_t) [alive] + gamma^H V(s_H) [alive]; H = 0 scores V(s_1) alone."""
@@ -267,12 +295,12 @@ class Planner:
             returns = self._score(step_obs, step_actions, step_alive, obs, alive, reached)
             best = int(np.argmax(returns))
             return Decision(action=candidates[best], candidates=candidates, returns=returns, chosen_index=best,
-                            deadline_met=False, fallback="best_so_far", horizon_reached=reached)
+                            deadline_met=False, fallback="best_so_far", horizon_reached=reached,
+                            plan=_plan_of(step_actions, best))
         action = self.env.clip_action(self.bundle.mean_action(obs0).astype(np.float64))
         return Decision(action=action, candidates=candidates, deadline_met=False, fallback="policy_mean",
                         horizon_reached=reached)
 
-    def fallback_action(self, qpos: np.ndarray, qvel: np.ndarray, nuisance: np.ndarray | None = None) -> np.ndarray:
-        """The policy's mean action (what a node publishes when it cannot plan in time)."""
-        obs0 = self.obs_model.observe(qpos, qvel, nuisance)
-        return self.env.clip_action(self.bundle.mean_action(obs0).astype(np.float64))
+
+def _plan_of(step_actions: list[np.ndarray], index: int) -> np.ndarray:
+    return np.stack([actions[index] for actions in step_actions])

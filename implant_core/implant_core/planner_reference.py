@@ -16,10 +16,12 @@ from implant_core.observations import ObservationModel
 
 
 def reference_returns(bundle: ModelBundle, qpos: np.ndarray, qvel: np.ndarray, candidates: np.ndarray,
-                      horizon: int, gamma: float, random_rollouts: np.random.Generator | None = None) -> np.ndarray:
+                      horizon: int, gamma: float, random_rollouts: np.random.Generator | None = None,
+                      nominal: np.ndarray | None = None) -> np.ndarray:
     """Estimated return of each candidate first action from the state (qpos, qvel).
 
     :param random_rollouts: when given, later actions are uniform random (GAIL-Reward-Only), else the policy mean.
+    :param nominal: when given, later actions follow this (L, nu) sequence while it lasts (a warm start's plan).
     """
     sim = Simulation(bundle.environment)
     env = sim.env
@@ -33,6 +35,8 @@ def reference_returns(bundle: ModelBundle, qpos: np.ndarray, qvel: np.ndarray, c
         for t in range(max(horizon, 1)):
             if t == 0:
                 action = env.clip_action(first_action)
+            elif nominal is not None and t < len(nominal):
+                action = env.clip_action(nominal[t])
             elif random_rollouts is not None:
                 action = random_rollouts.uniform(env.action_low, env.action_high)
             else:

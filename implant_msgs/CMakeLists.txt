@@ -23,6 +23,7 @@ foreach(_target IN LISTS _imported)
 endforeach()
 
 rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/ActionCommand.msg"
   "msg/AppliedPerturbation.msg"
   "msg/EpisodeStep.msg"
   "msg/NuisanceFeatures.msg"

@@ -8,9 +8,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from implant_msgs.msg import EpisodeStep, StatePerturbation
+from implant_msgs.msg import ActionCommand, EpisodeStep, StatePerturbation
 from implant_ros import topics
-from implant_ros.conversions import make_command, ns_from_time
+from implant_ros.conversions import make_action_command, ns_from_time
 from implant_ros.qos import CLOCK_QOS, LOOP_QOS, STATE_QOS
 
 
@@ -25,22 +25,27 @@ class SimClient(Node):
         self.create_subscription(JointState, topics.JOINT_STATES, self.states.append, STATE_QOS)
         self.create_subscription(EpisodeStep, topics.EPISODE_STEP, self.steps.append, LOOP_QOS)
         self.create_subscription(Clock, topics.CLOCK, lambda m: self.clock.append(ns_from_time(m.clock)), CLOCK_QOS)
-        self.command_pub = self.create_publisher(Float64MultiArray, topics.SIM_COMMANDS, LOOP_QOS)
+        self.command_pub = self.create_publisher(ActionCommand, topics.SIM_ACTION, LOOP_QOS)
+        self.untagged_pub = self.create_publisher(Float64MultiArray, topics.SIM_COMMANDS, LOOP_QOS)
         self.perturbation_pub = self.create_publisher(StatePerturbation, topics.STATE_PERTURBATION, LOOP_QOS)
 
     @property
     def last_stamp(self) -> int:
         return ns_from_time(self.states[-1].header.stamp)
 
-    def send(self, action, tagged: bool = True, stamp: int | None = None) -> None:
-        if stamp is None and tagged:
-            stamp = self.last_stamp
-        self.command_pub.publish(make_command(np.asarray(action, dtype=float), stamp))
+    def send(self, action, tagged: bool = True, stamp: int | None = None, target: int | None = None) -> None:
+        """A stamped command on sim/action (for the newest state unless ``stamp``), or an untagged one."""
+        if not tagged:
+            self.send_raw(action)
+            return
+        stamp = self.last_stamp if stamp is None else stamp
+        self.command_pub.publish(make_action_command(np.asarray(action, dtype=float), stamp, target))
 
     def send_raw(self, values) -> None:
+        """An untagged forward-command message on sim/commands."""
         msg = Float64MultiArray()
         msg.data = [float(v) for v in values]
-        self.command_pub.publish(msg)
+        self.untagged_pub.publish(msg)
 
     def perturb(self, joint_names, dqpos, dqvel, stamp: int | None = None) -> None:
         msg = StatePerturbation()
@@ -52,4 +57,4 @@ class SimClient(Node):
         self.perturbation_pub.publish(msg)
 
     def connected(self, count: int = 1) -> bool:
-        return self.command_pub.get_subscription_count() >= count
+        return min(self.command_pub.get_subscription_count(), self.untagged_pub.get_subscription_count()) >= count

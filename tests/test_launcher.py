@@ -38,10 +38,10 @@ def test_launcher_runs_records_and_reports(tmp_path, cheetah_bundle):
     recording = read_recording(out / "run.mcap")
     assert recording.indexed and not recording.damage
     counts = recording.counts()
-    for topic in ("/joint_states", "/sim/episode_step", "/sim/commands", "/sim/state_perturbation",
+    for topic in ("/joint_states", "/sim/episode_step", "/sim/action", "/sim/state_perturbation",
                   "/planner/action", "/planner/diagnostics", "/perturbation/applied", "/clock"):
         assert counts[topic] > 0, topic
-    assert counts["/planner/diagnostics"] >= 300 and counts["/sim/commands"] >= 300
+    assert counts["/planner/diagnostics"] >= 300 and counts["/sim/action"] >= 300
     returns = [float(x) for x in re.findall(r"episode \d+: return (-?[\d.]+) over 150 steps", result.stdout)]
     assert len(returns) >= 2
     report = yaml.safe_load((out / "report" / "report.json").read_text())

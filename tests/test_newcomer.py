@@ -16,6 +16,9 @@ RUNTIME_SCRIPTS = ["implant-run", "implant-bag", "implant_sim_node", "implant_pl
                    "implant_perturbation_node", "implant_recorder"]
 FULL_SCRIPTS = ["implant-train", "implant-eval"]
 HEAVY = ("torch", "stable_baselines3", "sb3_contrib", "ray", "gymnasium")
+# The pip that a stock system's `python3 -m venv` brings: Debian 12 (3.11), Ubuntu 24.04 (3.12), Debian 13 (3.13).
+# pip 23.0.1 does not run on 3.12 (pkgutil.ImpImporter is gone), so each Python gets its own distribution's.
+STOCK_PIP = {(3, 11): "23.0.1", (3, 12): "24.0", (3, 13): "25.1.1"}
 
 
 def _setup(venv: Path, profile: str) -> subprocess.CompletedProcess:
@@ -30,16 +33,17 @@ def _runs_help(script: Path) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.timeout(1800)
-def test_setup_with_debian_12s_pip_puts_every_console_script_in_bin(tmp_path):
+def test_setup_with_a_stock_systems_pip_puts_every_console_script_in_bin(tmp_path):
     """Debian 12's venv brings pip 23.0.1, which installs a setup.py-only package through `setup.py develop`
     (scripts into lib/<pkg>); the setup must give the same .venv as any newer pip."""
     venv = tmp_path / "venv"
+    stock = STOCK_PIP[sys.version_info[:2]]
     subprocess.run([str(Path(sys.base_prefix) / "bin" / "python3"), "-m", "venv", str(venv)], check=True, timeout=120)
-    pinned = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "-q", "pip==23.0.1"],
+    pinned = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "-q", f"pip=={stock}"],
                             capture_output=True, text=True, timeout=300)
     assert pinned.returncode == 0, pinned.stderr
     version = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "--version"], capture_output=True, text=True)
-    assert version.stdout.startswith("pip 23.0.1 ")
+    assert version.stdout.startswith(f"pip {stock} ")
 
     runtime = _setup(venv, "runtime")
     assert runtime.returncode == 0, runtime.stdout + runtime.stderr

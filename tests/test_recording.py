@@ -25,7 +25,7 @@ from implant_ros.recorder import RecorderNode
 from tests.conftest import call_service, spin_until
 from tests.test_stack_nodes import params, start_stack
 
-STACK_TOPICS = ["/joint_states", "/sim/episode_step", "/sim/commands", "/sim/state_perturbation", "/planner/action",
+STACK_TOPICS = ["/joint_states", "/sim/episode_step", "/sim/action", "/sim/state_perturbation", "/planner/action",
                 "/planner/diagnostics", "/perturbation/applied", "/clock"]
 
 
@@ -368,7 +368,7 @@ def test_every_recorded_message_decodes_in_foxglove_readers(recorded_run):
     assert len(foxglove) == len(recording.messages) > 0
     types = {m["schema"] for m in foxglove}
     assert {"sensor_msgs/msg/JointState", "implant_msgs/msg/EpisodeStep", "implant_msgs/msg/PlannerDiagnostics",
-            "implant_msgs/msg/AppliedPerturbation", "std_msgs/msg/Float64MultiArray"} <= types
+            "implant_msgs/msg/AppliedPerturbation", "implant_msgs/msg/ActionCommand"} <= types
     python = {(m.topic, m.log_time): _plain(decoded) for m, decoded in recording.decoded()}
     mismatched = [(m["topic"], m["log_time"]) for m in foxglove
                   if not _close(m["message"], python[(m["topic"], int(m["log_time"]))])]

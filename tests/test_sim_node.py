@@ -207,3 +207,42 @@ def test_realtime_mode_holds_the_last_command_and_reports_its_rate(executor, ros
     assert 0.6 * expected <= steps <= 1.2 * expected, steps
     assert all(list(m.action) == [0.2] * 6 for m in client.steps[3:] if m.action)
     assert sim.realtime_factor_achieved > 1.0
+
+
+def test_realtime_holds_the_newest_stamped_command_reports_its_age_and_never_loses_a_perturbation(
+        executor, ros_context):
+    """Real time: a command computed from an older state is applied (not dropped as stale), its age and lag are
+    reported every step; only a command older than the one held is dropped; a late state perturbation is applied
+    at the next step."""
+    sim, client = start(executor, ros_context, environment="HalfCheetah", mode="realtime", seed=0)
+    period = dt_ns(sim.env)
+    assert spin_until(executor, lambda: len(client.steps) >= 4, timeout=5)
+    assert all(m.action_age == -1 and m.action_lag == -1 for m in client.steps[1:4]), "the initial hold"
+    assert sim.counters["initial_hold_steps"] >= 3
+
+    old = ns_from_time(client.states[-3].header.stamp)  # two steps behind, at least
+    client.send([0.3] * 6, stamp=old)
+    assert spin_until(executor, lambda: client.steps[-1].action_age >= 2, timeout=5)
+    applied = client.steps[-1]
+    assert list(applied.action) == [0.3] * 6
+    state_step = ns_from_time(applied.header.stamp) - period  # the step from which this step started
+    assert applied.action_age == (state_step - old) // period == applied.action_lag
+    assert sim.counters["late_actions"] == 1 and sim.counters["stale_commands"] == 0
+
+    client.send([-0.5] * 6, stamp=old - period)  # older than the one held
+    assert spin_until(executor, lambda: sim.counters["dropped_commands"] == 1, timeout=5)
+    count = len(client.steps)
+    assert spin_until(executor, lambda: len(client.steps) >= count + 2, timeout=5)
+    assert all(list(m.action) == [0.3] * 6 for m in client.steps[count:])
+
+    newest = ns_from_time(client.states[-1].header.stamp)
+    client.send([0.1] * 6, stamp=newest, target=newest + 3 * period)  # planned for a later step
+    assert spin_until(executor, lambda: list(client.steps[-1].action) == [0.1] * 6, timeout=5)
+    assert client.steps[-1].action_lag < client.steps[-1].action_age
+
+    # A transition-noise delta for a step already simulated: applied at the next step, counted late.
+    x_before = client.steps[-1].x_position
+    client.perturb(["rootx"], [100.0], [0.0], stamp=ns_from_time(client.states[-2].header.stamp))
+    assert spin_until(executor, lambda: sim.counters["late_perturbations"] == 1, timeout=5)
+    assert spin_until(executor, lambda: client.steps[-1].x_position > x_before + 90, timeout=5)
+    assert sim.counters["rejected_perturbations"] == 0

@@ -12,11 +12,11 @@ from implant_core.bundle import ModelBundle
 from implant_core.envs import Environment, Simulation
 from implant_core.perturbations import PerturbationConfig, Perturber
 from implant_core.planner import Planner, PlannerConfig
-from implant_msgs.msg import AppliedPerturbation, NuisanceFeatures, PlannerDiagnostics
+from implant_msgs.msg import ActionCommand, AppliedPerturbation, NuisanceFeatures, PlannerDiagnostics
 from implant_perturbation_node.perturbation_node import PerturbationNode
 from implant_planner_node.planner_node import PlannerNode
 from implant_ros import topics
-from implant_ros.conversions import make_command, state_from_joint_state
+from implant_ros.conversions import make_action_command, state_from_joint_state
 from implant_ros.qos import LOOP_QOS
 from implant_ros.runner import ParameterError
 from implant_sim_node.sim_node import SimNode
@@ -122,14 +122,13 @@ def test_pass_through_is_exact(executor, ros_context):
     pert = PerturbationNode(context=ros_context, parameter_overrides=params(environment="Walker2d", kind="none"))
     client = SimClient(ros_context)
     received = []
-    from std_msgs.msg import Float64MultiArray
-
-    client.create_subscription(Float64MultiArray, topics.SIM_COMMANDS, received.append, LOOP_QOS)
-    planner_pub = client.create_publisher(Float64MultiArray, topics.PLANNER_ACTION, LOOP_QOS)
+    client.create_subscription(ActionCommand, topics.SIM_ACTION, received.append, LOOP_QOS)
+    planner_pub = client.create_publisher(ActionCommand, topics.PLANNER_ACTION, LOOP_QOS)
     for node in (pert, client):
         executor.add_node(node)
     assert spin_until(executor, lambda: planner_pub.get_subscription_count() > 0)
-    sent = [make_command(np.random.default_rng(i).uniform(-3, 3, 6), 8_000_000 * i) for i in range(20)]
+    sent = [make_action_command(np.random.default_rng(i).uniform(-3, 3, 6), 8_000_000 * i, 8_000_000 * (i + i % 3))
+            for i in range(20)]
     for msg in sent:
         planner_pub.publish(msg)
     assert spin_until(executor, lambda: len(received) == 20)

@@ -19,6 +19,13 @@ float64 x_position
 float64 x_velocity
 # The action that was applied (after clipping to the action bounds).
 float64[] action
+# Age of the applied action in control periods: this step minus the step of the newest state the decision behind
+# it used (0: decided from this step's own state, as in lockstep). -1: no stamped action yet (the initial hold at
+# the start of an episode) or an untagged command.
+int32 action_age
+# Control periods between the step the applied action was computed for and this step (0: on time; 1 or more: it
+# arrived late or is held past its step). -1 as for action_age.
+int32 action_lag
 # Whether the episode ended at this step: terminated (unhealthy state) or truncated (time limit, instability).
 bool terminated
 bool truncated

@@ -25,13 +25,25 @@ float64[] candidate_returns
 # Index of the chosen candidate in candidate_actions (-1 when no candidate was scored, e.g. a fallback).
 int32 chosen_index
 
-# Wall-clock time spent planning, milliseconds.
+# Real time: the horizon the plan was started with (adaptive) and the depth every candidate reached (a deadline
+# or a newer state can stop a plan early); in lockstep both are the configured horizon.
+uint32 horizon_started
+uint32 horizon_reached
+# Real time: the sim time of the step the action was computed for (header.stamp plus the compensated steps), the
+# steps the planner predicted ahead through the actions in flight (latency compensation), and whether candidate 0
+# was the previous plan shifted (warm start).
+builtin_interfaces/Time target_stamp
+uint32 compensated_steps
+bool warm_started
+
+# Wall-clock time spent planning, milliseconds (real time: from the state's arrival to the action's publication).
 float64 planning_time_ms
 # Deadline in milliseconds (0 = no deadline, as in lockstep).
 float64 deadline_ms
 # False when the deadline passed before planning finished.
 bool deadline_met
-# What was published instead of a finished plan: "" (none), "policy_mean" or "best_so_far".
+# What was published instead of a finished plan: "" (none), "policy_mean" or "best_so_far" (the deadline passed),
+# "preempted" (a newer state arrived; the best candidate so far).
 string fallback
 # Decisions made and deadlines missed since the node started.
 uint64 decisions

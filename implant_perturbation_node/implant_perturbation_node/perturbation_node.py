@@ -1,9 +1,10 @@
 """Perturbation node: sits between the planner and the simulator and injects implant_core's perturbations.
 
-Action path: ``planner/action`` -> (motor noise) -> ``sim/commands``, tagged with the same stamp. For every
-command it forwards it first publishes that step's ``sim/state_perturbation`` (transition noise, or zeros), so a
-simulator run with ``expect_state_perturbation`` never waits for a perturbation that does not come, whatever
-the kind, also when the kind changes at run time. On every ``joint_states`` message with a nuisance kind
+Action path: ``planner/action`` -> (motor noise) -> ``sim/action`` (``implant_msgs/ActionCommand``, with the
+same stamps). For every command it forwards it first publishes the ``sim/state_perturbation`` of the step the
+command is for (transition noise, or zeros), so a simulator run with ``expect_state_perturbation`` never waits for
+a perturbation that does not come, whatever the kind, also when the kind changes at run time. The noise of a
+command is drawn for the state it answers. On every ``joint_states`` message with a nuisance kind
 active it publishes that state's ``perturbation/nuisance`` features. Everything injected is also published on
 ``perturbation/applied``. With kind ``none`` (or ``enabled`` false) commands are forwarded unchanged.
 """
@@ -14,17 +15,16 @@ import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
 from implant_core.envs import ENV_NAMES, Environment
 from implant_core.perturbations import KINDS, PerturbationConfig, Perturber
-from implant_msgs.msg import AppliedPerturbation, NuisanceFeatures, StatePerturbation
+from implant_msgs.msg import ActionCommand, AppliedPerturbation, NuisanceFeatures, StatePerturbation
 from implant_ros import topics
 from implant_ros.conversions import (
     dt_ns,
-    make_command,
+    make_action_command,
     ns_from_time,
-    parse_command,
+    parse_action_command,
     state_from_joint_state,
     time_from_ns,
 )
@@ -55,16 +55,15 @@ class PerturbationNode(Node):
             raise ParameterError(f"parameter {error}") from None
         self.period_ns = dt_ns(self.env)
         self.counters = {"forwarded": 0, "rejected_actions": 0, "rejected_states": 0, "nuisance_published": 0}
-        self.last_state_stamp: int | None = None
         self.last_command: tuple[int, np.ndarray] | None = None
         # Recent states by stamp: a step's noise is drawn for the state its command answers.
         self.states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-        self.command_pub = self.create_publisher(Float64MultiArray, topics.SIM_COMMANDS, LOOP_QOS)
+        self.command_pub = self.create_publisher(ActionCommand, topics.SIM_ACTION, LOOP_QOS)
         self.state_perturbation_pub = self.create_publisher(StatePerturbation, topics.STATE_PERTURBATION, LOOP_QOS)
         self.nuisance_pub = self.create_publisher(NuisanceFeatures, topics.NUISANCE_FEATURES, LOOP_QOS)
         self.applied_pub = self.create_publisher(AppliedPerturbation, topics.APPLIED_PERTURBATION, LOOP_QOS)
-        self.create_subscription(Float64MultiArray, topics.PLANNER_ACTION, self.on_action, LOOP_QOS)
+        self.create_subscription(ActionCommand, topics.PLANNER_ACTION, self.on_action, LOOP_QOS)
         self.create_subscription(JointState, topics.JOINT_STATES, self.on_joint_states, STATE_QOS)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.get_logger().info(f"{self.env.name}: {self._describe(self.perturber.config)}")
@@ -98,35 +97,34 @@ class PerturbationNode(Node):
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ action path
-    def on_action(self, msg: Float64MultiArray) -> None:
+    def on_action(self, msg: ActionCommand) -> None:
         try:
-            stamp, action = parse_command(msg, self.env.nu)
+            stamp, target, action = parse_action_command(msg, self.env.nu)
         except ValueError as error:
             self.counters["rejected_actions"] += 1
             self.get_logger().error(f"rejected planner action: {error}", throttle_duration_sec=1.0)
             return
-        step_stamp = stamp if stamp is not None else (self.last_state_stamp or 0)
         kind = self.perturber.kind
-        state = self.states.get(step_stamp)
+        state = self.states.get(stamp)
         if state is None:
             if kind in ("motor", "transition"):
-                self.get_logger().warning(f"no joint_states seen for stamp {step_stamp}: noise keyed by zeros",
+                self.get_logger().warning(f"no joint_states seen for stamp {stamp}: noise keyed by zeros",
                                           throttle_duration_sec=1.0)
             state = (np.zeros(self.env.nq), np.zeros(self.env.nv))
         applied, noise, dqpos, dqvel = self.perturber.perturb_step(action, *state)
         # The perturbation goes first: the simulator steps once it holds both, and must never miss it.
         perturbation = StatePerturbation()
-        perturbation.header.stamp = time_from_ns(step_stamp)
+        perturbation.header.stamp = time_from_ns(target)
         perturbation.joint_names = list(self.env.joint_names)
         perturbation.delta_position = dqpos.tolist()
         perturbation.delta_velocity = dqvel.tolist()
         self.state_perturbation_pub.publish(perturbation)
-        self.command_pub.publish(msg if kind == "none" else make_command(applied, stamp))
+        self.command_pub.publish(msg if kind == "none" else make_action_command(applied, stamp, target))
         self.counters["forwarded"] += 1
-        self.last_command = (step_stamp, applied)
+        self.last_command = (target, applied)
         if kind == "transition":
             noise = np.concatenate((dqpos, dqvel))
-        self._publish_applied(step_stamp, action, applied, noise)
+        self._publish_applied(stamp, action, applied, noise)
 
     def _publish_applied(self, stamp: int, nominal: np.ndarray | None, applied: np.ndarray | None,
                          noise: np.ndarray) -> None:
@@ -143,7 +141,6 @@ class PerturbationNode(Node):
     # ------------------------------------------------------------------ observation path
     def on_joint_states(self, msg: JointState) -> None:
         stamp = ns_from_time(msg.header.stamp)
-        self.last_state_stamp = stamp
         try:
             qpos, qvel = state_from_joint_state(self.env, msg)
         except ValueError as error:

@@ -5,30 +5,39 @@ that stamp's nuisance features when the bundle was trained on a confounded obser
 the action (tagged with the stamp) and a ``planner/diagnostics`` message. Each stamp is answered once (the
 simulator may re-send a waiting state when a node joins).
 
-With ``deadline_ms`` > 0 (real time) a plan is never waited for: past the deadline the planner stops and the
-node publishes the fallback (``deadline_fallback``: the best candidate scored so far, or the policy's mean
-action), and counts the miss.
+``mode`` lockstep (default) decides in the subscription callback, one full plan per state: the paper's algorithm,
+bit for bit what the sweeps compute. With ``deadline_ms`` > 0 a plan is cut at the deadline and the node publishes
+the fallback (``deadline_fallback``: the best candidate scored so far, or the policy's mean action), and counts
+the miss.
+
+``mode`` realtime hands every state to implant_core's :class:`~implant_core.realtime.RealtimeAgent`, which plans on
+a thread of its own, so the node never blocks its executor: a newer state preempts the plan in progress, and each
+action is published within the per-state deadline (``deadline_ms``; 0 = ``deadline_fraction`` of the simulator's
+period dt / ``real_time_factor``). Warm start, latency compensation and the adaptive horizon are switches.
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
 from implant_core.bundle import BundleError, ModelBundle
 from implant_core.envs import ENV_NAMES, Environment
 from implant_core.observations import ObservationVariant
 from implant_core.planner import FALLBACKS, METHODS, ROLLOUT_POLICIES, Decision, Planner, PlannerConfig
-from implant_msgs.msg import NuisanceFeatures, PlannerDiagnostics
+from implant_core.realtime import RealtimeAgent, RealtimeConfig, RealtimeDecision
+from implant_msgs.msg import ActionCommand, NuisanceFeatures, PlannerDiagnostics
 from implant_ros import topics
-from implant_ros.conversions import make_command, ns_from_time, state_from_joint_state
+from implant_ros.conversions import dt_ns, make_action_command, ns_from_time, state_from_joint_state, time_from_ns
 from implant_ros.qos import LOOP_QOS, STATE_QOS
 from implant_ros.runner import ParameterError, run_node
+
+MODES = ("lockstep", "realtime")
 
 
 class PlannerNode(Node):
@@ -53,6 +62,8 @@ class PlannerNode(Node):
         except ValueError as error:
             raise ParameterError(f"planner parameter {error}") from None
         self.env = env
+        self.period_ns = dt_ns(env)
+        self.realtime = p["mode"] == "realtime"
         self.deadline_s = p["deadline_ms"] / 1e3 if p["deadline_ms"] > 0 else None
         self.needs_nuisance = self.bundle.variant is not ObservationVariant.PLAIN
         self.pending_states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -60,7 +71,20 @@ class PlannerNode(Node):
         self.last_answered: int | None = None
         self.counters = {"decisions": 0, "deadline_misses": 0, "rejected_states": 0, "rejected_nuisance": 0}
 
-        self.action_pub = self.create_publisher(Float64MultiArray, topics.PLANNER_ACTION, LOOP_QOS)
+        self.agent: RealtimeAgent | None = None
+        if self.realtime:
+            try:
+                realtime = RealtimeConfig(
+                    period_s=env.dt / p["real_time_factor"], deadline_s=self.deadline_s,
+                    deadline_fraction=p["deadline_fraction"], warm_start=p["warm_start"],
+                    latency_compensation=p["latency_compensation"], adaptive_horizon=p["adaptive_horizon"],
+                    preempt=p["preempt"], transport_s=p["transport_ms"] / 1e3)
+                self.agent = RealtimeAgent(self.planner, realtime, self._publish_realtime)
+            except ValueError as error:
+                raise ParameterError(f"real-time parameter {error}") from None
+            self.deadline_s = realtime.deadline
+        self.last_received: int | None = None
+        self.action_pub = self.create_publisher(ActionCommand, topics.PLANNER_ACTION, LOOP_QOS)
         self.diagnostics_pub = self.create_publisher(PlannerDiagnostics, topics.PLANNER_DIAGNOSTICS, LOOP_QOS)
         self.create_subscription(JointState, topics.JOINT_STATES, self.on_joint_states, STATE_QOS)
         if self.needs_nuisance:
@@ -69,7 +93,16 @@ class PlannerNode(Node):
         self.get_logger().info(
             f"{self.env.name}: method {c.method} with {self.bundle.kind} bundle {p['bundle']}, B={c.budget} "
             f"H={c.horizon} gamma={self.planner.gamma} rollout={c.rollout_policy} seed={c.seed}"
-            + (f", deadline {p['deadline_ms']} ms" if self.deadline_s else ""))
+            + (f", deadline {self.deadline_s * 1e3:.2f} ms" if self.deadline_s else "")
+            + (f", real time (warm start {p['warm_start']}, latency compensation {p['latency_compensation']}, "
+               f"adaptive horizon {p['adaptive_horizon']})" if self.realtime else ""))
+        if self.agent is not None:
+            self.agent.start()
+
+    def destroy_node(self) -> None:
+        if self.agent is not None:
+            self.agent.stop()
+        super().destroy_node()
 
     def _declare_parameters(self) -> dict:
         specs = {
@@ -83,8 +116,17 @@ class PlannerNode(Node):
             "mixture_prob": (0.5, "policy-sample probability of the mixture rollout policy"),
             "seed": (0, "seed of the candidate and rollout sampling"),
             "threads": (2, "MuJoCo batch threads (0 = all cores)"),
-            "deadline_ms": (0.0, "planning deadline in ms (0 = none, as in lockstep)"),
+            "deadline_ms": (0.0, "planning deadline in ms (0 = none in lockstep; deadline_fraction of the period in "
+                                 "real time)"),
             "deadline_fallback": ("best_so_far", f"what a late decision returns: {', '.join(FALLBACKS)}"),
+            "mode": ("lockstep", "lockstep (one full plan per state) or realtime (anytime, on a thread of its own)"),
+            "real_time_factor": (1.0, "realtime: the simulator's real-time factor (the period is dt / factor)"),
+            "deadline_fraction": (0.7, "realtime: the default deadline as a fraction of the period"),
+            "warm_start": (True, "realtime: candidate 0 is the previous best plan, shifted"),
+            "latency_compensation": (True, "realtime: plan from the state predicted for when the action acts"),
+            "adaptive_horizon": (True, "realtime: fit the horizon to the deadline (at most 'horizon')"),
+            "preempt": (True, "realtime: a newer state stops the plan in progress (its best candidate is sent)"),
+            "transport_ms": (1.0, "realtime: allowance for an action's trip to the simulator"),
         }
         values = {name: self.declare_parameter(name, default, ParameterDescriptor(description=text)).value
                   for name, (default, text) in specs.items()}
@@ -97,15 +139,24 @@ class PlannerNode(Node):
         values["environment"] = values["environment"] or None
         if values["deadline_ms"] < 0:
             raise ParameterError(f"parameter 'deadline_ms' must be >= 0, got {values['deadline_ms']}")
+        if values["mode"] not in MODES:
+            raise ParameterError(f"parameter 'mode': {values['mode']!r} is not one of {MODES}")
+        if not values["real_time_factor"] > 0:
+            raise ParameterError(f"parameter 'real_time_factor' must be > 0, got {values['real_time_factor']}")
         return values
 
     # ------------------------------------------------------------------ inputs
     def on_joint_states(self, msg: JointState) -> None:
+        received_at = time.perf_counter()
         stamp = ns_from_time(msg.header.stamp)
         if stamp == self.last_answered or stamp in self.pending_states:
             return
+        if self.agent is not None and self.last_received is not None and (
+                stamp < self.last_received or stamp - self.last_received > self.period_ns):
+            self.agent.reset()  # a new episode (the simulator skips a period at a reset): nothing in flight holds
+        self.last_received = stamp
         try:
-            self.pending_states[stamp] = state_from_joint_state(self.env, msg)
+            self.pending_states[stamp] = state_from_joint_state(self.env, msg) + (received_at,)
         except ValueError as error:
             self.counters["rejected_states"] += 1
             self.get_logger().error(f"no action for joint_states at {stamp}: {error}", throttle_duration_sec=1.0)
@@ -133,18 +184,30 @@ class PlannerNode(Node):
             nuisance = self.pending_nuisance.get(stamp)
             if nuisance is None:
                 return
-        qpos, qvel = self.pending_states[stamp]
+        qpos, qvel, received_at = self.pending_states[stamp]
         self.pending_states = {s: v for s, v in self.pending_states.items() if s > stamp}
         self.pending_nuisance = {s: v for s, v in self.pending_nuisance.items() if s > stamp}
-        decision = self.planner.decide(qpos, qvel, nuisance, self.deadline_s)
         self.last_answered = stamp
+        if self.agent is not None:
+            self.agent.set_state(stamp // self.period_ns, qpos, qvel, nuisance, received_at)
+            return
+        decision = self.planner.decide(qpos, qvel, nuisance, self.deadline_s)
+        self._publish(decision, stamp, stamp)
+
+    def _publish_realtime(self, result: RealtimeDecision) -> None:
+        """The agent's callback, on the agent's thread."""
+        self._publish(result.decision, result.state_step * self.period_ns, result.target_step * self.period_ns,
+                      result)
+
+    def _publish(self, decision: Decision, stamp: int, target: int, schedule: RealtimeDecision | None = None) -> None:
         self.counters["decisions"] += 1
         if not decision.deadline_met:
             self.counters["deadline_misses"] += 1
-        self.action_pub.publish(make_command(decision.action, stamp))
-        self.diagnostics_pub.publish(self._diagnostics(msg_stamp=stamp, decision=decision))
+        self.action_pub.publish(make_action_command(decision.action, stamp, target))
+        self.diagnostics_pub.publish(self._diagnostics(stamp, decision, target, schedule))
 
-    def _diagnostics(self, msg_stamp: int, decision: Decision) -> PlannerDiagnostics:
+    def _diagnostics(self, msg_stamp: int, decision: Decision, target: int,
+                     schedule: RealtimeDecision | None) -> PlannerDiagnostics:
         c = self.planner.config
         msg = PlannerDiagnostics()
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(msg_stamp, 1_000_000_000)
@@ -157,6 +220,11 @@ class PlannerNode(Node):
         msg.candidate_actions = decision.candidates.ravel().tolist()
         msg.candidate_returns = decision.returns.tolist()
         msg.chosen_index = decision.chosen_index
+        msg.horizon_reached = decision.horizon_reached if c.plans else 0
+        msg.horizon_started = (schedule.horizon if schedule is not None else c.horizon) if c.plans else 0
+        msg.target_stamp = time_from_ns(target)
+        msg.compensated_steps = (target - msg_stamp) // self.period_ns
+        msg.warm_started = schedule is not None and schedule.warm_started
         msg.planning_time_ms = decision.planning_time_s * 1e3
         msg.deadline_ms = (self.deadline_s or 0.0) * 1e3
         msg.deadline_met = decision.deadline_met

@@ -244,7 +244,10 @@ def _stamp(msg) -> int:
 def report(recording: Recording) -> dict[str, Any]:
     """Per-episode return and length, planning latency and deadline misses, chosen candidates, injected noise."""
     episodes: dict[int, dict[str, Any]] = {}
-    for _, msg in recording.decoded("/sim/episode_step"):
+    timing = _TimingStats()
+    for raw, msg in recording.decoded("/sim/episode_step"):
+        if not (msg.reason == "reset" and msg.step == 0):
+            timing.step(raw.log_time, _stamp(msg), msg.episode, msg.action_age, msg.action_lag)
         # "incomplete" until the episode's last step says how it ended: the recording may stop during one (a
         # lockstep run records the first step of the auto-reset episode before the pause; Ctrl-C stops any).
         e = episodes.setdefault(msg.episode, {"episode": msg.episode, "seed": msg.seed, "return": 0.0,
@@ -257,6 +260,7 @@ def report(recording: Recording) -> dict[str, Any]:
     latencies, misses, chosen, methods = [], 0, Counter(), set()
     for _, msg in recording.decoded("/planner/diagnostics"):
         latencies.append(msg.planning_time_ms)
+        timing.decision(msg)
         misses += int(not msg.deadline_met)
         methods.add(msg.method)
         if msg.chosen_index >= 0:
@@ -281,7 +285,82 @@ def report(recording: Recording) -> dict[str, Any]:
         },
         "injected_noise": {k: {"count": len(v), "mean": float(np.mean(v)), "std": float(np.std(v))}
                            for k, v in noise_by_kind.items()},
+        "timing": timing.summary(_last_sim_diagnostics(recording)),
     }
+
+
+@dataclass
+class _TimingStats:
+    """How the actions met the steps: ages and lags of the applied actions, horizons, the achieved rate."""
+
+    ages: list[int] = field(default_factory=list)
+    lags: list[int] = field(default_factory=list)
+    episodes: list[int] = field(default_factory=list)
+    log_times: list[int] = field(default_factory=list)
+    stamps: list[int] = field(default_factory=list)
+    horizons: list[int] = field(default_factory=list)
+    compensated: list[int] = field(default_factory=list)
+    warm: int = 0
+
+    def step(self, log_time: int, stamp: int, episode: int, age: int, lag: int) -> None:
+        self.episodes.append(int(episode))
+        self.log_times.append(log_time)
+        self.stamps.append(stamp)
+        self.ages.append(int(age))
+        self.lags.append(int(lag))
+
+    def decision(self, msg) -> None:
+        if msg.budget:
+            self.horizons.append(int(msg.horizon_reached))
+        self.compensated.append(int(msg.compensated_steps))
+        self.warm += int(msg.warm_started)
+
+    def summary(self, sim_diagnostics: dict[str, str]) -> dict[str, Any]:
+        ages, lags = np.asarray(self.ages), np.asarray(self.lags)
+        planned = ages >= 0
+        # Each episode starts with the initial hold (zeros) until its first stamped action arrives; after that,
+        # a step without a planned action is a gap.
+        episodes = np.asarray(self.episodes)
+        gaps = 0
+        for episode in np.unique(episodes):
+            mine = planned[episodes == episode]
+            if mine.any():
+                gaps += int((~mine[int(np.argmax(mine)):]).sum())
+        out: dict[str, Any] = {
+            "steps": len(ages),
+            "steps_with_a_planned_action": int(planned.sum()),
+            "steps_without_after_the_first_decision": gaps,
+            "action_age": _percentiles(ages[planned]),
+            "share_computed_for_this_or_the_previous_step": float(np.mean((lags[planned] >= 0)
+                                                                          & (lags[planned] <= 1)))
+            if planned.any() else 0.0,
+            "horizon_reached": _percentiles(np.asarray(self.horizons)),
+            "compensated_steps": _percentiles(np.asarray(self.compensated)),
+            "warm_started_decisions": self.warm,
+        }
+        if len(self.stamps) > 1 and self.log_times[-1] > self.log_times[0]:
+            out["achieved_real_time_factor"] = (self.stamps[-1] - self.stamps[0]) / (self.log_times[-1]
+                                                                                     - self.log_times[0])
+        for key in ("missed_ticks", "late_actions", "dropped_commands", "initial_hold_steps", "late_perturbations"):
+            if key in sim_diagnostics:
+                out[key] = int(sim_diagnostics[key])
+        return out
+
+
+def _percentiles(values: np.ndarray) -> dict[str, float]:
+    if not len(values):
+        return {}
+    return {"p50": float(np.percentile(values, 50)), "p95": float(np.percentile(values, 95)),
+            "max": float(values.max()), "mean": float(values.mean())}
+
+
+def _last_sim_diagnostics(recording: Recording) -> dict[str, str]:
+    last: dict[str, str] = {}
+    for _, msg in recording.decoded("/diagnostics"):
+        for status in msg.status:
+            if status.name == "implant_sim":
+                last = {kv.key: kv.value for kv in status.values}
+    return last
 
 
 def write_report(recording: Recording, out_dir: Path) -> dict[str, Any]:
@@ -471,6 +550,16 @@ def format_report(result: dict[str, Any]) -> str:
                      f" {result['planning']['deadline_misses']} deadline misses")
     for kind, stats in result["injected_noise"].items():
         lines.append(f"{kind} noise: {stats['count']} draws, mean {stats['mean']:.4f}, std {stats['std']:.4f}")
+    timing = result.get("timing", {})
+    if timing.get("action_age") and result["run"].get("mode") == "realtime":
+        age = timing["action_age"]
+        rtf = timing.get("achieved_real_time_factor")
+        lines.append(f"real time: action age p50 {age['p50']:.0f}, p95 {age['p95']:.0f} steps; "
+                     f"{timing['share_computed_for_this_or_the_previous_step']:.1%} of the actions computed for "
+                     f"their step or the one before; {timing['steps_without_after_the_first_decision']} steps "
+                     f"without a planned action after the first decision"
+                     + (f"; achieved real-time factor {rtf:.3f}" if rtf else "")
+                     + (f"; {timing['missed_ticks']} missed ticks" if "missed_ticks" in timing else ""))
     return "\n".join(lines)
 
 

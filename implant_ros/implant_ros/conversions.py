@@ -3,9 +3,9 @@
 Stamps: the simulator stamps each state with its sim time, kept as an integer number of nanoseconds that grows
 across episodes (never reset), so a stamp identifies one simulator step. Messages that belong to a step
 (commands, state perturbations, nuisance features, planner diagnostics) carry the stamp of the state they were
-computed from. ``std_msgs/Float64MultiArray`` has no header: the stack puts that stamp in the command's
-``layout.dim[0].label`` as ``stamp_ns=<int>``; a command without it is taken as meant for the current step, as a
-plain forward-command client would send it.
+computed from: actions travel as ``implant_msgs/ActionCommand`` (header stamp = the state the decision used,
+``target_stamp`` = the step it was computed for). A plain ``std_msgs/Float64MultiArray`` on ``sim/commands`` has no
+stamp and is taken as meant for the current step, as a forward-command client sends it.
 """
 
 from __future__ import annotations
@@ -15,11 +15,9 @@ import math
 import numpy as np
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from implant_core.envs import Environment
-
-STAMP_LABEL = "stamp_ns="
+from implant_msgs.msg import ActionCommand
 
 
 def time_from_ns(stamp_ns: int) -> Time:
@@ -65,34 +63,21 @@ def state_from_joint_state(env: Environment, msg: JointState) -> tuple[np.ndarra
     return qpos, qvel
 
 
-def make_command(action: np.ndarray, stamp_ns: int | None) -> Float64MultiArray:
-    """An action command, tagged with the stamp of the state it answers (or untagged when None)."""
-    msg = Float64MultiArray()
-    label = "" if stamp_ns is None else f"{STAMP_LABEL}{stamp_ns}"
-    msg.layout.dim = [MultiArrayDimension(label=label, size=len(action), stride=len(action))]
-    msg.data = np.asarray(action, dtype=np.float64).tolist()
+def make_action_command(action: np.ndarray, stamp_ns: int, target_stamp_ns: int | None = None) -> ActionCommand:
+    """An action answering the state of ``stamp_ns``, computed for the step ``target_stamp_ns`` (default: the same)."""
+    msg = ActionCommand()
+    msg.header.stamp = time_from_ns(stamp_ns)
+    msg.target_stamp = time_from_ns(stamp_ns if target_stamp_ns is None else target_stamp_ns)
+    msg.action = np.asarray(action, dtype=np.float64).tolist()
     return msg
 
 
-def command_stamp(msg: Float64MultiArray) -> int | None:
-    """The stamp a command is tagged with, or None for an untagged command.
-
-    :raises ValueError: for a label that starts like a tag but does not hold an integer.
-    """
-    if not msg.layout.dim or not msg.layout.dim[0].label.startswith(STAMP_LABEL):
-        return None
-    try:
-        return int(msg.layout.dim[0].label[len(STAMP_LABEL):])
-    except ValueError:
-        raise ValueError(f"malformed command stamp label {msg.layout.dim[0].label!r}") from None
-
-
-def command_action(msg: Float64MultiArray, dim: int) -> np.ndarray:
-    """The action values of a command.
+def check_action(values, dim: int) -> np.ndarray:
+    """The action values of a command as an array.
 
     :raises ValueError: on a wrong length or a non-finite value.
     """
-    action = np.asarray(msg.data, dtype=np.float64)
+    action = np.asarray(values, dtype=np.float64)
     if action.shape != (dim,):
         raise ValueError(f"command has {action.size} values, expected {dim}")
     if not np.all(np.isfinite(action)):
@@ -100,12 +85,15 @@ def command_action(msg: Float64MultiArray, dim: int) -> np.ndarray:
     return action
 
 
-def parse_command(msg: Float64MultiArray, dim: int) -> tuple[int | None, np.ndarray]:
-    """The stamp (None when untagged) and the action of a command.
+def parse_action_command(msg: ActionCommand, dim: int) -> tuple[int, int, np.ndarray]:
+    """(state stamp, target stamp, action) of a stamped command.
 
-    :raises ValueError: on a malformed stamp label, a wrong length or a non-finite value.
+    :raises ValueError: on a wrong length, a non-finite value, or a target before the state it answers.
     """
-    return command_stamp(msg), command_action(msg, dim)
+    stamp, target = ns_from_time(msg.header.stamp), ns_from_time(msg.target_stamp)
+    if target < stamp:
+        raise ValueError(f"target stamp {target} is before the state stamp {stamp}")
+    return stamp, target, check_action(msg.action, dim)
 
 
 def dt_ns(env: Environment) -> int:

@@ -50,6 +50,12 @@ class RunConfig:
     :param episodes: episodes to run before shutting down.
     :param max_episode_steps: episode length limit.
     :param mode: lockstep or realtime.
+    :param real_time_factor: realtime: sim seconds per wall second.
+    :param deadline_ms: planning deadline per state (0: none in lockstep, 0.7 of the period in real time).
+    :param warm_start: realtime: candidate 0 is the previous best plan, shifted.
+    :param latency_compensation: realtime: plan from the state predicted for when the action acts.
+    :param adaptive_horizon: realtime: fit the horizon to the deadline (at most ``horizon``).
+    :param preempt: realtime: a newer state stops the plan in progress.
     :param output: run folder ('' = runs/<timestamp>); the recording is <output>/run.mcap.
     :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = derived from the process id).
     """
@@ -67,6 +73,10 @@ class RunConfig:
     mode: str = "lockstep"
     real_time_factor: float = 1.0
     deadline_ms: float = 0.0
+    warm_start: bool = True
+    latency_compensation: bool = True
+    adaptive_horizon: bool = True
+    preempt: bool = True
     threads: int = 2
     perturbation: PerturbationSettings = field(default_factory=PerturbationSettings)
     record: bool = True
@@ -158,6 +168,7 @@ def run_metadata(config: RunConfig) -> dict[str, Any]:
     p = config.perturbation
     return {"environment": config.environment, "method": config.method, "B": config.budget, "H": config.horizon,
             "gamma": config.gamma, "rollout_policy": config.rollout_policy, "mode": config.mode,
+            "real_time_factor": config.real_time_factor,
             "perturbation_kind": p.kind, "perturbation_sigma": p.sigma, "perturbation_mode": p.mode,
             "seeds": {"episode": config.seed, "planner": config.seed, "perturbation": p.seed},
             "bundle": config.bundle, "bundle_kind": manifest.get("kind", ""), "bundle_card": manifest.get("card", {}),

@@ -51,7 +51,10 @@ def node_parameters(config: RunConfig) -> dict[str, dict]:
         "planner": {"bundle": config.bundle, "environment": config.environment, "method": config.method,
                     "budget": config.budget, "horizon": config.horizon, "gamma": float(config.gamma),
                     "rollout_policy": config.rollout_policy, "seed": config.seed, "threads": config.threads,
-                    "deadline_ms": float(config.deadline_ms)},
+                    "deadline_ms": float(config.deadline_ms), "mode": config.mode,
+                    "real_time_factor": float(config.real_time_factor), "warm_start": config.warm_start,
+                    "latency_compensation": config.latency_compensation,
+                    "adaptive_horizon": config.adaptive_horizon, "preempt": config.preempt},
     }
     if config.record:
         parameters["recorder"] = {"output": str(Path(config.output) / "run.mcap"), "compression": config.compression,
@@ -64,14 +67,14 @@ def expected_connections(config: RunConfig) -> dict[str, set[str]]:
     expected = {
         "/joint_states": {"implant_planner", "implant_perturbation"},
         "/planner/action": {"implant_perturbation"},
-        "/sim/commands": {"implant_sim"},
+        "/sim/action": {"implant_sim"},
         "/sim/state_perturbation": {"implant_sim"},
     }
     variant = ModelBundle.load(config.bundle).variant.value
     if variant != "plain":
         expected["/perturbation/nuisance"] = {"implant_planner"}
     if config.record:
-        for topic in ("/joint_states", "/planner/action", "/sim/commands", "/sim/state_perturbation",
+        for topic in ("/joint_states", "/planner/action", "/sim/action", "/sim/state_perturbation",
                       "/sim/episode_step", "/planner/diagnostics", "/perturbation/applied", "/clock"):
             expected.setdefault(topic, set()).add("implant_recorder")
     return expected
@@ -142,7 +145,11 @@ class RunMonitor(Node):
 
 
 class InProcessStack:
-    """Simulator, perturbation, planner (and recorder) nodes in one executor, spun on a background thread.
+    """Simulator, perturbation, planner (and recorder) nodes in one process, spun on background threads.
+
+    Lockstep: one executor for every node (the loop is sequential anyway). Real time: an executor and a thread per
+    node, so that a slow callback of one node (a recorder flush, a planner's bookkeeping) never delays the
+    simulator's timer; the planner plans on its agent's own thread in either case.
 
     :param config: the run configuration (resolved on entry).
     :param domain_id: ROS_DOMAIN_ID for the stack's context (default: the config's, else derived from the pid).
@@ -178,17 +185,24 @@ class InProcessStack:
         except Exception:
             self._shutdown()
             raise
-        self.executor = SingleThreadedExecutor(context=self.context)
-        for node in [*self.nodes.values(), self.monitor]:
-            self.executor.add_node(node)
+        groups = [[*self.nodes.values(), self.monitor]] if self.config.mode == "lockstep" else \
+            [[node] for node in [*self.nodes.values(), self.monitor]]
+        self.executors = []
+        for group in groups:
+            executor = SingleThreadedExecutor(context=self.context)
+            for node in group:
+                executor.add_node(node)
+            self.executors.append(executor)
         self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
+        self.threads = [threading.Thread(target=self._spin, args=(e,), daemon=True, name=f"implant-spin-{i}")
+                        for i, e in enumerate(self.executors)]
+        for thread in self.threads:
+            thread.start()
         return self
 
-    def _spin(self) -> None:
+    def _spin(self, executor) -> None:
         while not self._stop.is_set() and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
+            executor.spin_once(timeout_sec=0.05)
 
     def wait_connected(self, timeout: float | None = None) -> None:
         deadline = time.monotonic() + (timeout or self.config.startup_timeout_s)
@@ -217,8 +231,8 @@ class InProcessStack:
 
     def __exit__(self, *exc) -> None:
         self._stop.set()
-        if hasattr(self, "thread"):
-            self.thread.join(timeout=10)
+        for thread in getattr(self, "threads", []):
+            thread.join(timeout=10)
         self._shutdown()
 
     def _shutdown(self) -> None:
@@ -228,8 +242,8 @@ class InProcessStack:
             node.destroy_node()
         if getattr(self, "monitor", None) is not None:
             self.monitor.destroy_node()
-        if hasattr(self, "executor"):
-            self.executor.shutdown()
+        for executor in getattr(self, "executors", []):
+            executor.shutdown()
         if self.context.ok():
             rclpy.shutdown(context=self.context)
 

@@ -2,8 +2,11 @@
 
 JOINT_STATES = "joint_states"
 """sensor_msgs/JointState: the simulator's full state, every step."""
+SIM_ACTION = "sim/action"
+"""implant_msgs/ActionCommand: the stamped action the simulator applies (from the perturbation node)."""
 SIM_COMMANDS = "sim/commands"
-"""std_msgs/Float64MultiArray: the action the simulator applies (from the perturbation node, or the planner)."""
+"""std_msgs/Float64MultiArray: an untagged action for the current step, as ros2_control's forward-command clients
+send it."""
 STATE_PERTURBATION = "sim/state_perturbation"
 """implant_msgs/StatePerturbation: deltas the simulator adds to the next state (transition noise)."""
 EPISODE_STEP = "sim/episode_step"
@@ -13,7 +16,7 @@ PAUSE_SERVICE = "sim/set_pause"
 STEP_SERVICE = "sim/step"
 
 PLANNER_ACTION = "planner/action"
-"""std_msgs/Float64MultiArray: the planner's chosen action (into the perturbation node)."""
+"""implant_msgs/ActionCommand: the planner's chosen action (into the perturbation node)."""
 PLANNER_DIAGNOSTICS = "planner/diagnostics"
 """implant_msgs/PlannerDiagnostics: every decision."""
 

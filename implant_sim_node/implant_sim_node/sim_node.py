@@ -2,16 +2,27 @@
 
 Lockstep (default): publish the state of step t, wait for the command of step t (and, with
 ``expect_state_perturbation``, the state perturbation of step t, in any order), step exactly once, publish the
-state of step t+1. Real time: step every dt / real_time_factor seconds of wall time with the last command held.
+state of step t+1.
+
+Real time: step every dt / real_time_factor seconds of wall time (a late timer catches up, so sim time keeps pace
+with the wall clock), applying the newest command received, whatever state it was computed from (zero-order
+hold); only a command older than the one already held is dropped. Every step reports the held action's age (steps
+since the state it answers) and lag (steps since the step it was computed for) on ``sim/episode_step``; late,
+dropped and initial-hold steps are counted on ``/diagnostics``. A state perturbation is applied at the step it is
+stamped for, or, when it arrives after that step, at the next one (counted as late): never lost.
+
+Commands: ``implant_msgs/ActionCommand`` on ``sim/action`` (stamped; what the stack sends) or an untagged
+``std_msgs/Float64MultiArray`` on ``sim/commands`` (for the current step, as forward-command clients send it).
 
 Bad input never stops the node: NaN/Inf or wrong-length commands are rejected and counted, out-of-bound values
-are clipped to the action bounds and counted, commands tagged with the stamp of a past step are dropped and
-counted, and an unstable simulation ends the episode as truncated (auto-reset starts the next one).
+are clipped to the action bounds and counted, lockstep commands stamped for another step are dropped and counted,
+and an unstable simulation ends the episode as truncated (auto-reset starts the next one).
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -24,19 +35,37 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
 from implant_core.envs import ENV_NAMES, Environment, Simulation, StepResult
-from implant_msgs.msg import EpisodeStep, StatePerturbation
+from implant_msgs.msg import ActionCommand, EpisodeStep, StatePerturbation
 from implant_msgs.srv import ResetEpisode, StepSimulation
 from implant_ros import topics
 from implant_ros.conversions import (
+    check_action,
     dt_ns,
     joint_state_from_state,
-    parse_command,
+    parse_action_command,
     time_from_ns,
 )
 from implant_ros.qos import CLOCK_QOS, DIAGNOSTICS_QOS, LOOP_QOS, STATE_QOS
 from implant_ros.runner import ParameterError, run_node
 
 MODES = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class HeldAction:
+    """The action the simulator holds: its values, the state it answers and the step it was computed for (both
+    None for the initial hold and for untagged commands)."""
+
+    action: np.ndarray
+    stamp: int | None = None
+    target: int | None = None
+    untagged: bool = False
+
+    def age_at(self, stamp_ns: int, period_ns: int) -> tuple[int, int]:
+        """(age, lag) in steps at the step of ``stamp_ns``; (-1, -1) when unknown."""
+        if self.stamp is None:
+            return -1, -1
+        return (stamp_ns - self.stamp) // period_ns, (stamp_ns - self.target) // period_ns
 
 
 class SimNode(Node):
@@ -55,12 +84,14 @@ class SimNode(Node):
         self.episode_seed = self.seed
         self.episode_over = False
         self.paused = bool(self.start_paused)
-        self.held_action = np.zeros(self.env.nu)
+        self.held = HeldAction(np.zeros(self.env.nu))
+        self.episode_start_ns = 0
         self.pending_action: np.ndarray | None = None
         self.pending_perturbations: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.counters = {"rejected_commands": 0, "clipped_commands": 0, "stale_commands": 0,
-                         "rejected_perturbations": 0, "stale_perturbations": 0, "missed_deadlines": 0,
-                         "unstable_episodes": 0, "steps": 0}
+                         "dropped_commands": 0, "late_actions": 0, "initial_hold_steps": 0,
+                         "rejected_perturbations": 0, "stale_perturbations": 0, "late_perturbations": 0,
+                         "missed_ticks": 0, "unstable_episodes": 0, "steps": 0}
         self.realtime_factor_achieved = 0.0
 
         # The stack's QoS profiles are fixed, so the default incompatible-QoS event handlers are left out of the
@@ -74,7 +105,9 @@ class SimNode(Node):
         self.episode_pub = self.create_publisher(EpisodeStep, topics.EPISODE_STEP, LOOP_QOS, event_callbacks=quiet_pub)
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS, event_callbacks=quiet_pub)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self.create_subscription(Float64MultiArray, topics.SIM_COMMANDS, self.on_command, LOOP_QOS,
+        self.create_subscription(ActionCommand, topics.SIM_ACTION, self.on_action_command, LOOP_QOS,
+                                 event_callbacks=quiet_sub)
+        self.create_subscription(Float64MultiArray, topics.SIM_COMMANDS, self.on_untagged_command, LOOP_QOS,
                                  event_callbacks=quiet_sub)
         self.create_subscription(StatePerturbation, topics.STATE_PERTURBATION, self.on_perturbation, LOOP_QOS,
                                  event_callbacks=quiet_sub)
@@ -84,8 +117,7 @@ class SimNode(Node):
         self.create_timer(self.diagnostics_period, self.publish_diagnostics)
         if self.mode == "realtime":
             self.wall_period = self.env.dt / self.real_time_factor
-            self.next_deadline = time.monotonic() + self.wall_period
-            self.rtf_window: tuple[float, int] = (time.monotonic(), 0)
+            self._anchor_clock()
             self.create_timer(self.wall_period, self.on_realtime_tick)
 
         self.start_episode(self.seed)
@@ -144,7 +176,8 @@ class SimNode(Node):
         self.episode_over = False
         self.pending_action = None
         self.pending_perturbations.clear()
-        self.held_action = np.zeros(self.env.nu)
+        self.held = HeldAction(np.zeros(self.env.nu))
+        self.episode_start_ns = self.stamp_ns
         self.publish_state()
         self.publish_episode_step(None, reason="reset")
 
@@ -160,7 +193,8 @@ class SimNode(Node):
         if self.clock_pub.get_subscription_count():
             self.clock_pub.publish(Clock(clock=time_from_ns(self.stamp_ns)))
 
-    def publish_episode_step(self, result: StepResult | None, reason: str = "", action=None) -> None:
+    def publish_episode_step(self, result: StepResult | None, reason: str = "", action=None,
+                             age: tuple[int, int] = (-1, -1)) -> None:
         if not self.episode_pub.get_subscription_count():
             return
         msg = EpisodeStep()
@@ -181,10 +215,15 @@ class SimNode(Node):
             msg.reason = reason
         if action is not None:
             msg.action = [float(a) for a in action]
+        msg.action_age, msg.action_lag = age
         self.episode_pub.publish(msg)
 
-    def advance(self, action: np.ndarray, perturbation: tuple[np.ndarray, np.ndarray] | None) -> None:
-        """Step the simulation once with ``action`` (and a state perturbation), then publish the new state."""
+    def advance(self, action: np.ndarray, perturbation: tuple[np.ndarray, np.ndarray] | None,
+                age: tuple[int, int] = (-1, -1)) -> None:
+        """Step the simulation once with ``action`` (and a state perturbation), then publish the new state.
+
+        :param age: the action's (age, lag) in steps, for ``sim/episode_step``.
+        """
         result = self.sim.step(action)
         if perturbation is not None and not (result.terminated or result.truncated):
             self.sim.add_state_delta(*perturbation)
@@ -192,7 +231,7 @@ class SimNode(Node):
                 result.truncated, result.info["reason"] = True, "unstable simulation: non_finite_state"
         self.tick += 1
         self.counters["steps"] += 1
-        self.publish_episode_step(result, action=action)
+        self.publish_episode_step(result, action=action, age=age)
         if result.truncated and result.info.get("reason", "").startswith("unstable"):
             self.counters["unstable_episodes"] += 1
             self.get_logger().warning(f"episode {self.episode} ended: {result.info['reason']}")
@@ -210,24 +249,45 @@ class SimNode(Node):
             self.publish_state()
 
     # ---------------------------------------------------------------- inputs
-    def on_command(self, msg: Float64MultiArray) -> None:
+    def on_action_command(self, msg: ActionCommand) -> None:
         try:
-            stamp, values = parse_command(msg, self.env.nu)
+            stamp, target, values = parse_action_command(msg, self.env.nu)
         except ValueError as error:
-            self.counters["rejected_commands"] += 1
-            self.get_logger().error(f"rejected command: {error}", throttle_duration_sec=1.0)
+            self._reject(error)
             return
-        if stamp is not None and stamp != self.stamp_ns:
+        self._take_command(values, stamp, target)
+
+    def on_untagged_command(self, msg: Float64MultiArray) -> None:
+        try:
+            values = check_action(msg.data, self.env.nu)
+        except ValueError as error:
+            self._reject(error)
+            return
+        self._take_command(values, None, None)
+
+    def _reject(self, error: ValueError) -> None:
+        self.counters["rejected_commands"] += 1
+        self.get_logger().error(f"rejected command: {error}", throttle_duration_sec=1.0)
+
+    def _take_command(self, values: np.ndarray, stamp: int | None, target: int | None) -> None:
+        """A command in the simulator's command order, stamped (the state it answers, the step it is for) or not."""
+        if self.mode == "lockstep" and stamp is not None and stamp != self.stamp_ns:
             self.counters["stale_commands"] += 1
             self.get_logger().warning(f"dropped command for stamp {stamp} (current {self.stamp_ns})",
                                       throttle_duration_sec=1.0)
+            return
+        if self.mode == "realtime" and stamp is not None and (
+                stamp < self.episode_start_ns or (self.held.stamp is not None and stamp < self.held.stamp)):
+            self.counters["dropped_commands"] += 1  # older than what is held (or from the previous episode)
             return
         action = np.empty(self.env.nu)
         action[self.command_order] = values
         clipped = self.env.clip_action(action)
         if not np.array_equal(clipped, action):
             self.counters["clipped_commands"] += 1
-        self.held_action = clipped
+        if self.mode == "realtime" and target is not None and target < self.stamp_ns:
+            self.counters["late_actions"] += 1  # its step is already simulated: held from the next one on
+        self.held = HeldAction(clipped, stamp, target, untagged=stamp is None)
         if self.mode == "lockstep":
             self.pending_action = clipped
             self.try_lockstep_step()
@@ -240,14 +300,16 @@ class SimNode(Node):
             self.counters["rejected_perturbations"] += 1
             self.get_logger().error(f"rejected state perturbation: {error}", throttle_duration_sec=1.0)
             return
-        if stamp < self.stamp_ns:
+        if stamp < self.stamp_ns and self.mode == "lockstep":
             self.counters["stale_perturbations"] += 1
             return
-        if self.mode == "realtime":
-            self.pending_perturbations = {self.stamp_ns: delta}
-            return
+        if stamp < self.episode_start_ns:
+            return  # drawn for the previous episode
+        if stamp in self.pending_perturbations:  # two for one step: both are applied
+            delta = tuple(a + b for a, b in zip(self.pending_perturbations[stamp], delta))
         self.pending_perturbations[stamp] = delta
-        self.try_lockstep_step()
+        if self.mode == "lockstep":
+            self.try_lockstep_step()
 
     def _perturbation_delta(self, msg: StatePerturbation) -> tuple[np.ndarray, np.ndarray]:
         names = list(msg.joint_names)
@@ -270,24 +332,51 @@ class SimNode(Node):
             return  # the action waits for its perturbation
         perturbation = self.pending_perturbations.pop(self.stamp_ns, None)
         action, self.pending_action = self.pending_action, None
-        self.advance(action, perturbation)
+        self.advance(action, perturbation, self.held.age_at(self.stamp_ns, self.period_ns))
+
+    MAX_CATCH_UP = 5  # steps one tick may take to catch up with the wall clock; further behind, time is lost
+
+    def _anchor_clock(self, now: float | None = None) -> None:
+        """Step k is due at clock_anchor + k periods; the step due at the anchor itself counts as taken."""
+        self.clock_anchor, self.anchor_steps = time.monotonic() if now is None else now, 1
+        self.rtf_window: tuple[float, int] = (self.clock_anchor, self.counters["steps"])
 
     def on_realtime_tick(self) -> None:
         now = time.monotonic()
-        if now - self.next_deadline > self.wall_period:
-            missed = int((now - self.next_deadline) / self.wall_period)
-            self.counters["missed_deadlines"] += missed
-            self.next_deadline += missed * self.wall_period
-        self.next_deadline += self.wall_period
         if self.paused or self.episode_over:
+            self._anchor_clock(now)
             return
-        perturbation = self.pending_perturbations.pop(self.stamp_ns, None)
-        self.pending_perturbations.clear()
-        self.advance(self.held_action, perturbation)
+        # A tick up to half a period early or late is on time; one later than that owes a step more.
+        due = int((now - self.clock_anchor) / self.wall_period + 0.5) + 1 - self.anchor_steps
+        if due <= 0:
+            return
+        if due > 1:
+            self.counters["missed_ticks"] += due - 1
+        if due > self.MAX_CATCH_UP:  # too far behind to catch up: restart the clock from here
+            self._anchor_clock(now - self.wall_period)
+            due = 1
+        for _ in range(due):
+            self.realtime_step()
+            self.anchor_steps += 1
+            if self.paused or self.episode_over:
+                break
         start, steps = self.rtf_window
         if now - start >= 1.0:
             self.realtime_factor_achieved = (self.counters["steps"] - steps) * self.env.dt / (now - start)
             self.rtf_window = (now, self.counters["steps"])
+
+    def realtime_step(self) -> None:
+        """One step with the held action and every state perturbation due (late ones included)."""
+        due = [s for s in self.pending_perturbations if s <= self.stamp_ns]
+        perturbation = None
+        for s in sorted(due):
+            delta = self.pending_perturbations.pop(s)
+            if s < self.stamp_ns:
+                self.counters["late_perturbations"] += 1
+            perturbation = delta if perturbation is None else tuple(a + b for a, b in zip(perturbation, delta))
+        if self.held.stamp is None and self.held.untagged is False:
+            self.counters["initial_hold_steps"] += 1
+        self.advance(self.held.action, perturbation, self.held.age_at(self.stamp_ns, self.period_ns))
 
     # ---------------------------------------------------------------- services
     def on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response) -> ResetEpisode.Response:
@@ -319,7 +408,7 @@ class SimNode(Node):
         while taken < request.steps and not self.episode_over:
             self.pending_action = None
             self.pending_perturbations.clear()
-            self.advance(self.held_action, None)
+            self.advance(self.held.action, None, self.held.age_at(self.stamp_ns, self.period_ns))
             taken += 1
         response.success, response.steps_taken = True, taken
         response.message = f"stepped {taken}"
@@ -333,7 +422,7 @@ class SimNode(Node):
         values["real_time_factor_achieved"] = round(self.realtime_factor_achieved, 4)
         values["paused"] = self.paused
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-        if self.counters["rejected_commands"] or self.counters["missed_deadlines"]:
+        if self.counters["rejected_commands"] or self.counters["missed_ticks"]:
             status.level = DiagnosticStatus.WARN
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()

@@ -1,0 +1,299 @@
+"""IMPLANT in real time: an anytime, asynchronous agent around :class:`~implant_core.planner.Planner`.
+
+In lockstep the world waits for every plan; in real time it does not. The agent follows mujoco_mpc's agent/planner
+split: decisions run on a thread of their own, the caller hands over each new state (:meth:`RealtimeAgent.set_state`,
+never blocking) and receives each decision through a callback. One decision, in order:
+
+1. take the newest state (states that arrived meanwhile are superseded);
+2. **latency compensation**: the action will act ``d`` control periods after the state it answers (``d`` measured
+   online from the agent's own answer times), so plan from the state *predicted* for that step, by stepping a copy
+   of the training dynamics through the actions already in flight (the agent sent them, so it knows which the
+   simulator holds when);
+3. **warm start**: candidate 0 follows the previous best plan shifted by the steps that elapsed (the other
+   candidates are still drawn from the policy, as the paper does);
+4. **adaptive horizon**: as many rollout steps as the measured time per rollout step fits in the deadline (at
+   most the configured H);
+5. plan against the deadline; the deadline, or a newer state (``preempt``), stops the plan with the best
+   candidate at the depth every candidate reached (``best_so_far``).
+
+Steps are integers (the simulator's step index); time is ``time.perf_counter()`` seconds. Each option can be
+switched off, so that its effect can be measured (``bench/realtime_bench.py``).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from implant_core.envs import Simulation
+from implant_core.planner import Decision, Planner
+
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    """How the agent schedules its plans.
+
+    :param period_s: wall-clock seconds between simulator steps (the environment's dt / real-time factor).
+    :param deadline_s: seconds from receiving a state to publishing its action (None: ``deadline_fraction`` of the
+        period, so the action reaches the simulator before its next step).
+    :param deadline_fraction: the default deadline as a fraction of the period.
+    :param warm_start: candidate 0 is the previous best plan, shifted.
+    :param latency_compensation: plan from the state predicted for the step the action will act at.
+    :param adaptive_horizon: fit the horizon to the deadline from the measured time per rollout step.
+    :param preempt: a newer state stops the plan in progress (off: a plan runs to its deadline, and the states that
+        arrive meanwhile are superseded by the newest).
+    :param transport_s: allowance for an action's trip to the simulator (through the perturbation node).
+    :param delay_window: decisions over which the delay is measured.
+    :param max_delay_steps: the longest delay compensated.
+    """
+
+    period_s: float
+    deadline_s: float | None = None
+    deadline_fraction: float = 0.7
+    warm_start: bool = True
+    latency_compensation: bool = True
+    adaptive_horizon: bool = True
+    preempt: bool = True
+    transport_s: float = 0.001
+    delay_window: int = 20
+    max_delay_steps: int = 20
+
+    def validate(self) -> None:
+        """:raises ValueError: naming the first bad field."""
+        if not self.period_s > 0:
+            raise ValueError(f"period_s must be > 0, got {self.period_s}")
+        if self.deadline_s is not None and not self.deadline_s > 0:
+            raise ValueError(f"deadline_s must be > 0, got {self.deadline_s}")
+        if not 0 < self.deadline_fraction <= 10:
+            raise ValueError(f"deadline_fraction must be in (0, 10], got {self.deadline_fraction}")
+        if self.transport_s < 0:
+            raise ValueError(f"transport_s must be >= 0, got {self.transport_s}")
+        if self.delay_window < 1 or self.max_delay_steps < 0:
+            raise ValueError("delay_window must be >= 1 and max_delay_steps >= 0")
+
+    @property
+    def deadline(self) -> float:
+        return self.deadline_s if self.deadline_s is not None else self.deadline_fraction * self.period_s
+
+
+@dataclass
+class RealtimeDecision:
+    """A decision and the schedule it was made under."""
+
+    decision: Decision
+    state_step: int  # the step of the newest state the decision used
+    target_step: int  # the step it was planned for (state_step + compensated_steps)
+    horizon: int  # the horizon it was started with (the deadline or a newer state may cut it short)
+    warm_started: bool
+    received_at: float  # when the state arrived (perf_counter)
+    published_at: float = 0.0
+
+    @property
+    def compensated_steps(self) -> int:
+        return self.target_step - self.state_step
+
+
+@dataclass
+class _State:
+    step: int
+    qpos: np.ndarray
+    qvel: np.ndarray
+    nuisance: np.ndarray | None
+    received_at: float
+
+
+class LatencyCompensator:
+    """Predicts the state at the step an action will act at, through the actions already sent.
+
+    :param planner: whose environment (the training dynamics) the prediction steps.
+    :param history: actions remembered (by the step they were planned for).
+    """
+
+    def __init__(self, planner: Planner, history: int = 64) -> None:
+        self.sim = Simulation(planner.env)
+        self.env = planner.env
+        self.sent: deque[tuple[int, np.ndarray]] = deque(maxlen=history)
+
+    def record(self, target_step: int, action: np.ndarray) -> None:
+        """An action was sent for ``target_step`` (the simulator holds it from then on, until a newer one)."""
+        self.sent.append((target_step, np.asarray(action, dtype=np.float64)))
+
+    def held_at(self, step: int) -> np.ndarray:
+        """The action the simulator holds at ``step``: the newest sent for that step or before (zero-order
+        hold; zeros before the first)."""
+        held = None
+        for target, action in self.sent:
+            if target <= step and (held is None or target >= held[0]):
+                held = (target, action)
+        return held[1] if held is not None else np.zeros(self.env.nu)
+
+    def predict(self, step: int, qpos: np.ndarray, qvel: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """The state ``steps`` steps after (qpos, qvel), the state of ``step``: a function of the state and the
+        actions alone (the solver's warm start is cleared, as the planner's rollouts clear theirs)."""
+        mujoco.mj_resetData(self.env.model, self.sim.data)
+        self.sim.set_state(qpos, qvel)
+        for k in range(step, step + steps):
+            self.sim.step(self.held_at(k))
+        return self.sim.data.qpos.copy(), self.sim.data.qvel.copy()
+
+    def reset(self) -> None:
+        self.sent.clear()
+
+
+@dataclass
+class _Timing:
+    """What the agent measures online: delays in control periods and the cost of a rollout step."""
+
+    delays: deque = field(default_factory=lambda: deque(maxlen=20))
+    step_time_s: float | None = None  # seconds per rollout step (all candidates), smoothed
+    fixed_time_s: float = 0.0  # seconds a decision costs besides its rollout steps, smoothed
+
+    def observe(self, fixed_s: float, planning_s: float, horizon_reached: int, smooth: float = 0.3) -> None:
+        """One decision's cost: ``fixed_s`` before planning (compensation, warm start), ``planning_s`` in the
+        planner for ``horizon_reached`` steps (its scoring is counted in, which errs on the safe side)."""
+        self.fixed_time_s = (1 - smooth) * self.fixed_time_s + smooth * fixed_s
+        if horizon_reached > 0:
+            per_step = planning_s / horizon_reached
+            self.step_time_s = per_step if self.step_time_s is None else \
+                (1 - smooth) * self.step_time_s + smooth * per_step
+
+
+class RealtimeAgent:
+    """Plans on its own thread; each new state preempts the plan in progress; every decision is published.
+
+    :param planner: the planner (a planning method, or ``policy``/``expert``, which answer at once).
+    :param config: the schedule.
+    :param publish: called on the agent's thread with every :class:`RealtimeDecision`, as soon as it is made.
+    """
+
+    def __init__(self, planner: Planner, config: RealtimeConfig,
+                 publish: Callable[[RealtimeDecision], None]) -> None:
+        config.validate()
+        self.planner = planner
+        self.config = config
+        self.publish = publish
+        self.compensator = LatencyCompensator(planner)
+        self.timing = _Timing(delays=deque(maxlen=config.delay_window))
+        self._previous: RealtimeDecision | None = None
+        self._pending: _State | None = None
+        self._wake = threading.Condition()
+        self._running = False
+        self._thread: threading.Thread | None = None
+        self.decisions = 0
+        self.superseded = 0  # states never planned for, because a newer one came first
+
+    # ------------------------------------------------------------------ the caller's side
+    # Python hands the GIL between threads every 5 ms by default: a planning thread inside a Python step would make
+    # the thread that receives states (and, in one process, the simulator's timer) wait most of a control period.
+    SWITCH_INTERVAL_S = 0.0005
+
+    def start(self) -> None:
+        """Start the planning thread (and shorten the interpreter's thread switch interval while it runs)."""
+        if self._thread is None:
+            self._switch_interval = sys.getswitchinterval()
+            sys.setswitchinterval(min(self._switch_interval, self.SWITCH_INTERVAL_S))
+            self._running = True
+            self._thread = threading.Thread(target=self._run, name="implant-realtime-planner", daemon=True)
+            self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        with self._wake:
+            self._running = False
+            self._wake.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+            sys.setswitchinterval(self._switch_interval)
+
+    def set_state(self, step: int, qpos: np.ndarray, qvel: np.ndarray, nuisance: np.ndarray | None = None,
+                  received_at: float | None = None) -> None:
+        """A new state (never blocks). A state older than the one waiting is ignored."""
+        state = _State(step, np.array(qpos, dtype=np.float64), np.array(qvel, dtype=np.float64),
+                       None if nuisance is None else np.array(nuisance, dtype=np.float64),
+                       time.perf_counter() if received_at is None else received_at)
+        with self._wake:
+            if self._pending is not None:
+                if step <= self._pending.step:
+                    return
+                self.superseded += 1
+            self._pending = state
+            self._wake.notify()
+
+    def reset(self) -> None:
+        """A new episode: forget the actions in flight and the previous plan."""
+        with self._wake:
+            self._pending = None
+        self.compensator.reset()
+        self._previous = None
+
+    @property
+    def delay_steps(self) -> int:
+        """The delay the next decision compensates: the 90th percentile of the recent measured delays."""
+        if not self.config.latency_compensation or not self.timing.delays:
+            return 0
+        return min(int(np.percentile(self.timing.delays, 90, method="higher")), self.config.max_delay_steps)
+
+    # ------------------------------------------------------------------ the agent's thread
+    def _run(self) -> None:
+        while True:
+            with self._wake:
+                while self._running and self._pending is None:
+                    self._wake.wait()
+                if not self._running:
+                    return
+                state, self._pending = self._pending, None
+            result = self.decide(state)
+            self.publish(result)
+
+    def _newer_state_waiting(self) -> bool:
+        return self.config.preempt and self._pending is not None
+
+    def decide(self, state: _State) -> RealtimeDecision:
+        """One decision for ``state`` under the schedule (the thread calls this; tests may too)."""
+        config, planner = self.config, self.planner
+        begin = time.perf_counter()
+        delay = self.delay_steps
+        qpos, qvel = state.qpos, state.qvel
+        if delay:
+            qpos, qvel = self.compensator.predict(state.step, qpos, qvel, delay)
+        target = state.step + delay
+        nominal = self._nominal(target) if config.warm_start else None
+        horizon = self._horizon(state.received_at)
+        fixed = time.perf_counter() - begin
+        decision = planner.decide(qpos, qvel, state.nuisance, config.deadline, horizon=horizon, nominal=nominal,
+                                  should_stop=self._newer_state_waiting, started_at=state.received_at)
+        published_at = time.perf_counter()
+        if planner.config.plans:
+            self.timing.observe(fixed, published_at - begin - fixed, decision.horizon_reached)
+        lateness = (published_at - state.received_at + config.transport_s) / config.period_s
+        self.timing.delays.append(int(lateness))
+        self.compensator.record(target, decision.action)
+        result = RealtimeDecision(decision, state.step, target, horizon, nominal is not None, state.received_at,
+                                  published_at)
+        if len(decision.plan):
+            self._previous = result
+        self.decisions += 1
+        return result
+
+    def _nominal(self, target: int) -> np.ndarray | None:
+        previous = self._previous
+        if previous is None:
+            return None
+        shift = target - previous.target_step
+        plan = previous.decision.plan
+        return plan[shift:] if 0 <= shift < len(plan) else None
+
+    def _horizon(self, received_at: float) -> int:
+        configured = self.planner.config.horizon
+        if not (self.config.adaptive_horizon and self.planner.config.plans) or self.timing.step_time_s is None:
+            return configured
+        left = self.config.deadline - (time.perf_counter() - received_at) - self.timing.fixed_time_s
+        fits = int(0.9 * left / max(self.timing.step_time_s, 1e-6))
+        return max(1, min(configured, fits)) if configured > 0 else 0

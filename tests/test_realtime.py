@@ -1,0 +1,114 @@
+"""Real time through the nodes: a planner slower than the control period still drives the simulator, with the
+newest planned action held, its age reported, the simulator's rate kept; the real-time planner answers each
+state once within its deadline. Lockstep behaviour is covered (unchanged) by test_stack_nodes and test_evaluation.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from implant_core.bundle import ModelBundle
+from implant_core.envs import Environment, Simulation
+from implant_core.planner import Planner, PlannerConfig
+from implant_core.realtime import RealtimeAgent, RealtimeConfig, _State
+from implant_ros.bag import read_recording, report
+from implant_ros.conversions import dt_ns
+from implant_ros.run_config import PerturbationSettings, RunConfig
+from implant_ros.stack import InProcessStack
+from tests.conftest import next_domain_id
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _stamp(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+@pytest.mark.timeout(300)
+def test_a_planner_slower_than_the_period_drives_the_simulator_with_its_newest_action(tmp_path):
+    # Hopper's period is 8 ms; a 30 ms deadline with the full H=50 (no adaptive horizon, no preemption by newer
+    # states) makes every decision several periods long.
+    config = RunConfig(environment="Hopper", method="implant", budget=20, horizon=50, mode="realtime",
+                       deadline_ms=30.0, adaptive_horizon=False, preempt=False, max_episode_steps=150,
+                       output=str(tmp_path / "run"),
+                       perturbation=PerturbationSettings(kind="none"))
+    with InProcessStack(config, domain_id=next_domain_id()) as stack:
+        results = stack.run_episodes(1, timeout=120)
+    assert results and results[0].length > 0
+    recording = read_recording(tmp_path / "run" / "run.mcap")
+    assert not recording.damage
+    period = dt_ns(Environment.named("Hopper"))
+    decisions = {_stamp(m): m for _, m in recording.decoded("/planner/diagnostics")}
+    steps = [m for _, m in recording.decoded("/sim/episode_step") if not (m.reason == "reset" and m.step == 0)]
+    episode = [m for m in steps if m.episode == results[0].episode]
+    assert len(episode) == results[0].length
+    first = next(i for i, m in enumerate(episode) if m.action_age >= 0)
+    assert first <= 10, "the first planned action arrives within a few periods"
+    held = episode[first:]
+    assert all(m.action_age >= 0 for m in held), "after the first decision every step applies a planned action"
+    for m in held:  # the action applied is the chosen action of the decision its age points to
+        state_step = _stamp(m) - period
+        decision = decisions[state_step - m.action_age * period]
+        np.testing.assert_array_equal(m.action, decision.chosen_action)
+    ages = np.array([m.action_age for m in held])
+    assert np.median(ages) >= 3, f"30 ms decisions at an 8 ms period: ages {np.bincount(ages)}"
+    assert np.mean([d.compensated_steps > 0 for d in decisions.values()]) > 0.5, "latency compensation engaged"
+    timing = report(recording)["timing"]
+    assert timing["achieved_real_time_factor"] > 0.9, timing
+    assert timing["steps_without_after_the_first_decision"] == 0
+
+
+@pytest.mark.timeout(300)
+def test_the_realtime_planner_answers_every_state_once_within_its_deadline(tmp_path):
+    bundle = ModelBundle.random("HalfCheetah", seed=1, kind="gail").save(tmp_path / "bundle")
+    # HalfCheetah's period is 50 ms: the default deadline is 35 ms, and B=20, H=50 would take about that long on
+    # two cores, so the adaptive horizon has to cut it.
+    config = RunConfig(environment="HalfCheetah", bundle=str(bundle), method="implant", budget=20, horizon=50,
+                       mode="realtime", max_episode_steps=60, output=str(tmp_path / "run"),
+                       perturbation=PerturbationSettings(kind="none"))
+    with InProcessStack(config, domain_id=next_domain_id()) as stack:
+        results = stack.run_episodes(1, timeout=120)
+    assert results[0].length == 60
+    recording = read_recording(tmp_path / "run" / "run.mcap")
+    states = [_stamp(m) for _, m in recording.decoded("/joint_states")]
+    decisions = [m for _, m in recording.decoded("/planner/diagnostics")]
+    answered = [_stamp(m) for m in decisions]
+    assert len(answered) == len(set(answered)), "each state is answered once"
+    assert len(answered) >= 0.95 * len(states), sorted(set(states) - set(answered))
+    deadline = decisions[0].deadline_ms
+    assert deadline == pytest.approx(35.0)
+    late = [m.planning_time_ms for m in decisions if m.planning_time_ms > deadline + 5.0]
+    assert len(late) <= 1, f"published past the deadline: {late}"
+    assert min(m.horizon_started for m in decisions[5:]) < 50, "the adaptive horizon fits the plan in the deadline"
+
+
+def test_latency_compensation_predicts_through_the_actions_in_flight():
+    """The compensator steps the training dynamics through exactly the actions the simulator will hold."""
+    bundle = ModelBundle.random("Hopper", seed=5, kind="gail")
+    planner = Planner(bundle, PlannerConfig(budget=4, horizon=5, threads=1))
+    # A generous deadline: this test is about what is planned from where, not about time.
+    agent = RealtimeAgent(planner, RealtimeConfig(period_s=0.008, deadline_s=10.0), publish=lambda result: None)
+    sim = Simulation("Hopper", seed=3)
+    sim.reset()
+    qpos, qvel = sim.data.qpos.copy(), sim.data.qvel.copy()
+    held = {10: np.array([0.2, -0.1, 0.3]), 12: np.array([-0.4, 0.4, 0.0])}
+    for target, action in held.items():
+        agent.compensator.record(target, action)
+    predicted = agent.compensator.predict(10, qpos, qvel, 4)  # steps 10, 11 (held), 12, 13 (held)
+    for action in (held[10], held[10], held[12], held[12]):
+        sim.step(action)
+    np.testing.assert_array_equal(predicted[0], sim.data.qpos)
+    np.testing.assert_array_equal(predicted[1], sim.data.qvel)
+    # With a measured delay of two periods the decision is planned for two steps ahead, from the predicted state.
+    agent.timing.delays.extend([2] * 10)
+    ahead = agent.compensator.predict(10, qpos, qvel, 2)
+    result = agent.decide(_State(10, qpos, qvel, None, received_at=time.perf_counter()))
+    assert result.target_step == 12 and result.compensated_steps == 2 and result.decision.deadline_met
+    np.testing.assert_array_equal(result.decision.action, planner.decide(*ahead).action)
+    assert not np.array_equal(planner.decide(*ahead).action, planner.decide(qpos, qvel).action)
+    agent.config = RealtimeConfig(period_s=0.008, latency_compensation=False)
+    assert agent.delay_steps == 0

@@ -199,6 +199,8 @@ def test_bad_parameters_stop_the_node_with_a_message_naming_them(ros_context, pa
 def test_realtime_mode_holds_the_last_command_and_reports_its_rate(executor, ros_context):
     sim, client = start(executor, ros_context, environment="HalfCheetah", mode="realtime", real_time_factor=2.0,
                         seed=0)
+    spin_until(executor, lambda: False, timeout=0.3)
+    assert sim.counters["steps"] == 0, "an episode's clock starts with its first command"
     client.send([0.2] * 6, tagged=False)
     start_time = time.monotonic()
     spin_until(executor, lambda: time.monotonic() - start_time > 1.6, timeout=3)
@@ -214,7 +216,8 @@ def test_realtime_holds_the_newest_stamped_command_reports_its_age_and_never_los
     """Real time: a command computed from an older state is applied (not dropped as stale), its age and lag are
     reported every step; only a command older than the one held is dropped; a late state perturbation is applied
     at the next step."""
-    sim, client = start(executor, ros_context, environment="HalfCheetah", mode="realtime", seed=0)
+    sim, client = start(executor, ros_context, environment="HalfCheetah", mode="realtime", seed=0,
+                        start_on_command=False)
     period = dt_ns(sim.env)
     assert spin_until(executor, lambda: len(client.steps) >= 4, timeout=5)
     assert all(m.action_age == -1 and m.action_lag == -1 for m in client.steps[1:4]), "the initial hold"
@@ -236,9 +239,12 @@ def test_realtime_holds_the_newest_stamped_command_reports_its_age_and_never_los
     assert all(list(m.action) == [0.3] * 6 for m in client.steps[count:])
 
     newest = ns_from_time(client.states[-1].header.stamp)
-    client.send([0.1] * 6, stamp=newest, target=newest + 3 * period)  # planned for a later step
+    client.send([0.1] * 6, stamp=newest, target=newest + 3 * period)  # planned for a later step: waits for it
     assert spin_until(executor, lambda: list(client.steps[-1].action) == [0.1] * 6, timeout=5)
-    assert client.steps[-1].action_lag < client.steps[-1].action_age
+    first = next(m for m in client.steps if list(m.action) == [0.1] * 6)
+    assert ns_from_time(first.header.stamp) - period == newest + 3 * period, "applied at the step it was planned for"
+    assert (first.action_age, first.action_lag) == (3, 0)
+    assert all(list(m.action) == [0.3] * 6 for m in client.steps[count + 2:client.steps.index(first)])
 
     # A transition-noise delta for a step already simulated: applied at the next step, counted late.
     x_before = client.steps[-1].x_position

@@ -6,9 +6,10 @@ never blocking) and receives each decision through a callback. One decision, in 
 
 1. take the newest state (states that arrived meanwhile are superseded);
 2. **latency compensation**: the action will act ``d`` control periods after the state it answers (``d`` measured
-   online from the agent's own answer times), so plan from the state *predicted* for that step, by stepping a copy
-   of the training dynamics through the actions already in flight (the agent sent them, so it knows which the
-   simulator holds when);
+   online: from the simulator's report of when each action first acted, where the caller passes it on with
+   :meth:`RealtimeAgent.observe_delay`, else from the agent's own answer times), so plan from the state *predicted*
+   for that step, by stepping a copy of the training dynamics through the actions already in flight (the agent sent
+   them, so it knows which the simulator holds when);
 3. **warm start**: candidate 0 follows the previous best plan shifted by the steps that elapsed (the other
    candidates are still drawn from the policy, as the paper does);
 4. **adaptive horizon**: as many rollout steps as the measured time per rollout step fits in the deadline (at
@@ -63,7 +64,7 @@ class RealtimeConfig:
     preempt: bool = True
     transport_s: float = 0.001
     delay_window: int = 20
-    max_delay_steps: int = 20
+    max_delay_steps: int = 6
 
     def validate(self) -> None:
         """:raises ValueError: naming the first bad field."""
@@ -151,7 +152,8 @@ class LatencyCompensator:
 class _Timing:
     """What the agent measures online: delays in control periods and the cost of a rollout step."""
 
-    delays: deque = field(default_factory=lambda: deque(maxlen=20))
+    delays: deque = field(default_factory=lambda: deque(maxlen=20))  # the agent's own answer times, in periods
+    applied: deque = field(default_factory=lambda: deque(maxlen=20))  # the simulator's word: when actions acted
     step_time_s: float | None = None  # seconds per rollout step (all candidates), smoothed
     fixed_time_s: float = 0.0  # seconds a decision costs besides its rollout steps, smoothed
 
@@ -180,7 +182,7 @@ class RealtimeAgent:
         self.config = config
         self.publish = publish
         self.compensator = LatencyCompensator(planner)
-        self.timing = _Timing(delays=deque(maxlen=config.delay_window))
+        self.timing = _Timing(delays=deque(maxlen=config.delay_window), applied=deque(maxlen=config.delay_window))
         self._previous: RealtimeDecision | None = None
         self._pending: _State | None = None
         self._wake = threading.Condition()
@@ -232,13 +234,23 @@ class RealtimeAgent:
             self._pending = None
         self.compensator.reset()
         self._previous = None
+        self.timing.applied.clear()
+
+    def observe_delay(self, steps: int) -> None:
+        """An action reached the simulator in time to act ``steps`` steps after the state it answers, no earlier
+        (its loop took between ``steps`` and ``steps + 1`` periods from the state's publication)."""
+        self.timing.applied.append(int(steps))
 
     @property
     def delay_steps(self) -> int:
-        """The delay the next decision compensates: the 90th percentile of the recent measured delays."""
-        if not self.config.latency_compensation or not self.timing.delays:
+        """The delay the next decision compensates: the 75th percentile of the recent delays (robust to the odd
+        slow one; an action that comes a step late is held a step longer), the simulator's observations when there
+        are enough (they include the transport both ways), else the agent's own."""
+        # A few of the simulator's observations first: the first actions of a run can be slow (new connections).
+        delays = self.timing.applied if len(self.timing.applied) >= 5 else self.timing.delays
+        if not self.config.latency_compensation or not delays:
             return 0
-        return min(int(np.percentile(self.timing.delays, 90, method="higher")), self.config.max_delay_steps)
+        return min(int(np.percentile(delays, 75, method="higher")), self.config.max_delay_steps)
 
     # ------------------------------------------------------------------ the agent's thread
     def _run(self) -> None:

@@ -26,6 +26,9 @@ int32 action_age
 # Control periods between the step the applied action was computed for and this step (0: on time; 1 or more: it
 # arrived late or is held past its step). -1 as for action_age.
 int32 action_lag
+# Real time: control periods from the publication of the state the applied action answers to the action's arrival
+# at the simulator (the whole loop: transport both ways and the decision). -1 when unknown (lockstep, no action).
+float32 action_latency
 # Whether the episode ended at this step: terminated (unhealthy state) or truncated (time limit, instability).
 bool terminated
 bool truncated

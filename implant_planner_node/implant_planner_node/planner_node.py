@@ -31,7 +31,7 @@ from implant_core.envs import ENV_NAMES, Environment
 from implant_core.observations import ObservationVariant
 from implant_core.planner import FALLBACKS, METHODS, ROLLOUT_POLICIES, Decision, Planner, PlannerConfig
 from implant_core.realtime import RealtimeAgent, RealtimeConfig, RealtimeDecision
-from implant_msgs.msg import ActionCommand, NuisanceFeatures, PlannerDiagnostics
+from implant_msgs.msg import ActionCommand, EpisodeStep, NuisanceFeatures, PlannerDiagnostics
 from implant_ros import topics
 from implant_ros.conversions import dt_ns, make_action_command, ns_from_time, state_from_joint_state, time_from_ns
 from implant_ros.qos import LOOP_QOS, STATE_QOS
@@ -42,6 +42,8 @@ MODES = ("lockstep", "realtime")
 
 class PlannerNode(Node):
     """Decision-time planning (IMPLANT) and the baselines, one decision per simulator state."""
+
+    WARMUP_STEPS = 10
 
     def __init__(self, **kwargs) -> None:
         super().__init__("implant_planner", **kwargs)
@@ -85,6 +87,10 @@ class PlannerNode(Node):
             self.deadline_s = realtime.deadline
         self.last_received: int | None = None
         self.action_pub = self.create_publisher(ActionCommand, topics.PLANNER_ACTION, LOOP_QOS)
+        if self.agent is not None:
+            # The simulator's word on when each action first acted: the delay latency compensation plans for.
+            self.applied_stamp: int | None = None
+            self.create_subscription(EpisodeStep, topics.EPISODE_STEP, self.on_episode_step, LOOP_QOS)
         self.diagnostics_pub = self.create_publisher(PlannerDiagnostics, topics.PLANNER_DIAGNOSTICS, LOOP_QOS)
         self.create_subscription(JointState, topics.JOINT_STATES, self.on_joint_states, STATE_QOS)
         if self.needs_nuisance:
@@ -162,6 +168,16 @@ class PlannerNode(Node):
             self.get_logger().error(f"no action for joint_states at {stamp}: {error}", throttle_duration_sec=1.0)
             return
         self._decide_ready()
+
+    def on_episode_step(self, msg: EpisodeStep) -> None:
+        # The first actions of an episode can be slow (connections warming up): not what the loop costs.
+        if msg.action_age < 0 or msg.step <= self.WARMUP_STEPS or msg.action_latency < 0:
+            return
+        state_stamp = ns_from_time(msg.header.stamp) - self.period_ns * (1 + msg.action_age)
+        if state_stamp != self.applied_stamp:  # a new action acted at this step: how long its loop took
+            self.applied_stamp = state_stamp
+            # Arriving within k + 1 periods of its state, an action can act at step state + k.
+            self.agent.observe_delay(int(msg.action_latency))
 
     def on_nuisance(self, msg: NuisanceFeatures) -> None:
         features = np.asarray(msg.features, dtype=np.float64)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,6 +56,8 @@ class RunConfig:
     :param warm_start: realtime: candidate 0 is the previous best plan, shifted.
     :param latency_compensation: realtime: plan from the state predicted for when the action acts.
     :param adaptive_horizon: realtime: fit the horizon to the deadline (at most ``horizon``).
+    :param threads: the planner's MuJoCo threads (-1: 2 in lockstep; in real time all cores but one, which the
+        simulator and the other nodes need to answer in time: measured in bench/realtime_bench.py).
     :param preempt: realtime: a newer state stops the plan in progress.
     :param output: run folder ('' = runs/<timestamp>); the recording is <output>/run.mcap.
     :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = derived from the process id).
@@ -77,7 +80,7 @@ class RunConfig:
     latency_compensation: bool = True
     adaptive_horizon: bool = True
     preempt: bool = True
-    threads: int = 2
+    threads: int = -1
     perturbation: PerturbationSettings = field(default_factory=PerturbationSettings)
     record: bool = True
     compression: str = "zstd"
@@ -108,6 +111,9 @@ class RunConfig:
         config.bundle = config.bundle or default_bundle(config.environment, config.method)
         config.budget = config.budget if config.budget > 0 else spec.default_budget
         config.horizon = config.horizon if config.horizon >= 0 else spec.default_horizon
+        if config.threads < 0:  # real time leaves a core to the simulator and the other nodes
+            cores = os.cpu_count() or 1
+            config.threads = 2 if config.mode == "lockstep" else max(1, cores - 1)
         if config.perturbation.threshold is None:
             config.perturbation.threshold = spec.velocity_threshold
         if not config.output:

@@ -5,11 +5,14 @@ Lockstep (default): publish the state of step t, wait for the command of step t 
 state of step t+1.
 
 Real time: step every dt / real_time_factor seconds of wall time (a late timer catches up, so sim time keeps pace
-with the wall clock), applying the newest command received, whatever state it was computed from (zero-order
-hold); only a command older than the one already held is dropped. Every step reports the held action's age (steps
-since the state it answers) and lag (steps since the step it was computed for) on ``sim/episode_step``; late,
-dropped and initial-hold steps are counted on ``/diagnostics``. A state perturbation is applied at the step it is
-stamped for, or, when it arrives after that step, at the next one (counted as late): never lost.
+with the wall clock), applying the newest command received, whatever state it was computed from (zero-order hold);
+only a command older than the one already held is dropped. A command planned for a later step than the current one
+(a latency-compensated plan) waits for that step, so that it acts on the state it was planned for. Every step
+reports the held action's age (steps since the state it answers) and lag (steps since the step it was computed for)
+on ``sim/episode_step``; late, dropped and initial-hold steps are counted on ``/diagnostics``. A state perturbation
+is applied at the step it is stamped for, or, when it arrives after that step, at the next one (counted as late):
+never lost. With ``start_on_command`` (the default) an episode's clock starts with its first command, as a robot
+waits for its controller, instead of stepping the initial hold of zeros.
 
 Commands: ``implant_msgs/ActionCommand`` on ``sim/action`` (stamped; what the stack sends) or an untagged
 ``std_msgs/Float64MultiArray`` on ``sim/commands`` (for the current step, as forward-command clients send it).
@@ -60,6 +63,7 @@ class HeldAction:
     stamp: int | None = None
     target: int | None = None
     untagged: bool = False
+    latency: float = -1.0  # periods from its state's publication to its arrival (real time)
 
     def age_at(self, stamp_ns: int, period_ns: int) -> tuple[int, int]:
         """(age, lag) in steps at the step of ``stamp_ns``; (-1, -1) when unknown."""
@@ -85,7 +89,10 @@ class SimNode(Node):
         self.episode_over = False
         self.paused = bool(self.start_paused)
         self.held = HeldAction(np.zeros(self.env.nu))
+        self.scheduled: list[HeldAction] = []  # commands planned for later steps, waiting for them
+        self.waiting_for_command = False
         self.episode_start_ns = 0
+        self.published_at: dict[int, float] = {}  # real time: when each recent state was published
         self.pending_action: np.ndarray | None = None
         self.pending_perturbations: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.counters = {"rejected_commands": 0, "clipped_commands": 0, "stale_commands": 0,
@@ -141,6 +148,9 @@ class SimNode(Node):
             "expect_state_perturbation", False, "lockstep: also wait for each step's state perturbation")
         self.diagnostics_period = declare("diagnostics_period", 1.0, "seconds between /diagnostics messages")
         self.start_paused = declare("start_paused", False, "start paused (a launcher unpauses once all are connected)")
+        self.start_on_command = declare(
+            "start_on_command", True, "realtime: an episode's clock starts with its first command (the robot waits "
+            "for its controller) instead of at once with the initial hold of zeros")
 
         if self.environment not in ENV_NAMES:
             raise ParameterError(f"parameter 'environment': {self.environment!r} is not one of {ENV_NAMES}")
@@ -177,7 +187,9 @@ class SimNode(Node):
         self.pending_action = None
         self.pending_perturbations.clear()
         self.held = HeldAction(np.zeros(self.env.nu))
+        self.scheduled = []
         self.episode_start_ns = self.stamp_ns
+        self.waiting_for_command = self.mode == "realtime" and bool(self.start_on_command)
         self.publish_state()
         self.publish_episode_step(None, reason="reset")
 
@@ -189,6 +201,10 @@ class SimNode(Node):
 
     def publish_state(self) -> None:
         self.joint_state_pub.publish(self.joint_state())
+        if self.mode == "realtime":
+            self.published_at[self.stamp_ns] = time.monotonic()
+            if len(self.published_at) > 256:
+                del self.published_at[min(self.published_at)]
         # Messages nobody subscribes to are not built (a lockstep step costs a few tenths of a millisecond).
         if self.clock_pub.get_subscription_count():
             self.clock_pub.publish(Clock(clock=time_from_ns(self.stamp_ns)))
@@ -216,6 +232,7 @@ class SimNode(Node):
         if action is not None:
             msg.action = [float(a) for a in action]
         msg.action_age, msg.action_lag = age
+        msg.action_latency = float(self.held.latency) if age[0] >= 0 else -1.0
         self.episode_pub.publish(msg)
 
     def advance(self, action: np.ndarray, perturbation: tuple[np.ndarray, np.ndarray] | None,
@@ -245,7 +262,8 @@ class SimNode(Node):
 
     def on_state_subscriber_matched(self, status) -> None:
         # A node that joins while the lockstep loop waits would never see the state it must answer.
-        if status.current_count_change > 0 and self.mode == "lockstep" and not self.episode_over:
+        if status.current_count_change > 0 and (self.mode == "lockstep" or self.waiting_for_command) \
+                and not self.episode_over:
             self.publish_state()
 
     # ---------------------------------------------------------------- inputs
@@ -287,7 +305,16 @@ class SimNode(Node):
             self.counters["clipped_commands"] += 1
         if self.mode == "realtime" and target is not None and target < self.stamp_ns:
             self.counters["late_actions"] += 1  # its step is already simulated: held from the next one on
-        self.held = HeldAction(clipped, stamp, target, untagged=stamp is None)
+        latency = -1.0
+        if self.mode == "realtime" and stamp in self.published_at:
+            latency = (time.monotonic() - self.published_at[stamp]) / self.wall_period
+        command = HeldAction(clipped, stamp, target, untagged=stamp is None, latency=latency)
+        self.waiting_for_command = False
+        if self.mode == "realtime" and target is not None and target > self.stamp_ns:
+            self.scheduled.append(command)
+            return
+        self.held = command
+        self.scheduled = [c for c in self.scheduled if c.stamp > stamp] if stamp is not None else []
         if self.mode == "lockstep":
             self.pending_action = clipped
             self.try_lockstep_step()
@@ -343,7 +370,7 @@ class SimNode(Node):
 
     def on_realtime_tick(self) -> None:
         now = time.monotonic()
-        if self.paused or self.episode_over:
+        if self.paused or self.episode_over or self.waiting_for_command:
             self._anchor_clock(now)
             return
         # A tick up to half a period early or late is on time; one later than that owes a step more.
@@ -374,6 +401,10 @@ class SimNode(Node):
             if s < self.stamp_ns:
                 self.counters["late_perturbations"] += 1
             perturbation = delta if perturbation is None else tuple(a + b for a, b in zip(perturbation, delta))
+        due = [c for c in self.scheduled if c.target <= self.stamp_ns]
+        if due:  # the newest command planned for this step or before; later ones keep waiting
+            self.held = max(due, key=lambda c: c.stamp)
+            self.scheduled = [c for c in self.scheduled if c.target > self.stamp_ns and c.stamp > self.held.stamp]
         if self.held.stamp is None and self.held.untagged is False:
             self.counters["initial_hold_steps"] += 1
         self.advance(self.held.action, perturbation, self.held.age_at(self.stamp_ns, self.period_ns))

@@ -1,0 +1,203 @@
+"""Real time that plans: real-time IMPLANT versus the real-time GAIL policy versus lockstep IMPLANT.
+
+    .venv/bin/python bench/realtime_bench.py [--envs Hopper Walker2d] [--settings motor:0.2 transition:0.005]
+                                             [--seeds 0 1 2 3 4] [--out results/realtime]
+
+Every real-time run is the stack as users start it: ``implant-run --mode realtime`` (simulator, perturbation,
+planner and recorder as separate processes, real-time factor 1.0, the shipped GAIL bundle, B and H the paper's),
+one 1000-step episode per seed (seed = initial state, planner and noise seed, as in the sweeps). Its recording gives,
+per run: return, the share of steps whose action was computed for that step or the one before, the action age
+(steps between the newest state a decision used and the step it acts at) p50/p95, the horizon reached p50, the
+achieved real-time factor and the missed simulator ticks. Lockstep IMPLANT is the sweep's cell for the same seed
+(results/<env>/cells: implant_core episodes, shown equal to lockstep node runs by tests/test_evaluation.py).
+
+Then the decision time of one B=20, H=50 plan versus the planner's MuJoCo threads (1 .. cores), and real-time
+IMPLANT on Hopper, motor 0.2, with each thread count. Run it on an idle machine: it measures time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+RUN = str(Path(sys.prefix) / "bin" / "implant-run")
+
+
+def realtime_run(out: Path, env: str, method: str, kind: str, sigma: float, seed: int, domain_id: int,
+                 extra: list[str] | None = None) -> dict:
+    """One real-time episode through the nodes; the summary of its recording."""
+    folder = out / "runs" / f"{env}__{method}__{kind}_{sigma:g}__seed{seed}" / "_".join(extra or []).replace("=", "")
+    command = [RUN, "--mode", "realtime", "--env", env, "--method", method, "--perturbation", kind, "--sigma",
+               str(sigma), "--seed", str(seed), "--set", f"perturbation.seed={seed}", "--set",
+               f"domain_id={domain_id}", "--output", str(folder), "--no-progress"]
+    for item in extra or []:
+        command += ["--set", item]
+    started = time.monotonic()
+    result = subprocess.run(command, capture_output=True, text=True, timeout=600,
+                            env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+    if result.returncode != 0:
+        raise RuntimeError(f"{' '.join(command)} failed:\n{result.stdout[-2000:]}\n{result.stderr[-2000:]}")
+    report = json.loads((folder / "report" / "report.json").read_text())
+    episode, timing = report["episodes"][0], report["timing"]
+    return {"env": env, "method": f"{method} (real time)", "setting": f"{kind} {sigma:g}", "seed": seed,
+            "return": episode["return"], "length": episode["length"],
+            "on_time_share": timing["share_computed_for_this_or_the_previous_step"],
+            "age_p50": timing["action_age"].get("p50"), "age_p95": timing["action_age"].get("p95"),
+            "horizon_p50": timing["horizon_reached"].get("p50"),
+            "steps_without_planned_action": timing["steps_without_after_the_first_decision"],
+            "rtf": timing.get("achieved_real_time_factor"), "missed_ticks": timing.get("missed_ticks"),
+            "planning_p50_ms": report["planning"]["latency_ms"].get("p50"), "wall_s": time.monotonic() - started,
+            "extra": extra or []}
+
+
+def lockstep_cell(env: str, kind: str, sigma: float, seed: int) -> dict:
+    path = ROOT / "results" / env.lower() / "cells" / f"{env}__IMPLANT__{kind}_{sigma:g}__seed{seed}.json"
+    cell = json.loads(path.read_text())
+    return {"env": env, "method": "implant (lockstep)", "setting": f"{kind} {sigma:g}", "seed": seed,
+            "return": cell["episode_return"], "length": cell["length"]}
+
+
+def decision_times(threads: list[int], repeats: int) -> list[tuple[int, float]]:
+    """Median time of one Hopper B=20, H=50 decision (shipped GAIL bundle, a state 100 steps in) per thread count."""
+    from implant_core.bundle import ModelBundle, shipped_bundle_path
+    from implant_core.envs import Simulation
+    from implant_core.planner import Planner, PlannerConfig
+
+    bundle = ModelBundle.load(shipped_bundle_path(ROOT / "models", "Hopper", "gail"))
+    sim = Simulation("Hopper", seed=0)
+    sim.reset(0)
+    policy = Planner(bundle, PlannerConfig(method="policy"))
+    for _ in range(100):
+        sim.step(policy.decide(sim.qpos, sim.qvel).action)
+    rows = []
+    for n in threads:
+        planner = Planner(bundle, PlannerConfig(budget=20, horizon=50, threads=n))
+        planner.decide(sim.qpos, sim.qvel)
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            planner.decide(sim.qpos, sim.qvel)
+            times.append(time.perf_counter() - start)
+        rows.append((n, 1e3 * statistics.median(times)))
+    return rows
+
+
+def _mean(rows: list[dict], key: str) -> float:
+    values = [r[key] for r in rows if r.get(key) is not None]
+    return float(np.mean(values)) if values else float("nan")
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| env | setting | method | return (mean ± sd over seeds) | per seed | on-time share | age p50 / p95 "
+             "| H reached p50 | RTF | missed ticks |", "|---|---|---|---|---|---|---|---|---|---|"]
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["env"], r["setting"], r["method"]), []).append(r)
+    for (env, setting, method), group in groups.items():
+        returns = [g["return"] for g in group]
+        realtime = "real time" in method
+        lines.append(
+            f"| {env} | {setting} | {method} | {np.mean(returns):.0f} ± {np.std(returns):.0f} | "
+            f"{', '.join(f'{x:.0f}' for x in returns)} | "
+            + (f"{_mean(group, 'on_time_share'):.1%} | {_mean(group, 'age_p50'):.1f} / {_mean(group, 'age_p95'):.1f} | "
+               f"{_mean(group, 'horizon_p50'):.1f} | {_mean(group, 'rtf'):.3f} | "
+               f"{sum(g['missed_ticks'] or 0 for g in group)} |" if realtime else "— | — | 50 | — | — |"))
+    return "\n".join(lines)
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cells = sorted({(r["env"], r["setting"]) for r in rows})
+    methods = ["implant (lockstep)", "implant (real time)", "policy (real time)"]
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    width = 0.27
+    for m, method in enumerate(methods):
+        means = [np.mean([r["return"] for r in rows if (r["env"], r["setting"]) == c and r["method"] == method] or
+                         [np.nan]) for c in cells]
+        ax.bar(np.arange(len(cells)) + (m - 1) * width, means, width, label=method)
+        for i, c in enumerate(cells):
+            points = [r["return"] for r in rows if (r["env"], r["setting"]) == c and r["method"] == method]
+            ax.scatter(np.full(len(points), i + (m - 1) * width), points, s=8, color="k", zorder=3)
+    ax.set_xticks(np.arange(len(cells)), [f"{e}\n{s}" for e, s in cells])
+    ax.set_ylabel("return (1000-step episode)")
+    ax.set_title("real-time IMPLANT vs real-time GAIL policy vs lockstep IMPLANT")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=["Hopper", "Walker2d"])
+    parser.add_argument("--settings", nargs="+", default=["motor:0.2", "transition:0.005"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    parser.add_argument("--threads-seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--out", default=str(ROOT / "results" / "realtime"))
+    parser.add_argument("--domain-id", type=int, default=88)
+    args = parser.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cores = os.cpu_count() or 1
+    started = time.monotonic()
+
+    rows = []
+    for env in args.envs:
+        for setting in args.settings:
+            kind, sigma = setting.split(":")
+            for seed in args.seeds:
+                rows.append(lockstep_cell(env, kind, float(sigma), seed))
+                for method in ("implant", "policy"):
+                    row = realtime_run(out, env, method, kind, float(sigma), seed, args.domain_id)
+                    rows.append(row)
+                    print(f"{env} {setting} {row['method']} seed {seed}: return {row['return']:.0f} "
+                          f"({row['length']} steps), on time {row['on_time_share']:.1%}, age p50 {row['age_p50']}, "
+                          f"H p50 {row['horizon_p50']}, RTF {row['rtf']:.3f}, {row['wall_s']:.0f} s", flush=True)
+
+    timing = decision_times(list(range(1, cores + 1)), args.repeats)
+    thread_rows = []
+    for n in range(1, cores + 1):
+        for seed in args.threads_seeds:
+            row = realtime_run(out, "Hopper", "implant", "motor", 0.2, seed, args.domain_id, [f"threads={n}"])
+            row["threads"] = n
+            thread_rows.append(row)
+            print(f"threads {n} seed {seed}: return {row['return']:.0f}, age p50 {row['age_p50']}, "
+                  f"H p50 {row['horizon_p50']}, planning p50 {row['planning_p50_ms']:.1f} ms", flush=True)
+
+    text = [f"# Real-time benchmark ({time.strftime('%Y-%m-%d')}, {cores} cores, "
+            f"{time.monotonic() - started:.0f} s)", "",
+            "Command: `.venv/bin/python bench/realtime_bench.py " + " ".join(sys.argv[1:]) + "`", "",
+            table(rows), "", "## Decision time and planner threads (Hopper, B=20, H=50)", "",
+            "| threads | one decision (ms, median) | real-time IMPLANT, motor 0.2: returns | age p50 | H reached p50 |"
+            " planning p50 (ms) |", "|---|---|---|---|---|---|"]
+    for n, ms in timing:
+        group = [r for r in thread_rows if r["threads"] == n]
+        returns = ", ".join(f"{r['return']:.0f}" for r in group)
+        text.append(f"| {n} | {ms:.1f} | {returns} | "
+                    f"{_mean(group, 'age_p50'):.1f} | {_mean(group, 'horizon_p50'):.1f} | "
+                    f"{_mean(group, 'planning_p50_ms'):.1f} |")
+    report = "\n".join(text) + "\n"
+    (out / "realtime.md").write_text(report)
+    (out / "realtime.json").write_text(json.dumps({"rows": rows, "threads": thread_rows,
+                                                   "decision_ms": timing}, indent=1) + "\n")
+    plot(rows, out / "realtime.png")
+    print(report)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -138,3 +138,27 @@ def test_entrypoint_starts_a_node_and_the_stack_outside_the_container(tmp_path, 
                             "--no-progress"], capture_output=True, text=True, env=env, timeout=300)
     assert stack.returncode == 0, stack.stderr[-2000:]
     assert (tmp_path / "run" / "run.mcap").exists()
+
+
+@pytest.mark.parametrize("item,named", [
+    ("budget=abc", "budget"), ("horizon=[1,2]", "horizon"), ("perturbation=3", "perturbation"),
+    ("perturbation.sigma=-1", "perturbation.sigma"), ("real_time_factor=0", "real_time_factor"),
+    ("max_episode_steps=0", "max_episode_steps"), ("deadline_ms=-5", "deadline_ms"),
+    ("compression=gzip", "compression"), ("gamma=-0.5", "gamma"), ("record=maybe", "record"),
+    ("threads=1.5", "threads"), ("seed=-1", "seed"), ("perturbation.kind=3", "perturbation.kind"),
+    ("domain_id=500", "domain_id"), ("real_time_factor=.nan", "real_time_factor"),
+])
+def test_every_run_setting_is_checked_before_anything_starts(item, named):
+    with pytest.raises(ValueError, match=rf"^{re.escape(named)} must"):
+        RunConfig.load(None, [item])
+
+
+def test_resolved_settings_are_what_the_run_records():
+    from implant_ros.run_config import run_metadata
+
+    config = RunConfig(mode="realtime").resolved()
+    assert config.gamma == 0.99 and config.budget == 20 and config.horizon == 50 and config.threads >= 1
+    metadata = run_metadata(config)
+    assert metadata["gamma"] == 0.99 and metadata["config"]["threads"] == config.threads
+    with pytest.raises(ValueError, match="^episodes must be >= 1"):
+        RunConfig(episodes=0).resolved()

@@ -50,10 +50,16 @@ def test_a_planner_slower_than_the_period_drives_the_simulator_with_its_newest_a
     assert first <= 10, "the first planned action arrives within a few periods"
     held = episode[first:]
     assert all(m.action_age >= 0 for m in held), "after the first decision every step applies a planned action"
-    for m in held:  # the action applied is the chosen action of the decision its age points to
+    commands = {_stamp(m): m for _, m in recording.decoded("/planner/action")}
+    followed = 0
+    for m in held:  # the action applied is the newest command's row for this step: its plan, followed
         state_step = _stamp(m) - period
-        decision = decisions[state_step - m.action_age * period]
-        np.testing.assert_array_equal(m.action, decision.chosen_action)
+        command = commands[state_step - m.action_age * period]
+        rows = np.vstack([command.action, np.reshape(command.plan, (-1, 3))])
+        np.testing.assert_array_equal(m.action, rows[min(m.action_lag, len(rows) - 1)])
+        np.testing.assert_array_equal(rows[0], decisions[_stamp(command)].chosen_action)
+        followed += 0 < m.action_lag < len(rows)
+    assert followed > len(held) / 3, "between commands the simulator follows the plan"
     ages = np.array([m.action_age for m in held])
     assert np.median(ages) >= 3, f"30 ms decisions at an 8 ms period: ages {np.bincount(ages)}"
     assert np.mean([d.compensated_steps > 0 for d in decisions.values()]) > 0.5, "latency compensation engaged"

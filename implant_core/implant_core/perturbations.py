@@ -104,6 +104,19 @@ class Perturber:
                 dqvel = rng.normal(0.0, self.config.sigma, self.env.nv)
         return applied, noise, dqpos, dqvel
 
+    def perturb_plan(self, actions: np.ndarray, qpos: np.ndarray, qvel: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`perturb_step` for a time-indexed plan (rows: the actions of consecutive steps, the first for the
+        state (qpos, qvel)): motor noise on every row, each its own draw; the first row gets exactly what
+        :meth:`perturb_step` gives it."""
+        actions = np.atleast_2d(np.asarray(actions, dtype=np.float64))
+        first, noise, dqpos, dqvel = self.perturb_step(actions[0], qpos, qvel)
+        if self.kind != "motor" or len(actions) == 1:
+            return np.vstack([first, actions[1:]]), noise[None] if noise.size else noise, dqpos, dqvel
+        rng = state_rng(self.config.seed, PERTURBATION_STREAM, qpos, qvel)
+        noise = rng.normal(0.0, self.config.sigma, actions.shape)  # row 0: the same draws as perturb_step's
+        return self.env.clip_action(actions + noise), noise, dqpos, dqvel
+
     def nuisance(self, qpos: np.ndarray, qvel: np.ndarray, previous_action: np.ndarray | None) -> np.ndarray:
         """The nuisance features of a state (empty unless a nuisance kind is active)."""
         if self.kind not in self._models:

@@ -122,18 +122,22 @@ class LatencyCompensator:
         self.env = planner.env
         self.sent: deque[tuple[int, np.ndarray]] = deque(maxlen=history)
 
-    def record(self, target_step: int, action: np.ndarray) -> None:
-        """An action was sent for ``target_step`` (the simulator holds it from then on, until a newer one)."""
-        self.sent.append((target_step, np.asarray(action, dtype=np.float64)))
+    def record(self, target_step: int, plan: np.ndarray) -> None:
+        """A command was sent for ``target_step``: ``plan`` rows for that step and the ones after it (the
+        simulator follows them from then on, until a newer command, then holds the last)."""
+        self.sent.append((target_step, np.atleast_2d(np.asarray(plan, dtype=np.float64))))
 
     def held_at(self, step: int) -> np.ndarray:
-        """The action the simulator holds at ``step``: the newest sent for that step or before (zero-order
-        hold; zeros before the first)."""
+        """The action the simulator applies at ``step``: from the newest command sent for that step or before,
+        its row for the step (zeros before the first)."""
         held = None
-        for target, action in self.sent:
+        for target, plan in self.sent:
             if target <= step and (held is None or target >= held[0]):
-                held = (target, action)
-        return held[1] if held is not None else np.zeros(self.env.nu)
+                held = (target, plan)
+        if held is None:
+            return np.zeros(self.env.nu)
+        target, plan = held
+        return plan[min(step - target, len(plan) - 1)]
 
     def predict(self, step: int, qpos: np.ndarray, qvel: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
         """The state ``steps`` steps after (qpos, qvel), the state of ``step``: a function of the state and the
@@ -286,7 +290,7 @@ class RealtimeAgent:
             self.timing.observe(fixed, published_at - begin - fixed, decision.horizon_reached)
         lateness = (published_at - state.received_at + config.transport_s) / config.period_s
         self.timing.delays.append(int(lateness))
-        self.compensator.record(target, decision.action)
+        self.compensator.record(target, decision.plan if len(decision.plan) else decision.action)
         result = RealtimeDecision(decision, state.step, target, horizon, nominal is not None, state.received_at,
                                   published_at)
         if len(decision.plan):

@@ -9,3 +9,8 @@ builtin_interfaces/Time target_stamp
 
 # One value per actuator, in the simulator's command order.
 float64[] action
+
+# The actions planned for the steps after target_stamp, len(action) values a step (row-major): the simulator follows
+# them, one a step, until a newer command arrives, then holds the last (a time-indexed plan, as mujoco_mpc's
+# planners give one). Empty: hold `action`.
+float64[] plan

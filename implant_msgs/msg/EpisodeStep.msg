@@ -28,7 +28,7 @@ int32 action_age
 int32 action_lag
 # Real time: control periods from the publication of the state the applied action answers to the action's arrival
 # at the simulator (the whole loop: transport both ways and the decision). -1 when unknown (lockstep, no action).
-float32 action_latency
+float64 action_latency
 # Whether the episode ended at this step: terminated (unhealthy state) or truncated (time limit, instability).
 bool terminated
 bool truncated

@@ -49,6 +49,9 @@ class PerturbationNode(Node):
         self._declare("mode", "test", "nuisance mode: train (confounded) or test (confounding removed)")
         self._declare("seed", 0, "seed of the noise generator")
         self._declare("enabled", True, "false passes everything through unchanged")
+        self.per_state_transition_noise = bool(self._declare(
+            "per_state_transition_noise", False, "real time: draw transition noise for every state the simulator "
+            "publishes (lockstep: one with each command, which the simulator waits for)"))
         try:
             self.perturber = Perturber(self.env, self._config({}))
         except ValueError as error:
@@ -99,7 +102,7 @@ class PerturbationNode(Node):
     # ------------------------------------------------------------------ action path
     def on_action(self, msg: ActionCommand) -> None:
         try:
-            stamp, target, action = parse_action_command(msg, self.env.nu)
+            stamp, target, rows = parse_action_command(msg, self.env.nu)
         except ValueError as error:
             self.counters["rejected_actions"] += 1
             self.get_logger().error(f"rejected planner action: {error}", throttle_duration_sec=1.0)
@@ -111,20 +114,27 @@ class PerturbationNode(Node):
                 self.get_logger().warning(f"no joint_states seen for stamp {stamp}: noise keyed by zeros",
                                           throttle_duration_sec=1.0)
             state = (np.zeros(self.env.nq), np.zeros(self.env.nv))
-        applied, noise, dqpos, dqvel = self.perturber.perturb_step(action, *state)
-        # The perturbation goes first: the simulator steps once it holds both, and must never miss it.
+        action = rows[0]
+        applied_rows, noise_rows, dqpos, dqvel = self.perturber.perturb_plan(rows, *state)
+        applied, noise = applied_rows[0], noise_rows[0] if noise_rows.size else noise_rows
+        if not self.per_state_transition_noise:
+            # The perturbation goes first: the simulator steps once it holds both, and must never miss it.
+            self._publish_state_perturbation(target, dqpos, dqvel)
+        self.command_pub.publish(msg if kind == "none" else
+                                 make_action_command(applied, stamp, target, applied_rows[1:]))
+        self.counters["forwarded"] += 1
+        self.last_command = (target, applied)
+        if kind == "transition":  # reported where it is drawn
+            noise = np.zeros(0) if self.per_state_transition_noise else np.concatenate((dqpos, dqvel))
+        self._publish_applied(stamp, action, applied, noise)
+
+    def _publish_state_perturbation(self, stamp: int, dqpos: np.ndarray, dqvel: np.ndarray) -> None:
         perturbation = StatePerturbation()
-        perturbation.header.stamp = time_from_ns(target)
+        perturbation.header.stamp = time_from_ns(stamp)
         perturbation.joint_names = list(self.env.joint_names)
         perturbation.delta_position = dqpos.tolist()
         perturbation.delta_velocity = dqvel.tolist()
         self.state_perturbation_pub.publish(perturbation)
-        self.command_pub.publish(msg if kind == "none" else make_action_command(applied, stamp, target))
-        self.counters["forwarded"] += 1
-        self.last_command = (target, applied)
-        if kind == "transition":
-            noise = np.concatenate((dqpos, dqvel))
-        self._publish_applied(stamp, action, applied, noise)
 
     def _publish_applied(self, stamp: int, nominal: np.ndarray | None, applied: np.ndarray | None,
                          noise: np.ndarray) -> None:
@@ -151,6 +161,11 @@ class PerturbationNode(Node):
         if len(self.states) > 64:
             self.states.pop(min(self.states))
         kind = self.perturber.kind
+        if self.per_state_transition_noise and kind == "transition":
+            # Real time: every simulated step gets its draw, however many commands come.
+            _, _, dqpos, dqvel = self.perturber.perturb_step(np.zeros(self.env.nu), qpos, qvel)
+            self._publish_state_perturbation(stamp, dqpos, dqvel)
+            self._publish_applied(stamp, None, None, np.concatenate((dqpos, dqvel)))
         if kind not in ("action_nuisance", "state_nuisance"):
             return
         # The previous action belongs to this state only if it was applied in the step that led here; a reset

@@ -219,7 +219,9 @@ class PlannerNode(Node):
         self.counters["decisions"] += 1
         if not decision.deadline_met:
             self.counters["deadline_misses"] += 1
-        self.action_pub.publish(make_action_command(decision.action, stamp, target))
+        # Real time: the rest of the chosen plan goes along, for the steps until the next command arrives.
+        plan = decision.plan[1:] if schedule is not None else None
+        self.action_pub.publish(make_action_command(decision.action, stamp, target, plan))
         self.diagnostics_pub.publish(self._diagnostics(stamp, decision, target, schedule))
 
     def _diagnostics(self, msg_stamp: int, decision: Decision, target: int,

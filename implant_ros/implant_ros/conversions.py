@@ -63,12 +63,16 @@ def state_from_joint_state(env: Environment, msg: JointState) -> tuple[np.ndarra
     return qpos, qvel
 
 
-def make_action_command(action: np.ndarray, stamp_ns: int, target_stamp_ns: int | None = None) -> ActionCommand:
-    """An action answering the state of ``stamp_ns``, computed for the step ``target_stamp_ns`` (default: the same)."""
+def make_action_command(action: np.ndarray, stamp_ns: int, target_stamp_ns: int | None = None,
+                        plan: np.ndarray | None = None) -> ActionCommand:
+    """An action answering the state of ``stamp_ns``, computed for the step ``target_stamp_ns`` (default: the
+    same), with the actions ``plan`` (rows) planned for the steps after it."""
     msg = ActionCommand()
     msg.header.stamp = time_from_ns(stamp_ns)
     msg.target_stamp = time_from_ns(stamp_ns if target_stamp_ns is None else target_stamp_ns)
     msg.action = np.asarray(action, dtype=np.float64).tolist()
+    if plan is not None and len(plan):
+        msg.plan = np.asarray(plan, dtype=np.float64).ravel().tolist()
     return msg
 
 
@@ -86,14 +90,21 @@ def check_action(values, dim: int) -> np.ndarray:
 
 
 def parse_action_command(msg: ActionCommand, dim: int) -> tuple[int, int, np.ndarray]:
-    """(state stamp, target stamp, action) of a stamped command.
+    """(state stamp, target stamp, actions) of a stamped command; ``actions`` has a row for the target step and
+    one for each planned step after it.
 
     :raises ValueError: on a wrong length, a non-finite value, or a target before the state it answers.
     """
     stamp, target = ns_from_time(msg.header.stamp), ns_from_time(msg.target_stamp)
     if target < stamp:
         raise ValueError(f"target stamp {target} is before the state stamp {stamp}")
-    return stamp, target, check_action(msg.action, dim)
+    first = check_action(msg.action, dim)
+    plan = np.asarray(msg.plan, dtype=np.float64)
+    if plan.size % dim:
+        raise ValueError(f"plan has {plan.size} values, not a multiple of {dim}")
+    if not np.all(np.isfinite(plan)):
+        raise ValueError("plan holds non-finite values")
+    return stamp, target, np.vstack([first, plan.reshape(-1, dim)])
 
 
 def dt_ns(env: Environment) -> int:

@@ -19,7 +19,7 @@ import yaml
 from implant_core.bundle import code_commit, shipped_bundle_path
 from implant_core.envs import ENV_NAMES, ENV_SPECS
 from implant_core.perturbations import KINDS
-from implant_core.planner import METHODS
+from implant_core.planner import METHODS, ROLLOUT_POLICIES
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -90,25 +90,54 @@ class RunConfig:
     report: bool = True
 
     def validate(self) -> None:
-        """:raises ValueError: naming the bad setting."""
-        if self.environment not in ENV_NAMES:
-            raise ValueError(f"environment must be one of {ENV_NAMES}, got {self.environment!r}")
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
-        if self.perturbation.kind not in KINDS:
-            raise ValueError(f"perturbation.kind must be one of {KINDS}, got {self.perturbation.kind!r}")
-        if self.episodes < 1:
-            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
-        if self.mode not in ("lockstep", "realtime"):
-            raise ValueError(f"mode must be lockstep or realtime, got {self.mode!r}")
-        if not -1 <= self.domain_id <= 101:
-            raise ValueError(f"domain_id must be in 0..101 (or -1), got {self.domain_id}")
+        """Check every setting's type and range before anything starts.
+
+        :raises ValueError: one line naming the first bad setting and what it accepts.
+        """
+        _check(self, "environment", str, choices=ENV_NAMES)
+        _check(self, "method", str, choices=METHODS)
+        _check(self, "bundle", str)
+        _check(self, "budget", int, low=0, note="0 = the environment's default")
+        _check(self, "horizon", int, low=-1, note="-1 = the environment's default")
+        _check(self, "gamma", float, low=-1.0, high=1.0, note="-1 = the bundle's")
+        if -1.0 < self.gamma < 0.0:
+            raise ValueError(f"gamma must be in [0, 1] or -1 (the bundle's), got {self.gamma}")
+        _check(self, "rollout_policy", str, choices=ROLLOUT_POLICIES)
+        _check(self, "seed", int, low=0)
+        _check(self, "episodes", int, low=1)
+        _check(self, "max_episode_steps", int, low=1)
+        _check(self, "mode", str, choices=("lockstep", "realtime"))
+        _check(self, "real_time_factor", float, low=0.0, strict=True)
+        _check(self, "deadline_ms", float, low=0.0, note="0 = none in lockstep, 0.7 of the period in real time")
+        for name in ("warm_start", "latency_compensation", "adaptive_horizon", "preempt", "record", "report"):
+            _check(self, name, bool)
+        _check(self, "threads", int, low=-1, note="-1 = automatic, 0 = all cores")
+        _check(self, "compression", str, choices=("zstd", "lz4", "none"))
+        _check(self, "output", str)
+        _check(self, "domain_id", int, low=-1, high=101, note="-1 = derived from the process id")
+        _check(self, "startup_timeout_s", float, low=0.0, strict=True)
+        p = self.perturbation
+        if not isinstance(p, PerturbationSettings):
+            raise ValueError(f"perturbation must be a mapping of {[f.name for f in dataclasses.fields(p)]}")
+        _check(p, "kind", str, choices=KINDS, prefix="perturbation.")
+        _check(p, "sigma", float, low=0.0, prefix="perturbation.")
+        _check(p, "mode", str, choices=("train", "test"), prefix="perturbation.")
+        if p.threshold is not None:
+            _check(p, "threshold", float, prefix="perturbation.")
+        _check(p, "seed", int, low=0, prefix="perturbation.")
 
     def resolved(self) -> RunConfig:
-        """A copy with the defaults filled in (bundle, B, H, output folder, threshold)."""
+        """A checked copy with the defaults filled in (bundle, B, H, gamma, threads, output folder, threshold).
+
+        :raises ValueError: naming the first bad setting.
+        """
+        self.validate()
         config = dataclasses.replace(self, perturbation=dataclasses.replace(self.perturbation))
         spec = ENV_SPECS[config.environment]
         config.bundle = config.bundle or default_bundle(config.environment, config.method)
+        if config.gamma < 0:  # what the planner will use, so that the run's metadata says it
+            manifest = Path(config.bundle) / "bundle.json"
+            config.gamma = float(json.loads(manifest.read_text()).get("gamma", 0.99)) if manifest.is_file() else -1.0
         config.budget = config.budget if config.budget > 0 else spec.default_budget
         config.horizon = config.horizon if config.horizon >= 0 else spec.default_horizon
         if config.threads < 0:  # real time leaves a core to the simulator and the other nodes
@@ -130,6 +159,9 @@ class RunConfig:
         if unknown:
             raise ValueError(f"unknown run settings {sorted(unknown)}")
         perturbation = data.pop("perturbation", {}) or {}
+        if not isinstance(perturbation, dict):
+            raise ValueError(f"perturbation must be a mapping (kind, sigma, mode, threshold, seed), "
+                             f"got {perturbation!r}")
         unknown = set(perturbation) - {f.name for f in dataclasses.fields(PerturbationSettings)}
         if unknown:
             raise ValueError(f"unknown perturbation settings {sorted(unknown)}")
@@ -156,6 +188,30 @@ class RunConfig:
         config = cls.from_dict(data)
         config.validate()
         return config
+
+
+def _check(owner, name: str, kind: type, choices=None, low=None, high=None, strict: bool = False, note: str = "",
+           prefix: str = "") -> None:
+    """One setting: its type (an int is a float too; a bool is neither), its choices, its range."""
+    value = getattr(owner, name)
+    label = f"{prefix}{name}"
+    accepted = kind is float and isinstance(value, int) and not isinstance(value, bool)
+    if not (isinstance(value, kind) and (kind is bool or not isinstance(value, bool))) and not accepted:
+        raise ValueError(f"{label} must be {_KIND_NAMES[kind]}, got {value!r}")
+    if kind is float:
+        if value != value or value in (float("inf"), float("-inf")):
+            raise ValueError(f"{label} must be a finite number, got {value!r}")
+        setattr(owner, name, float(value))
+    if choices is not None and value not in choices:
+        raise ValueError(f"{label} must be one of {list(choices)}, got {value!r}")
+    extra = f" ({note})" if note else ""
+    if low is not None and (value <= low if strict else value < low):
+        raise ValueError(f"{label} must be {'>' if strict else '>='} {low}{extra}, got {value!r}")
+    if high is not None and value > high:
+        raise ValueError(f"{label} must be <= {high}{extra}, got {value!r}")
+
+
+_KIND_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}
 
 
 def _merge(base: dict, update: dict) -> None:
@@ -187,7 +243,3 @@ def describe(config: RunConfig) -> str:
         "motor", "transition") else f"{p.kind} ({p.mode})"
     return (f"{config.environment} / {config.method} (B={config.budget}, H={config.horizon}) / {perturbation} / "
             f"{config.mode}, {config.episodes} episode(s) of at most {config.max_episode_steps} steps")
-
-
-def dumps(config: RunConfig) -> str:
-    return json.dumps(config.to_dict(), indent=2)

@@ -7,7 +7,8 @@ state of step t+1.
 Real time: step every dt / real_time_factor seconds of wall time (a late timer catches up, so sim time keeps pace
 with the wall clock), applying the newest command received, whatever state it was computed from (zero-order hold);
 only a command older than the one already held is dropped. A command planned for a later step than the current one
-(a latency-compensated plan) waits for that step, so that it acts on the state it was planned for. Every step
+(a latency-compensated plan) waits for that step, so that it acts on the state it was planned for; a command's plan
+(the actions for the steps after its target) is followed, one row a step, until a newer command arrives. Every step
 reports the held action's age (steps since the state it answers) and lag (steps since the step it was computed for)
 on ``sim/episode_step``; late, dropped and initial-hold steps are counted on ``/diagnostics``. A state perturbation
 is applied at the step it is stamped for, or, when it arrives after that step, at the next one (counted as late):
@@ -64,6 +65,13 @@ class HeldAction:
     target: int | None = None
     untagged: bool = False
     latency: float = -1.0  # periods from its state's publication to its arrival (real time)
+    plan: np.ndarray | None = None  # rows for the target step and the steps after it (real time)
+
+    def action_at(self, stamp_ns: int, period_ns: int) -> np.ndarray:
+        """The action for the step of ``stamp_ns``: the plan's row for it, the last row past the plan's end."""
+        if self.plan is None or self.target is None or len(self.plan) == 1:
+            return self.action
+        return self.plan[min(max((stamp_ns - self.target) // period_ns, 0), len(self.plan) - 1)]
 
     def age_at(self, stamp_ns: int, period_ns: int) -> tuple[int, int]:
         """(age, lag) in steps at the step of ``stamp_ns``; (-1, -1) when unknown."""
@@ -269,11 +277,11 @@ class SimNode(Node):
     # ---------------------------------------------------------------- inputs
     def on_action_command(self, msg: ActionCommand) -> None:
         try:
-            stamp, target, values = parse_action_command(msg, self.env.nu)
+            stamp, target, rows = parse_action_command(msg, self.env.nu)
         except ValueError as error:
             self._reject(error)
             return
-        self._take_command(values, stamp, target)
+        self._take_command(rows[0], stamp, target, rows if self.mode == "realtime" else None)
 
     def on_untagged_command(self, msg: Float64MultiArray) -> None:
         try:
@@ -287,7 +295,8 @@ class SimNode(Node):
         self.counters["rejected_commands"] += 1
         self.get_logger().error(f"rejected command: {error}", throttle_duration_sec=1.0)
 
-    def _take_command(self, values: np.ndarray, stamp: int | None, target: int | None) -> None:
+    def _take_command(self, values: np.ndarray, stamp: int | None, target: int | None,
+                      plan: np.ndarray | None = None) -> None:
         """A command in the simulator's command order, stamped (the state it answers, the step it is for) or not."""
         if self.mode == "lockstep" and stamp is not None and stamp != self.stamp_ns:
             self.counters["stale_commands"] += 1
@@ -308,7 +317,12 @@ class SimNode(Node):
         latency = -1.0
         if self.mode == "realtime" and stamp in self.published_at:
             latency = (time.monotonic() - self.published_at[stamp]) / self.wall_period
-        command = HeldAction(clipped, stamp, target, untagged=stamp is None, latency=latency)
+        if plan is not None:
+            ordered = np.empty_like(plan)
+            ordered[:, self.command_order] = plan
+            plan = self.env.clip_action(ordered)
+            plan[0] = clipped
+        command = HeldAction(clipped, stamp, target, untagged=stamp is None, latency=latency, plan=plan)
         self.waiting_for_command = False
         if self.mode == "realtime" and target is not None and target > self.stamp_ns:
             self.scheduled.append(command)
@@ -407,7 +421,8 @@ class SimNode(Node):
             self.scheduled = [c for c in self.scheduled if c.target > self.stamp_ns and c.stamp > self.held.stamp]
         if self.held.stamp is None and self.held.untagged is False:
             self.counters["initial_hold_steps"] += 1
-        self.advance(self.held.action, perturbation, self.held.age_at(self.stamp_ns, self.period_ns))
+        self.advance(self.held.action_at(self.stamp_ns, self.period_ns), perturbation,
+                     self.held.age_at(self.stamp_ns, self.period_ns))
 
     # ---------------------------------------------------------------- services
     def on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response) -> ResetEpisode.Response:

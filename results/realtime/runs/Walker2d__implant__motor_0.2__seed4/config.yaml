@@ -1,0 +1,30 @@
+environment: Walker2d
+method: implant
+bundle: /work/main/models/walker2d/gail
+budget: 20
+horizon: 50
+gamma: 0.995
+rollout_policy: mean
+seed: 4
+episodes: 1
+max_episode_steps: 1000
+mode: realtime
+real_time_factor: 1.0
+deadline_ms: 0.0
+warm_start: true
+latency_compensation: true
+adaptive_horizon: true
+preempt: true
+threads: 1
+perturbation:
+  kind: motor
+  sigma: 0.2
+  mode: test
+  threshold: 2.5
+  seed: 4
+record: true
+compression: zstd
+output: /work/main/results/realtime/runs/Walker2d__implant__motor_0.2__seed4
+domain_id: 88
+startup_timeout_s: 60.0
+report: true

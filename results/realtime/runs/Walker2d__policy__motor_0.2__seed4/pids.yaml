@@ -1,0 +1,4 @@
+perturbation: 559
+planner: 560
+recorder: 561
+sim: 558

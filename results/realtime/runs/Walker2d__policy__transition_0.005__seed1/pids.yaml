@@ -1,0 +1,4 @@
+perturbation: 931
+planner: 932
+recorder: 933
+sim: 930

@@ -1,7 +1,7 @@
 """Real time that plans: real-time IMPLANT versus the real-time GAIL policy versus lockstep IMPLANT.
 
     .venv/bin/python bench/realtime_bench.py [--envs Hopper Walker2d] [--settings motor:0.2 transition:0.005]
-                                             [--seeds 0 1 2 3 4] [--out results/realtime]
+                                             [--seeds 0 1 2 3 4] [--out results/realtime] [--unrecorded]
 
 Every real-time run is the stack as users start it: ``implant-run --mode realtime`` (simulator, perturbation,
 planner and recorder as separate processes, real-time factor 1.0, the shipped GAIL bundle, B and H the paper's),
@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -33,8 +34,9 @@ RUN = str(Path(sys.prefix) / "bin" / "implant-run")
 
 
 def realtime_run(out: Path, env: str, method: str, kind: str, sigma: float, seed: int, domain_id: int,
-                 extra: list[str] | None = None) -> dict:
-    """One real-time episode through the nodes; the summary of its recording."""
+                 extra: list[str] | None = None, record: bool = True) -> dict:
+    """One real-time episode through the nodes; the summary of its recording (without one: the return only)."""
+    extra = list(extra or []) + ([] if record else ["record=false"])
     folder = out / "runs" / f"{env}__{method}__{kind}_{sigma:g}__seed{seed}" / "_".join(extra or []).replace("=", "")
     command = [RUN, "--mode", "realtime", "--env", env, "--method", method, "--perturbation", kind, "--sigma",
                str(sigma), "--seed", str(seed), "--set", f"perturbation.seed={seed}", "--set",
@@ -46,6 +48,11 @@ def realtime_run(out: Path, env: str, method: str, kind: str, sigma: float, seed
                             env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
     if result.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} failed:\n{result.stdout[-2000:]}\n{result.stderr[-2000:]}")
+    if not record:
+        found = re.search(r"episode \d+: return (-?[\d.]+) over (\d+) steps", result.stdout)
+        return {"env": env, "method": f"{method} (real time, not recorded)", "setting": f"{kind} {sigma:g}",
+                "seed": seed, "return": float(found.group(1)), "length": int(found.group(2)),
+                "wall_s": time.monotonic() - started, "extra": extra}
     report = json.loads((folder / "report" / "report.json").read_text())
     episode, timing = report["episodes"][0], report["timing"]
     return {"env": env, "method": f"{method} (real time)", "setting": f"{kind} {sigma:g}", "seed": seed,
@@ -104,13 +111,14 @@ def table(rows: list[dict]) -> str:
         groups.setdefault((r["env"], r["setting"], r["method"]), []).append(r)
     for (env, setting, method), group in groups.items():
         returns = [g["return"] for g in group]
-        realtime = "real time" in method
+        realtime = "real time" in method and "not recorded" not in method
         lines.append(
             f"| {env} | {setting} | {method} | {np.mean(returns):.0f} ± {np.std(returns):.0f} | "
             f"{', '.join(f'{x:.0f}' for x in returns)} | "
             + (f"{_mean(group, 'on_time_share'):.1%} | {_mean(group, 'age_p50'):.1f} / {_mean(group, 'age_p95'):.1f} | "
                f"{_mean(group, 'horizon_p50'):.1f} | {_mean(group, 'rtf'):.3f} | "
-               f"{sum(g['missed_ticks'] or 0 for g in group)} |" if realtime else "— | — | 50 | — | — |"))
+               f"{sum(g['missed_ticks'] or 0 for g in group)} |" if realtime else
+               "— | — | 50 | — | — |" if "lockstep" in method else "— | — | — | — | — |"))
     return "\n".join(lines)
 
 
@@ -121,16 +129,17 @@ def plot(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     cells = sorted({(r["env"], r["setting"]) for r in rows})
-    methods = ["implant (lockstep)", "implant (real time)", "policy (real time)"]
+    methods = sorted({r["method"] for r in rows}, key=lambda m: ("lockstep" not in m, "policy" in m, m))
     fig, ax = plt.subplots(figsize=(8, 3.6))
-    width = 0.27
+    width = 0.8 / len(methods)
     for m, method in enumerate(methods):
         means = [np.mean([r["return"] for r in rows if (r["env"], r["setting"]) == c and r["method"] == method] or
                          [np.nan]) for c in cells]
-        ax.bar(np.arange(len(cells)) + (m - 1) * width, means, width, label=method)
+        offset = (m - (len(methods) - 1) / 2) * width
+        ax.bar(np.arange(len(cells)) + offset, means, width, label=method)
         for i, c in enumerate(cells):
             points = [r["return"] for r in rows if (r["env"], r["setting"]) == c and r["method"] == method]
-            ax.scatter(np.full(len(points), i + (m - 1) * width), points, s=8, color="k", zorder=3)
+            ax.scatter(np.full(len(points), i + offset), points, s=8, color="k", zorder=3)
     ax.set_xticks(np.arange(len(cells)), [f"{e}\n{s}" for e, s in cells])
     ax.set_ylabel("return (1000-step episode)")
     ax.set_title("real-time IMPLANT vs real-time GAIL policy vs lockstep IMPLANT")
@@ -149,6 +158,8 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--out", default=str(ROOT / "results" / "realtime"))
     parser.add_argument("--domain-id", type=int, default=88)
+    parser.add_argument("--unrecorded", action="store_true",
+                        help="also run real-time IMPLANT without the recorder (returns only)")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -167,6 +178,11 @@ def main() -> int:
                     print(f"{env} {setting} {row['method']} seed {seed}: return {row['return']:.0f} "
                           f"({row['length']} steps), on time {row['on_time_share']:.1%}, age p50 {row['age_p50']}, "
                           f"H p50 {row['horizon_p50']}, RTF {row['rtf']:.3f}, {row['wall_s']:.0f} s", flush=True)
+                if args.unrecorded:  # the recorder's share of two cores, measured by leaving it out
+                    row = realtime_run(out, env, "implant", kind, float(sigma), seed, args.domain_id, record=False)
+                    rows.append(row)
+                    print(f"{env} {setting} {row['method']} seed {seed}: return {row['return']:.0f} "
+                          f"({row['length']} steps)", flush=True)
 
     timing = decision_times(list(range(1, cores + 1)), args.repeats)
     thread_rows = []

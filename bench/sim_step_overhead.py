@@ -25,11 +25,11 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from implant_core.envs import ENV_NAMES, Simulation  # noqa: E402
+from implant_msgs.msg import ActionCommand  # noqa: E402
 from implant_ros import topics  # noqa: E402
-from implant_ros.conversions import make_command, ns_from_time  # noqa: E402
+from implant_ros.conversions import make_action_command, ns_from_time  # noqa: E402
 from implant_ros.qos import LOOP_QOS, STATE_QOS  # noqa: E402
 from implant_sim_node.sim_node import SimNode  # noqa: E402
 
@@ -40,14 +40,14 @@ class ZeroClient(Node):
         self.zeros = np.zeros(nu)
         self.states = 0
         # Like the simulator's hot path, without the default QoS-event handlers (extra wait-set entities).
-        self.pub = self.create_publisher(Float64MultiArray, topics.SIM_COMMANDS, LOOP_QOS,
+        self.pub = self.create_publisher(ActionCommand, topics.SIM_ACTION, LOOP_QOS,
                                          event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
         self.create_subscription(JointState, topics.JOINT_STATES, self.answer, STATE_QOS,
                                  event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
 
     def answer(self, msg: JointState) -> None:
         self.states += 1
-        self.pub.publish(make_command(self.zeros, ns_from_time(msg.header.stamp)))
+        self.pub.publish(make_action_command(self.zeros, ns_from_time(msg.header.stamp)))
 
 
 def through_ros(name: str, steps: int) -> float:

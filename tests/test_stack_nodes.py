@@ -255,3 +255,16 @@ def test_planner_node_never_waits_for_a_late_plan(executor, ros_context, hopper_
         assert msg.planning_time_ms < 200, "the plan was cut short at the deadline"
     assert nodes["planner"].counters["deadline_misses"] >= 5
     assert recorder.diagnostics[4].deadline_misses >= 5
+
+
+def test_motor_noise_on_a_plan_gives_its_first_row_what_a_single_action_gets():
+    env = Environment.named("Hopper")
+    perturber = Perturber(env, PerturbationConfig(kind="motor", sigma=0.3, seed=4))
+    qpos, qvel = np.linspace(0, 0.1, 6), np.linspace(-0.2, 0.2, 6)
+    rows = np.random.default_rng(0).uniform(-0.5, 0.5, (5, 3))
+    applied, noise, _, _ = perturber.perturb_plan(rows, qpos, qvel)
+    single, single_noise, _, _ = perturber.perturb_step(rows[0], qpos, qvel)
+    np.testing.assert_array_equal(applied[0], single)
+    np.testing.assert_array_equal(noise[0], single_noise)
+    assert noise.shape == (5, 3) and len({tuple(n) for n in noise}) == 5, "every row draws its own noise"
+    np.testing.assert_array_equal(applied, env.clip_action(rows + noise))

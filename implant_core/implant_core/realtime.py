@@ -62,7 +62,7 @@ class RealtimeConfig:
     latency_compensation: bool = True
     adaptive_horizon: bool = True
     preempt: bool = True
-    transport_s: float = 0.001
+    transport_s: float = 0.003
     delay_window: int = 20
     max_delay_steps: int = 6
 
@@ -200,6 +200,18 @@ class RealtimeAgent:
     # the thread that receives states (and, in one process, the simulator's timer) wait most of a control period.
     SWITCH_INTERVAL_S = 0.0005
 
+    def warm_up(self, qpos: np.ndarray, qvel: np.ndarray, nuisance: np.ndarray | None = None,
+                decisions: int = 5) -> None:
+        """Throw-away decisions from a state like the ones to come: the first decision of a process is slow
+        (first MuJoCo batch steps, first network calls), and it would be the first one a run waits for. It also
+        gives the adaptive horizon its first measure of a rollout step."""
+        for _ in range(decisions):
+            begin = time.perf_counter()
+            decision = self.planner.decide(qpos, qvel, nuisance, horizon=min(self.planner.config.horizon, 5))
+            if self.planner.config.plans:
+                self.timing.observe(0.0, time.perf_counter() - begin, decision.horizon_reached)
+        self.compensator.predict(0, qpos, qvel, 1)
+
     def start(self) -> None:
         """Start the planning thread (and shorten the interpreter's thread switch interval while it runs)."""
         if self._thread is None:
@@ -238,7 +250,6 @@ class RealtimeAgent:
             self._pending = None
         self.compensator.reset()
         self._previous = None
-        self.timing.applied.clear()
 
     def observe_delay(self, steps: int) -> None:
         """An action reached the simulator in time to act ``steps`` steps after the state it answers, no earlier
@@ -251,9 +262,12 @@ class RealtimeAgent:
         slow one; an action that comes a step late is held a step longer), the simulator's observations when there
         are enough (they include the transport both ways), else the agent's own."""
         # A few of the simulator's observations first: the first actions of a run can be slow (new connections).
-        delays = self.timing.applied if len(self.timing.applied) >= 5 else self.timing.delays
-        if not self.config.latency_compensation or not delays:
+        delays = self.timing.applied if len(self.timing.applied) >= 3 else self.timing.delays
+        if not self.config.latency_compensation:
             return 0
+        if not delays:  # the first decision: the deadline and the transport allowance are all there is to go by
+            return min(int((self.config.deadline + self.config.transport_s) / self.config.period_s),
+                       self.config.max_delay_steps)
         return min(int(np.percentile(delays, 75, method="higher")), self.config.max_delay_steps)
 
     # ------------------------------------------------------------------ the agent's thread

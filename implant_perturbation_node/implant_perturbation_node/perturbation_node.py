@@ -57,6 +57,8 @@ class PerturbationNode(Node):
         except ValueError as error:
             raise ParameterError(f"parameter {error}") from None
         self.period_ns = dt_ns(self.env)
+        # The first draw of a process is slow (generator set-up); not on the first command of a run.
+        self.perturber.perturb_plan(np.zeros((2, self.env.nu)), np.zeros(self.env.nq), np.zeros(self.env.nv))
         self.counters = {"forwarded": 0, "rejected_actions": 0, "rejected_states": 0, "nuisance_published": 0}
         self.last_command: tuple[int, np.ndarray] | None = None
         # Recent states by stamp: a step's noise is drawn for the state its command answers.

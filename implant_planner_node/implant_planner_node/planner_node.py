@@ -27,7 +27,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from implant_core.bundle import BundleError, ModelBundle
-from implant_core.envs import ENV_NAMES, Environment
+from implant_core.envs import ENV_NAMES, Environment, Simulation
 from implant_core.observations import ObservationVariant
 from implant_core.planner import FALLBACKS, METHODS, ROLLOUT_POLICIES, Decision, Planner, PlannerConfig
 from implant_core.realtime import RealtimeAgent, RealtimeConfig, RealtimeDecision
@@ -43,7 +43,7 @@ MODES = ("lockstep", "realtime")
 class PlannerNode(Node):
     """Decision-time planning (IMPLANT) and the baselines, one decision per simulator state."""
 
-    WARMUP_STEPS = 10
+    WARMUP_STEPS = 2
 
     def __init__(self, **kwargs) -> None:
         super().__init__("implant_planner", **kwargs)
@@ -103,6 +103,10 @@ class PlannerNode(Node):
             + (f", real time (warm start {p['warm_start']}, latency compensation {p['latency_compensation']}, "
                f"adaptive horizon {p['adaptive_horizon']})" if self.realtime else ""))
         if self.agent is not None:
+            sim = Simulation(env, seed=p["seed"])
+            sim.reset(p["seed"])
+            nuisance = np.zeros(self.planner.obs_model.nuisance_dim) if self.needs_nuisance else None
+            self.agent.warm_up(sim.data.qpos.copy(), sim.data.qvel.copy(), nuisance)
             self.agent.start()
 
     def destroy_node(self) -> None:
@@ -132,7 +136,8 @@ class PlannerNode(Node):
             "latency_compensation": (True, "realtime: plan from the state predicted for when the action acts"),
             "adaptive_horizon": (True, "realtime: fit the horizon to the deadline (at most 'horizon')"),
             "preempt": (True, "realtime: a newer state stops the plan in progress (its best candidate is sent)"),
-            "transport_ms": (1.0, "realtime: allowance for an action's trip to the simulator"),
+            "transport_ms": (3.0, "realtime: allowance for the state's and the action's trips, until the simulator's "
+                                  "measurements come in"),
         }
         values = {name: self.declare_parameter(name, default, ParameterDescriptor(description=text)).value
                   for name, (default, text) in specs.items()}

@@ -3,7 +3,7 @@ method: implant
 bundle: /work/main/models/hopper/gail
 budget: 20
 horizon: 50
-gamma: -1.0
+gamma: 0.99
 rollout_policy: mean
 seed: 0
 episodes: 1

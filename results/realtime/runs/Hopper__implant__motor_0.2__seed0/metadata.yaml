@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 12640977222
+    nanoseconds: 12198615815
   starting_time:
-    nanoseconds_since_epoch: 1797274610348530626
-  message_count: 8007
+    nanoseconds_since_epoch: 1797276298799721595
+  message_count: 7012
   topics_with_message_count:
     - topic_metadata:
         name: /rosout
@@ -27,23 +27,74 @@ rosbag2_bagfile_information:
             sec: 9223372036
             nsec: 854775807
           avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_e28ce254ca8abc06abf92773b74602cdbf116ed34fbaf294fb9f81da9f318eac
+      message_count: 8
+    - topic_metadata:
+        name: /clock
+        type: rosgraph_msgs/msg/Clock
+        serialization_format: cdr
+        offered_qos_profiles:
         - history: unknown
           depth: 0
-          reliability: reliable
-          durability: transient_local
+          reliability: best_effort
+          durability: volatile
           deadline:
             sec: 9223372036
             nsec: 854775807
           lifespan:
-            sec: 10
-            nsec: 0
+            sec: 9223372036
+            nsec: 854775807
           liveliness: automatic
           liveliness_lease_duration:
             sec: 9223372036
             nsec: 854775807
           avoid_ros_namespace_conventions: false
-        type_description_hash: RIHS01_e28ce254ca8abc06abf92773b74602cdbf116ed34fbaf294fb9f81da9f318eac
-      message_count: 6
+        type_description_hash: RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564
+      message_count: 1003
+    - topic_metadata:
+        name: /diagnostics
+        type: diagnostic_msgs/msg/DiagnosticArray
+        serialization_format: cdr
+        offered_qos_profiles:
+        - history: unknown
+          depth: 0
+          reliability: reliable
+          durability: volatile
+          deadline:
+            sec: 9223372036
+            nsec: 854775807
+          lifespan:
+            sec: 9223372036
+            nsec: 854775807
+          liveliness: automatic
+          liveliness_lease_duration:
+            sec: 9223372036
+            nsec: 854775807
+          avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
+      message_count: 12
+    - topic_metadata:
+        name: /joint_states
+        type: sensor_msgs/msg/JointState
+        serialization_format: cdr
+        offered_qos_profiles:
+        - history: unknown
+          depth: 0
+          reliability: reliable
+          durability: volatile
+          deadline:
+            sec: 9223372036
+            nsec: 854775807
+          lifespan:
+            sec: 9223372036
+            nsec: 854775807
+          liveliness: automatic
+          liveliness_lease_duration:
+            sec: 9223372036
+            nsec: 854775807
+          avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+      message_count: 1003
     - topic_metadata:
         name: /perturbation/applied
         type: implant_msgs/msg/AppliedPerturbation
@@ -108,8 +159,30 @@ rosbag2_bagfile_information:
             sec: 9223372036
             nsec: 854775807
           avoid_ros_namespace_conventions: false
-        type_description_hash: RIHS01_6dfa7c17a60a04973d09b3ef2a6f3bb831456c40d3e61902468472d3276e37df
+        type_description_hash: RIHS01_39503e0d02bf4f878f5cc55107df6d206ba078e57c52a0c3c968cf8586cc0dfe
       message_count: 996
+    - topic_metadata:
+        name: /sim/episode_step
+        type: implant_msgs/msg/EpisodeStep
+        serialization_format: cdr
+        offered_qos_profiles:
+        - history: unknown
+          depth: 0
+          reliability: reliable
+          durability: volatile
+          deadline:
+            sec: 9223372036
+            nsec: 854775807
+          lifespan:
+            sec: 9223372036
+            nsec: 854775807
+          liveliness: automatic
+          liveliness_lease_duration:
+            sec: 9223372036
+            nsec: 854775807
+          avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_67646f64c960f7d1bfe786e2ed75623e7ad52b60bc07305a7dbe052be8b51867
+      message_count: 1002
     - topic_metadata:
         name: /sim/state_perturbation
         type: implant_msgs/msg/StatePerturbation
@@ -131,95 +204,7 @@ rosbag2_bagfile_information:
             nsec: 854775807
           avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_c2c3563e485efdb721e28370f703efd7a8352932c760373a407a43c275dbce91
-      message_count: 996
-    - topic_metadata:
-        name: /clock
-        type: rosgraph_msgs/msg/Clock
-        serialization_format: cdr
-        offered_qos_profiles:
-        - history: unknown
-          depth: 0
-          reliability: best_effort
-          durability: volatile
-          deadline:
-            sec: 9223372036
-            nsec: 854775807
-          lifespan:
-            sec: 9223372036
-            nsec: 854775807
-          liveliness: automatic
-          liveliness_lease_duration:
-            sec: 9223372036
-            nsec: 854775807
-          avoid_ros_namespace_conventions: false
-        type_description_hash: RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564
-      message_count: 1004
-    - topic_metadata:
-        name: /diagnostics
-        type: diagnostic_msgs/msg/DiagnosticArray
-        serialization_format: cdr
-        offered_qos_profiles:
-        - history: unknown
-          depth: 0
-          reliability: reliable
-          durability: volatile
-          deadline:
-            sec: 9223372036
-            nsec: 854775807
-          lifespan:
-            sec: 9223372036
-            nsec: 854775807
-          liveliness: automatic
-          liveliness_lease_duration:
-            sec: 9223372036
-            nsec: 854775807
-          avoid_ros_namespace_conventions: false
-        type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
-      message_count: 12
-    - topic_metadata:
-        name: /joint_states
-        type: sensor_msgs/msg/JointState
-        serialization_format: cdr
-        offered_qos_profiles:
-        - history: unknown
-          depth: 0
-          reliability: reliable
-          durability: volatile
-          deadline:
-            sec: 9223372036
-            nsec: 854775807
-          lifespan:
-            sec: 9223372036
-            nsec: 854775807
-          liveliness: automatic
-          liveliness_lease_duration:
-            sec: 9223372036
-            nsec: 854775807
-          avoid_ros_namespace_conventions: false
-        type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-      message_count: 1003
-    - topic_metadata:
-        name: /sim/episode_step
-        type: implant_msgs/msg/EpisodeStep
-        serialization_format: cdr
-        offered_qos_profiles:
-        - history: unknown
-          depth: 0
-          reliability: reliable
-          durability: volatile
-          deadline:
-            sec: 9223372036
-            nsec: 854775807
-          lifespan:
-            sec: 9223372036
-            nsec: 854775807
-          liveliness: automatic
-          liveliness_lease_duration:
-            sec: 9223372036
-            nsec: 854775807
-          avoid_ros_namespace_conventions: false
-        type_description_hash: RIHS01_87a96e5b76e34999ecc3b5f9cb8b404aae4829d8a17e537258cd6c9e088811fd
-      message_count: 1002
+      message_count: 0
     - topic_metadata:
         name: /planner/action
         type: implant_msgs/msg/ActionCommand
@@ -240,7 +225,7 @@ rosbag2_bagfile_information:
             sec: 9223372036
             nsec: 854775807
           avoid_ros_namespace_conventions: false
-        type_description_hash: RIHS01_6dfa7c17a60a04973d09b3ef2a6f3bb831456c40d3e61902468472d3276e37df
+        type_description_hash: RIHS01_39503e0d02bf4f878f5cc55107df6d206ba078e57c52a0c3c968cf8586cc0dfe
       message_count: 996
     - topic_metadata:
         name: /planner/diagnostics
@@ -271,9 +256,9 @@ rosbag2_bagfile_information:
   files:
     - path: run.mcap
       starting_time:
-        nanoseconds_since_epoch: 1797274610348530626
+        nanoseconds_since_epoch: 1797276298799721595
       duration:
-        nanoseconds: 12640977222
-      message_count: 8007
+        nanoseconds: 12198615815
+      message_count: 7012
   custom_data: ~
   ros_distro: jazzy

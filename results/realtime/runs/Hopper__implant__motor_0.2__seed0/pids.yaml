@@ -1,4 +1,4 @@
-perturbation: 29750
-planner: 29751
-recorder: 29752
-sim: 29749
+perturbation: 10333
+planner: 10334
+recorder: 10335
+sim: 10332

@@ -1,4 +1,4 @@
-perturbation: 30015
-planner: 30016
-recorder: 30017
-sim: 30014
+perturbation: 10593
+planner: 10594
+recorder: 10595
+sim: 10592

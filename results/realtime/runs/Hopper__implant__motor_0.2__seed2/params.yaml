@@ -17,6 +17,7 @@ implant_perturbation:
     mode: test
     seed: 2
     enabled: true
+    per_state_transition_noise: true
 implant_planner:
   ros__parameters:
     bundle: /work/main/models/hopper/gail
@@ -24,7 +25,7 @@ implant_planner:
     method: implant
     budget: 20
     horizon: 50
-    gamma: -1.0
+    gamma: 0.99
     rollout_policy: mean
     seed: 2
     threads: 1
@@ -40,7 +41,7 @@ implant_recorder:
     output: /work/main/results/realtime/runs/Hopper__implant__motor_0.2__seed2/run.mcap
     compression: zstd
     run_metadata: '{"environment": "Hopper", "method": "implant", "B": 20, "H": 50,
-      "gamma": -1.0, "rollout_policy": "mean", "mode": "realtime", "real_time_factor":
+      "gamma": 0.99, "rollout_policy": "mean", "mode": "realtime", "real_time_factor":
       1.0, "perturbation_kind": "motor", "perturbation_sigma": 0.2, "perturbation_mode":
       "test", "seeds": {"episode": 2, "planner": 2, "perturbation": 2}, "bundle":
       "/work/main/models/hopper/gail", "bundle_kind": "gail", "bundle_card": {"command":
@@ -52,9 +53,9 @@ implant_recorder:
       "gamma": 0.99}, "training_wall_time_s": 1665, "evaluation": {"return_mean":
       3102.5, "return_std": 2.4, "episodes": 10, "seeds": "100..109", "returns": [3105.4,
       3105.4, 3101.5, 3098.6, 3103.0, 3103.5, 3098.8, 3100.9, 3102.1, 3105.2]}}, "commit":
-      "aa1a435c79fbf31d1403588a3fcef44eadd72bec-dirty", "config": {"environment":
+      "76df340cac619140deeb5daf4a674bb355bea2c3-dirty", "config": {"environment":
       "Hopper", "method": "implant", "bundle": "/work/main/models/hopper/gail", "budget":
-      20, "horizon": 50, "gamma": -1.0, "rollout_policy": "mean", "seed": 2, "episodes":
+      20, "horizon": 50, "gamma": 0.99, "rollout_policy": "mean", "seed": 2, "episodes":
       1, "max_episode_steps": 1000, "mode": "realtime", "real_time_factor": 1.0, "deadline_ms":
       0.0, "warm_start": true, "latency_compensation": true, "adaptive_horizon": true,
       "preempt": true, "threads": 1, "perturbation": {"kind": "motor", "sigma": 0.2,

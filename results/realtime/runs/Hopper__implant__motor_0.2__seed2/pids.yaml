@@ -1,4 +1,4 @@
-perturbation: 30413
-planner: 30414
-recorder: 30415
-sim: 30412
+perturbation: 10983
+planner: 10984
+recorder: 10985
+sim: 10982

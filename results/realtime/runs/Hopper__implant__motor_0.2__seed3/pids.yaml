@@ -1,4 +1,4 @@
-perturbation: 30739
-planner: 30740
-recorder: 30741
-sim: 30738
+perturbation: 11243
+planner: 11244
+recorder: 11245
+sim: 11242

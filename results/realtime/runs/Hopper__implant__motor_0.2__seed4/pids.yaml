@@ -1,4 +1,4 @@
-perturbation: 31072
-planner: 31073
-recorder: 31074
-sim: 31071
+perturbation: 11495
+planner: 11496
+recorder: 11497
+sim: 11494

@@ -1,4 +1,4 @@
-perturbation: 31281
-planner: 31282
-recorder: 31283
-sim: 31280
+perturbation: 11748
+planner: 11749
+recorder: 11750
+sim: 11747

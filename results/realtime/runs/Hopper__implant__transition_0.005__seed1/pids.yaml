@@ -1,4 +1,4 @@
-perturbation: 31467
-planner: 31468
-recorder: 31469
-sim: 31466
+perturbation: 12000
+planner: 12001
+recorder: 12002
+sim: 11999

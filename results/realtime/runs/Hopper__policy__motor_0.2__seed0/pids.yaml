@@ -1,4 +1,4 @@
-perturbation: 29855
-planner: 29856
-recorder: 29857
-sim: 29854
+perturbation: 10424
+planner: 10425
+recorder: 10426
+sim: 10423

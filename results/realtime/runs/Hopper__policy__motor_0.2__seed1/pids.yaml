@@ -1,4 +1,4 @@
-perturbation: 30178
-planner: 30179
-recorder: 30180
-sim: 30177
+perturbation: 10716
+planner: 10717
+recorder: 10718
+sim: 10715

@@ -1,4 +1,4 @@
-perturbation: 30564
-planner: 30565
-recorder: 30566
-sim: 30563
+perturbation: 11074
+planner: 11075
+recorder: 11076
+sim: 11073

@@ -1,4 +1,4 @@
-perturbation: 30890
-planner: 30891
-recorder: 30892
-sim: 30889
+perturbation: 11334
+planner: 11335
+recorder: 11336
+sim: 11333

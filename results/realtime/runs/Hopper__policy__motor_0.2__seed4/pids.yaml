@@ -1,4 +1,4 @@
-perturbation: 31177
-planner: 31178
-recorder: 31179
-sim: 31176
+perturbation: 11586
+planner: 11587
+recorder: 11588
+sim: 11585

@@ -1,4 +1,4 @@
-perturbation: 31378
-planner: 31379
-recorder: 31380
-sim: 31377
+perturbation: 11839
+planner: 11840
+recorder: 11841
+sim: 11838

@@ -1,4 +1,4 @@
-perturbation: 31556
-planner: 31557
-recorder: 31558
-sim: 31555
+perturbation: 12100
+planner: 12101
+recorder: 12102
+sim: 12099

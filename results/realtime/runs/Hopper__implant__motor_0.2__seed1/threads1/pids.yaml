@@ -1,4 +1,0 @@
-perturbation: 1648
-planner: 1649
-recorder: 1650
-sim: 1647

@@ -1,4 +1,0 @@
-perturbation: 32713
-planner: 32714
-recorder: 32715
-sim: 32712

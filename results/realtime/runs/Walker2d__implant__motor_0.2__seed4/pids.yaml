@@ -1,4 +1,0 @@
-perturbation: 470
-planner: 471
-recorder: 472
-sim: 469

@@ -1,4 +1,0 @@
-perturbation: 664
-planner: 665
-recorder: 666
-sim: 663

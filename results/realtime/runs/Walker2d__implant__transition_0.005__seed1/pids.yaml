@@ -1,4 +1,0 @@
-perturbation: 842
-planner: 843
-recorder: 844
-sim: 841

@@ -1,4 +1,0 @@
-perturbation: 753
-planner: 754
-recorder: 755
-sim: 752

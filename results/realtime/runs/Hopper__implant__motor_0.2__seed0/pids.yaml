@@ -1,4 +1,4 @@
-perturbation: 10333
-planner: 10334
-recorder: 10335
-sim: 10332
+perturbation: 13717
+planner: 13718
+recorder: 13719
+sim: 13716

@@ -1,4 +1,4 @@
-perturbation: 10593
-planner: 10594
-recorder: 10595
-sim: 10592
+perturbation: 14062
+planner: 14063
+recorder: 14064
+sim: 14061

@@ -1,4 +1,4 @@
-perturbation: 10983
-planner: 10984
-recorder: 10985
-sim: 10982
+perturbation: 14312
+planner: 14313
+recorder: 14314
+sim: 14311

@@ -1,4 +1,4 @@
-perturbation: 11243
-planner: 11244
-recorder: 11245
-sim: 11242
+perturbation: 14562
+planner: 14563
+recorder: 14564
+sim: 14561

@@ -1,4 +1,4 @@
-perturbation: 11495
-planner: 11496
-recorder: 11497
-sim: 11494
+perturbation: 14812
+planner: 14813
+recorder: 14814
+sim: 14811

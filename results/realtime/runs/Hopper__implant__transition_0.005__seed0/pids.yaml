@@ -1,4 +1,4 @@
-perturbation: 11748
-planner: 11749
-recorder: 11750
-sim: 11747
+perturbation: 15062
+planner: 15063
+recorder: 15064
+sim: 15061

@@ -1,4 +1,4 @@
-perturbation: 12000
-planner: 12001
-recorder: 12002
-sim: 11999
+perturbation: 15312
+planner: 15313
+recorder: 15314
+sim: 15311

@@ -1,4 +1,4 @@
-perturbation: 10424
-planner: 10425
-recorder: 10426
-sim: 10423
+perturbation: 13837
+planner: 13838
+recorder: 13839
+sim: 13836

@@ -1,4 +1,4 @@
-perturbation: 10716
-planner: 10717
-recorder: 10718
-sim: 10715
+perturbation: 14152
+planner: 14153
+recorder: 14154
+sim: 14151

@@ -1,4 +1,4 @@
-perturbation: 11074
-planner: 11075
-recorder: 11076
-sim: 11073
+perturbation: 14402
+planner: 14403
+recorder: 14404
+sim: 14401

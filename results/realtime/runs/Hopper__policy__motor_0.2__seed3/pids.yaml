@@ -1,4 +1,4 @@
-perturbation: 11334
-planner: 11335
-recorder: 11336
-sim: 11333
+perturbation: 14652
+planner: 14653
+recorder: 14654
+sim: 14651

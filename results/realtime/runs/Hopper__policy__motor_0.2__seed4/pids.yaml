@@ -1,4 +1,4 @@
-perturbation: 11586
-planner: 11587
-recorder: 11588
-sim: 11585
+perturbation: 14902
+planner: 14903
+recorder: 14904
+sim: 14901

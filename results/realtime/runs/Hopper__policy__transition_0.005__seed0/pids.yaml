@@ -1,4 +1,4 @@
-perturbation: 11839
-planner: 11840
-recorder: 11841
-sim: 11838
+perturbation: 15152
+planner: 15153
+recorder: 15154
+sim: 15151

@@ -53,7 +53,7 @@ implant_recorder:
       "gamma": 0.99}, "training_wall_time_s": 1665, "evaluation": {"return_mean":
       3102.5, "return_std": 2.4, "episodes": 10, "seeds": "100..109", "returns": [3105.4,
       3105.4, 3101.5, 3098.6, 3103.0, 3103.5, 3098.8, 3100.9, 3102.1, 3105.2]}}, "commit":
-      "76df340cac619140deeb5daf4a674bb355bea2c3-dirty", "config": {"environment":
+      "74405ec189fc85b0773edebfc5f9f7d13db0e5b2-dirty", "config": {"environment":
       "Hopper", "method": "policy", "bundle": "/work/main/models/hopper/gail", "budget":
       20, "horizon": 50, "gamma": 0.99, "rollout_policy": "mean", "seed": 1, "episodes":
       1, "max_episode_steps": 1000, "mode": "realtime", "real_time_factor": 1.0, "deadline_ms":

@@ -1,4 +1,4 @@
-perturbation: 12100
-planner: 12101
-recorder: 12102
-sim: 12099
+perturbation: 15402
+planner: 15403
+recorder: 15404
+sim: 15401

@@ -252,3 +252,20 @@ def test_realtime_holds_the_newest_stamped_command_reports_its_age_and_never_los
     assert spin_until(executor, lambda: sim.counters["late_perturbations"] == 1, timeout=5)
     assert spin_until(executor, lambda: client.steps[-1].x_position > x_before + 90, timeout=5)
     assert sim.counters["rejected_perturbations"] == 0
+
+
+def test_a_stamped_command_with_a_malformed_plan_is_rejected_and_nothing_else_changes(executor, ros_context):
+    from implant_msgs.msg import ActionCommand
+
+    sim, client = start(executor, ros_context, environment="Hopper", mode="realtime", start_on_command=True)
+    bad = ActionCommand(action=[0.1, 0.2, 0.3], plan=[0.1, 0.2, 0.3, 0.4])  # not whole rows
+    bad.header.stamp = bad.target_stamp = client.states[-1].header.stamp
+    client.command_pub.publish(bad)
+    nan_plan = ActionCommand(action=[0.1, 0.2, 0.3], plan=[0.1, float("nan"), 0.3])
+    nan_plan.header.stamp = nan_plan.target_stamp = client.states[-1].header.stamp
+    client.command_pub.publish(nan_plan)
+    assert spin_until(executor, lambda: sim.counters["rejected_commands"] == 2)
+    spin_until(executor, lambda: False, timeout=0.2)
+    assert sim.counters["steps"] == 0 and sim.waiting_for_command, "a rejected command does not start the clock"
+    client.send([0.1, 0.2, 0.3])
+    assert spin_until(executor, lambda: sim.counters["steps"] > 0)

@@ -162,3 +162,13 @@ def test_resolved_settings_are_what_the_run_records():
     assert metadata["gamma"] == 0.99 and metadata["config"]["threads"] == config.threads
     with pytest.raises(ValueError, match="^episodes must be >= 1"):
         RunConfig(episodes=0).resolved()
+
+
+def test_the_run_takes_the_environments_domain_id_unless_one_is_set(monkeypatch):
+    from implant_ros.run_config import run_domain_id
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", "37")
+    assert run_domain_id(RunConfig()) == 37
+    assert run_domain_id(RunConfig(domain_id=5)) == 5
+    monkeypatch.delenv("ROS_DOMAIN_ID")
+    assert 1 <= run_domain_id(RunConfig()) <= 100

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import yaml
 
-from implant_ros.run_config import RunConfig, describe
+from implant_ros.run_config import RunConfig, describe, run_domain_id
 from implant_ros.stack import NODE_NAMES, node_parameters
 
 MODULES = {"sim": "implant_sim_node.sim_node", "perturbation": "implant_perturbation_node.perturbation_node",
@@ -43,7 +43,7 @@ class Launcher:
     def __init__(self, config: RunConfig, progress: bool = True) -> None:
         self.config = config.resolved()
         self.output = Path(self.config.output)
-        self.domain_id = self.config.domain_id if self.config.domain_id >= 0 else 1 + os.getpid() % 100
+        self.domain_id = run_domain_id(self.config)
         self.progress = progress
         self.processes: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}

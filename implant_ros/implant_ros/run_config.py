@@ -60,7 +60,8 @@ class RunConfig:
         simulator and the other nodes need to answer in time: measured in bench/realtime_bench.py).
     :param preempt: realtime: a newer state stops the plan in progress.
     :param output: run folder ('' = runs/<timestamp>); the recording is <output>/run.mcap.
-    :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = derived from the process id).
+    :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = the environment's ROS_DOMAIN_ID, else one derived
+        from the process id).
     """
 
     environment: str = "Hopper"
@@ -114,7 +115,7 @@ class RunConfig:
         _check(self, "threads", int, low=-1, note="-1 = automatic, 0 = all cores")
         _check(self, "compression", str, choices=("zstd", "lz4", "none"))
         _check(self, "output", str)
-        _check(self, "domain_id", int, low=-1, high=101, note="-1 = derived from the process id")
+        _check(self, "domain_id", int, low=-1, high=101, note="-1 = the environment's, else from the process id")
         _check(self, "startup_timeout_s", float, low=0.0, strict=True)
         p = self.perturbation
         if not isinstance(p, PerturbationSettings):
@@ -188,6 +189,17 @@ class RunConfig:
         config = cls.from_dict(data)
         config.validate()
         return config
+
+
+def run_domain_id(config: RunConfig) -> int:
+    """The ROS_DOMAIN_ID a run uses: the configured one, else the environment's (as every ROS 2 tool does), else
+    one derived from the process id."""
+    if config.domain_id >= 0:
+        return config.domain_id
+    value = os.environ.get("ROS_DOMAIN_ID", "")
+    if value.isdigit() and 0 <= int(value) <= 101:
+        return int(value)
+    return 1 + os.getpid() % 100
 
 
 def _check(owner, name: str, kind: type, choices=None, low=None, high=None, strict: bool = False, note: str = "",

@@ -33,7 +33,7 @@ from implant_msgs.msg import EpisodeStep, PlannerDiagnostics
 from implant_msgs.srv import ResetEpisode
 from implant_ros import topics
 from implant_ros.qos import LOOP_QOS
-from implant_ros.run_config import RunConfig, run_metadata
+from implant_ros.run_config import RunConfig, run_domain_id, run_metadata
 
 NODE_NAMES = {"sim": "implant_sim", "perturbation": "implant_perturbation", "planner": "implant_planner",
               "recorder": "implant_recorder"}
@@ -153,13 +153,13 @@ class InProcessStack:
     simulator's timer; the planner plans on its agent's own thread in either case.
 
     :param config: the run configuration (resolved on entry).
-    :param domain_id: ROS_DOMAIN_ID for the stack's context (default: the config's, else derived from the pid).
+    :param domain_id: ROS_DOMAIN_ID for the stack's context (default: the config's, else the environment's, else
+        derived from the pid).
     """
 
     def __init__(self, config: RunConfig, domain_id: int | None = None) -> None:
         self.config = config.resolved()
-        self.domain_id = domain_id if domain_id is not None else (
-            self.config.domain_id if self.config.domain_id >= 0 else 1 + os.getpid() % 100)
+        self.domain_id = domain_id if domain_id is not None else run_domain_id(self.config)
         self.nodes: dict[str, Node] = {}
 
     def __enter__(self) -> InProcessStack:

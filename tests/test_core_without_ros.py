@@ -27,8 +27,13 @@ except ImportError:
 """
 
 
-def test_implant_core_imports_and_runs_without_rclpy():
-    result = subprocess.run([sys.executable, "-c", BLOCK_ROS], capture_output=True, text=True, timeout=120)
+def modules_imported(script: str) -> int:
+    """Run ``script`` in a fresh interpreter; it prints ``ok <modules imported>`` when every import worked."""
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert result.stdout.startswith("ok"), result.stdout
-    assert int(result.stdout.split()[1]) >= 3
+    return int(result.stdout.split()[1])
+
+
+def test_implant_core_imports_and_runs_without_rclpy():
+    assert modules_imported(BLOCK_ROS) >= 3

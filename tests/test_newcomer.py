@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.test_core_without_ros import modules_imported
+
 ROOT = Path(__file__).resolve().parents[1]
 # The console scripts the README and docs name, by the profile that installs them.
 RUNTIME_SCRIPTS = ["implant-run", "implant-bag", "implant_sim_node", "implant_planner_node",
@@ -91,7 +93,4 @@ print('ok', len(names))
 
 
 def test_nodes_and_launcher_import_without_torch_sb3_or_ray():
-    result = subprocess.run([sys.executable, "-c", BLOCK_HEAVY], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.startswith("ok"), result.stdout
-    assert int(result.stdout.split()[1]) >= 15
+    assert modules_imported(BLOCK_HEAVY) >= 15

@@ -37,6 +37,12 @@ from implant_core.envs import Simulation
 from implant_core.planner import Decision, Planner
 
 
+def plan_row(plan: np.ndarray, target_step: int, step: int) -> np.ndarray:
+    """The action a time-indexed plan (rows from ``target_step`` on) gives ``step``: its row for that step, the last
+    row past its end (the simulator and the latency compensator read plans the same way)."""
+    return plan[min(max(step - target_step, 0), len(plan) - 1)]
+
+
 @dataclass(frozen=True)
 class RealtimeConfig:
     """How the agent schedules its plans.
@@ -93,8 +99,6 @@ class RealtimeDecision:
     target_step: int  # the step it was planned for (state_step + compensated_steps)
     horizon: int  # the horizon it was started with (the deadline or a newer state may cut it short)
     warm_started: bool
-    received_at: float  # when the state arrived (perf_counter)
-    published_at: float = 0.0
 
     @property
     def compensated_steps(self) -> int:
@@ -134,10 +138,7 @@ class LatencyCompensator:
         for target, plan in self.sent:
             if target <= step and (held is None or target >= held[0]):
                 held = (target, plan)
-        if held is None:
-            return np.zeros(self.env.nu)
-        target, plan = held
-        return plan[min(step - target, len(plan) - 1)]
+        return np.zeros(self.env.nu) if held is None else plan_row(held[1], held[0], step)
 
     def predict(self, step: int, qpos: np.ndarray, qvel: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
         """The state ``steps`` steps after (qpos, qvel), the state of ``step``: a function of the state and the
@@ -305,8 +306,7 @@ class RealtimeAgent:
         lateness = (published_at - state.received_at + config.transport_s) / config.period_s
         self.timing.delays.append(int(lateness))
         self.compensator.record(target, decision.plan if len(decision.plan) else decision.action)
-        result = RealtimeDecision(decision, state.step, target, horizon, nominal is not None, state.received_at,
-                                  published_at)
+        result = RealtimeDecision(decision, state.step, target, horizon, nominal is not None)
         if len(decision.plan):
             self._previous = result
         self.decisions += 1

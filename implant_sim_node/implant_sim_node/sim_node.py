@@ -39,6 +39,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
 from implant_core.envs import ENV_NAMES, Environment, Simulation, StepResult
+from implant_core.realtime import plan_row
 from implant_msgs.msg import ActionCommand, EpisodeStep, StatePerturbation
 from implant_msgs.srv import ResetEpisode, StepSimulation
 from implant_ros import topics
@@ -69,9 +70,9 @@ class HeldAction:
 
     def action_at(self, stamp_ns: int, period_ns: int) -> np.ndarray:
         """The action for the step of ``stamp_ns``: the plan's row for it, the last row past the plan's end."""
-        if self.plan is None or self.target is None or len(self.plan) == 1:
+        if self.plan is None or self.target is None:
             return self.action
-        return self.plan[min(max((stamp_ns - self.target) // period_ns, 0), len(self.plan) - 1)]
+        return plan_row(self.plan, self.target // period_ns, stamp_ns // period_ns)
 
     def age_at(self, stamp_ns: int, period_ns: int) -> tuple[int, int]:
         """(age, lag) in steps at the step of ``stamp_ns``; (-1, -1) when unknown."""

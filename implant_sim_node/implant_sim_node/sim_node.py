@@ -430,7 +430,7 @@ class SimNode(Node):
         if request.use_seed and request.seed < 0:
             response.success, response.message = False, f"seed must be >= 0, got {request.seed}"
             return response
-        self.tick += 1
+        self.tick += 2  # a period is skipped, as at an auto-reset: no node takes the new state for a successor
         self.start_episode(int(request.seed) if request.use_seed else None)
         response.success = True
         response.message = f"episode {self.episode} started"

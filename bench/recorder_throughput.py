@@ -27,10 +27,10 @@ from rclpy.serialization import serialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from implant_msgs.msg import PlannerDiagnostics  # noqa: E402
-from implant_ros.bag_writer import BagWriter  # noqa: E402
-from implant_ros.interfaces import qos_yaml, ros2msg_schema  # noqa: E402
+from implant_recording.bag_writer import BagWriter  # noqa: E402
+from implant_recording.interfaces import qos_yaml, ros2msg_schema  # noqa: E402
+from implant_recording.recorder import RecorderNode  # noqa: E402
 from implant_ros.qos import LOOP_QOS  # noqa: E402
-from implant_ros.recorder import RecorderNode  # noqa: E402
 
 
 def sample(kind: str):

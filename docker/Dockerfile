@@ -21,7 +21,8 @@ COPY --chown=implant:implant implant_planner_node implant_planner_node
 COPY --chown=implant:implant implant_perturbation_node implant_perturbation_node
 COPY --chown=implant:implant training training
 COPY --chown=implant:implant evaluation evaluation
-COPY --chown=implant:implant configs configs
+COPY --chown=implant:implant implant_recording implant_recording
+COPY --chown=implant:implant implant_bringup implant_bringup
 COPY --chown=implant:implant models models
 COPY --chown=implant:implant docker/entrypoint.sh docker/entrypoint.sh
 

@@ -7,13 +7,15 @@
   <maintainer email="implant@example.com">IMPLANT maintainers</maintainer>
   <license>MIT</license>
 
+  <!-- implant_core (the ROS-free library) is the pip package implant-core: scripts/setup.sh installs it -->
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>implant_msgs</exec_depend>
+  <exec_depend>implant_ros</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -3,17 +3,20 @@
 <package format="3">
   <name>implant_ros</name>
   <version>0.1.0</version>
-  <description>ROS 2 side shared by the IMPLANT nodes: message conversions, QoS profiles, node runner</description>
+  <description>ROS 2 leaf library of the IMPLANT stack: topic names, QoS profiles, conversions, node runner, parameter specs, lifecycle and diagnostics helpers</description>
   <maintainer email="implant@example.com">IMPLANT maintainers</maintainer>
   <license>MIT</license>
+  <!-- implant_core (the ROS-free library) is the pip package implant-core: scripts/setup.sh installs it -->
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
-  <exec_depend>std_srvs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>implant_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

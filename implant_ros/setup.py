@@ -1,5 +1,9 @@
 from setuptools import setup
 
+DESCRIPTION = (
+    "ROS 2 leaf library of the IMPLANT stack: topic names, QoS profiles, conversions, node runner, "
+    "parameter specs, lifecycle and diagnostics helpers"
+)
 package_name = "implant_ros"
 
 setup(
@@ -14,13 +18,11 @@ setup(
     zip_safe=True,
     maintainer="IMPLANT maintainers",
     maintainer_email="implant@example.com",
-    description="ROS 2 side shared by the IMPLANT nodes: message conversions, QoS profiles, node runner",
+    description=DESCRIPTION,
     license="MIT",
     entry_points={
         "console_scripts": [
-            "implant_recorder = implant_ros.recorder:main",
-            "implant-bag = implant_ros.bag:main",
-            "implant-run = implant_ros.launcher:main",
+
         ],
     },
 )

@@ -93,7 +93,8 @@ if ! up_to_date msgs "$msgs"; then
   mark_done msgs "$msgs"
 fi
 
-RUNTIME_PACKAGES=(implant_core implant_sim_node implant_planner_node implant_perturbation_node implant_ros)
+RUNTIME_PACKAGES=(implant_core implant_ros implant_sim_node implant_planner_node implant_perturbation_node
+                  implant_recording implant_bringup)
 FULL_PACKAGES=("${RUNTIME_PACKAGES[@]}" training evaluation)
 manifest_hash() { local files=(); for p in "$@"; do files+=("$p/pyproject.toml" "$p/setup.py" "$p/setup.cfg"); done
                   stage_hash "${files[@]}"; }

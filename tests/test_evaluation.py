@@ -5,13 +5,14 @@ from __future__ import annotations
 import json
 
 import pytest
-from implant_eval.episode import Setting, run_episode
+from implant_eval.episode import run_episode
 from implant_eval.sweep import grid, run_sweep
 from implant_eval.tables import improvement, robustness_plot, write_tables
 
+from implant_bringup.run_config import RunConfig
+from implant_bringup.stack import InProcessStack
 from implant_core.bundle import ModelBundle
-from implant_ros.run_config import PerturbationSettings, RunConfig
-from implant_ros.stack import InProcessStack
+from implant_core.perturbations import PerturbationConfig
 from tests.conftest import next_domain_id
 
 
@@ -25,10 +26,11 @@ def test_direct_episode_equals_the_lockstep_run_through_the_nodes(tmp_path, kind
     bundle_path = ModelBundle.random("Hopper", variant=variant, seed=4, kind="gail").save(tmp_path / "b")
     config = RunConfig(environment="Hopper", method="implant", bundle=str(bundle_path), budget=3, horizon=4,
                        max_episode_steps=60, seed=11, record=False, threads=1,
-                       perturbation=PerturbationSettings(kind=kind, sigma=sigma, mode=mode, seed=11))
+                       perturbation=PerturbationConfig(kind=kind, sigma=sigma, mode=mode, seed=11))
     with InProcessStack(config, domain_id=next_domain_id()) as stack:
         through_nodes = stack.run_episodes(1)[0]
-    direct = run_episode(ModelBundle.load(bundle_path), "implant", Setting(kind, sigma, mode), seed=11, budget=3,
+    direct = run_episode(ModelBundle.load(bundle_path), "implant", PerturbationConfig(kind, sigma, mode=mode, seed=11),
+                         seed=11, budget=3,
                          horizon=4, max_steps=60)
     assert direct.length == through_nodes.length
     assert direct.episode_return == through_nodes.episode_return
@@ -58,7 +60,8 @@ def test_small_sweep_on_local_ray_resumes_and_tabulates(models, tmp_path):
     record = json.loads((results / "cells" / sorted(files)[1]).read_text())
     direct = run_episode(ModelBundle.load(models.parent / record["bundle"]),
                          {"Expert": "expert", "BC": "policy", "GAIL": "policy", "IMPLANT": "implant"}[record["method"]],
-                         Setting("motor", 0.1) if record["setting"] == "motor 0.1" else Setting(), record["seed"],
+                         PerturbationConfig("motor", 0.1, seed=record["seed"]) if record["setting"] == "motor 0.1"
+                         else PerturbationConfig(), record["seed"],
                          max_steps=25)
     assert direct.episode_return == record["episode_return"]
     path = write_tables(second, results, "test")

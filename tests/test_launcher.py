@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 import yaml
 
+from implant_bringup.run_config import RunConfig
+from implant_bringup.stack import InProcessStack
 from implant_core.bundle import ModelBundle
-from implant_ros.bag import read_recording
-from implant_ros.run_config import RunConfig
-from implant_ros.stack import InProcessStack
+from implant_recording.reader import read_recording
 from tests.conftest import next_domain_id
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -154,7 +154,7 @@ def test_every_run_setting_is_checked_before_anything_starts(item, named):
 
 
 def test_resolved_settings_are_what_the_run_records():
-    from implant_ros.run_config import run_metadata
+    from implant_bringup.run_config import run_metadata
 
     config = RunConfig(mode="realtime").resolved()
     assert config.gamma == 0.99 and config.budget == 20 and config.horizon == 50 and config.threads >= 1
@@ -165,7 +165,7 @@ def test_resolved_settings_are_what_the_run_records():
 
 
 def test_the_run_takes_the_environments_domain_id_unless_one_is_set(monkeypatch):
-    from implant_ros.run_config import run_domain_id
+    from implant_bringup.run_config import run_domain_id
 
     monkeypatch.setenv("ROS_DOMAIN_ID", "37")
     assert run_domain_id(RunConfig()) == 37

@@ -11,14 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from implant_bringup.run_config import RunConfig
+from implant_bringup.stack import InProcessStack
 from implant_core.bundle import ModelBundle
 from implant_core.envs import Environment, Simulation
+from implant_core.perturbations import PerturbationConfig
 from implant_core.planner import Planner, PlannerConfig
 from implant_core.realtime import RealtimeAgent, RealtimeConfig, _State
-from implant_ros.bag import read_recording, report
+from implant_recording.reader import read_recording
+from implant_recording.report import report
 from implant_ros.conversions import dt_ns
-from implant_ros.run_config import PerturbationSettings, RunConfig
-from implant_ros.stack import InProcessStack
 from tests.conftest import next_domain_id
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,7 +37,7 @@ def test_a_planner_slower_than_the_period_drives_the_simulator_with_its_newest_a
     config = RunConfig(environment="Hopper", method="implant", budget=20, horizon=50, mode="realtime",
                        deadline_ms=30.0, adaptive_horizon=False, preempt=False, max_episode_steps=150,
                        output=str(tmp_path / "run"),
-                       perturbation=PerturbationSettings(kind="none"))
+                       perturbation=PerturbationConfig(kind="none"))
     with InProcessStack(config, domain_id=next_domain_id()) as stack:
         results = stack.run_episodes(1, timeout=120)
     assert results and results[0].length > 0
@@ -75,7 +77,7 @@ def test_the_realtime_planner_answers_every_state_once_within_its_deadline(tmp_p
     # two cores, so the adaptive horizon has to cut it.
     config = RunConfig(environment="HalfCheetah", bundle=str(bundle), method="implant", budget=20, horizon=50,
                        mode="realtime", max_episode_steps=60, output=str(tmp_path / "run"),
-                       perturbation=PerturbationSettings(kind="none"))
+                       perturbation=PerturbationConfig(kind="none"))
     with InProcessStack(config, domain_id=next_domain_id()) as stack:
         results = stack.run_episodes(1, timeout=120)
     assert results[0].length == 60

@@ -18,10 +18,12 @@ from sensor_msgs.msg import JointState
 from implant_core.bundle import ModelBundle
 from implant_msgs.msg import AppliedPerturbation, EpisodeStep, PlannerDiagnostics
 from implant_msgs.srv import ResetEpisode
+from implant_recording.reader import BagError, read_recording
+from implant_recording.recorder import RecorderNode
+from implant_recording.report import format_report, write_report
+from implant_recording.summary import info
 from implant_ros import topics
-from implant_ros.bag import BagError, format_report, info, read_recording, write_report
 from implant_ros.qos import LOOP_QOS
-from implant_ros.recorder import RecorderNode
 from tests.conftest import call_service, spin_until
 from tests.test_stack_nodes import params, start_stack
 
@@ -271,7 +273,7 @@ def test_files_that_are_not_ros2_mcap_get_a_clear_error(tmp_path):
 
 
 def test_play_republishes_at_recorded_timing(recorded_run, executor, ros_context):
-    from implant_ros.bag import play
+    from implant_recording.player import play
 
     path, *_ = recorded_run
     recording = read_recording(path)
@@ -336,7 +338,7 @@ def _close(a, b) -> bool:
 
 
 def test_schemas_name_dependencies_as_rosbag2_does():
-    from implant_ros.interfaces import ros2msg_schema
+    from implant_recording.interfaces import ros2msg_schema
 
     def dependencies(type_name):
         return [line[5:] for line in ros2msg_schema(type_name).splitlines() if line.startswith("MSG: ")]

@@ -12,7 +12,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV = Path(sys.prefix)
-ROS_PACKAGES = ["implant_msgs", "implant_ros", "implant_sim_node", "implant_planner_node", "implant_perturbation_node"]
+ROS_PACKAGES = ["implant_msgs", "implant_ros", "implant_sim_node", "implant_planner_node", "implant_perturbation_node",
+                "implant_recording", "implant_bringup"]
 
 
 def test_ros2_ws_links_every_ros_package():

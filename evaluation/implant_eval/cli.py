@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     ablation.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     for p in (sweep, ablation):
         p.add_argument("--results", required=True, help="results folder (cells/ inside; resumable)")
-        p.add_argument("--models", default=None, help="models folder (default: the repository's models/)")
+        p.add_argument("--models", default=None, help="models folder (default: $IMPLANT_MODELS, else ./models)")
         p.add_argument("--max-steps", type=int, default=1000)
         p.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray)")
         p.add_argument("--num-cpus", type=int, default=None, help="local Ray workers (default: all cores)")

@@ -17,23 +17,6 @@ from implant_core.perturbations import PerturbationConfig, Perturber
 from implant_core.planner import Planner, PlannerConfig
 
 
-@dataclass(frozen=True)
-class Setting:
-    """A test-time condition: a perturbation kind and its sigma (or nuisance mode)."""
-
-    kind: str = "none"
-    sigma: float = 0.0
-    mode: str = "test"
-
-    @property
-    def label(self) -> str:
-        if self.kind == "none":
-            return "clean"
-        if self.kind in ("motor", "transition"):
-            return f"{self.kind} {self.sigma:g}"
-        return f"{self.kind} ({self.mode})"
-
-
 @dataclass
 class EpisodeOutcome:
     episode_return: float
@@ -46,19 +29,18 @@ class EpisodeOutcome:
         return asdict(self)
 
 
-def run_episode(bundle: ModelBundle, method: str, setting: Setting, seed: int, budget: int | None = None,
-                horizon: int | None = None, max_steps: int = 1000, threads: int = 1,
-                perturbation_seed: int | None = None) -> EpisodeOutcome:
-    """Run one episode of ``method`` with ``bundle`` under ``setting``; ``seed`` seeds the initial state and
-    the planner, ``perturbation_seed`` (default: ``seed``) the injected noise."""
+def run_episode(bundle: ModelBundle, method: str, perturbation: PerturbationConfig, seed: int,
+                budget: int | None = None, horizon: int | None = None, max_steps: int = 1000,
+                threads: int = 1) -> EpisodeOutcome:
+    """Run one episode of ``method`` with ``bundle`` under ``perturbation``; ``seed`` seeds the initial state and
+    the planner, ``perturbation.seed`` the injected noise."""
     start = time.perf_counter()
     env = Environment.named(bundle.environment)
     spec = env.spec
     planner = Planner(bundle, PlannerConfig(
         method=method, budget=budget or spec.default_budget,
         horizon=spec.default_horizon if horizon is None else horizon, seed=seed, threads=threads))
-    perturber = Perturber(env, PerturbationConfig(kind=setting.kind, sigma=setting.sigma, mode=setting.mode,
-                                                  seed=seed if perturbation_seed is None else perturbation_seed))
+    perturber = Perturber(env, perturbation)
     sim = Simulation(env, max_episode_steps=max_steps)
     sim.reset(seed)
     previous: np.ndarray | None = None
@@ -66,15 +48,11 @@ def run_episode(bundle: ModelBundle, method: str, setting: Setting, seed: int, b
     while True:
         nuisance = perturber.nuisance(sim.qpos, sim.qvel, previous) if bundle.variant.value != "plain" else None
         if nuisance is not None and nuisance.size == 0:
-            raise ValueError(f"a {bundle.variant.value} bundle needs a nuisance setting, not {setting.label}")
+            raise ValueError(f"a {bundle.variant.value} bundle needs a nuisance setting, not {perturbation.label}")
         decision = planner.decide(sim.qpos, sim.qvel, nuisance)
         planning.append(decision.planning_time_s)
         applied, _, dqpos, dqvel = perturber.perturb_step(decision.action, sim.qpos, sim.qvel)
-        result = sim.step(applied)
-        if not (result.terminated or result.truncated):
-            sim.add_state_delta(dqpos, dqvel)
-            if not (np.isfinite(sim.data.qpos).all() and np.isfinite(sim.data.qvel).all()):
-                result.truncated, result.info["reason"] = True, "unstable simulation: non_finite_state"
+        result = sim.perturbed_step(applied, (dqpos, dqvel))
         previous = applied
         if result.terminated or result.truncated:
             return EpisodeOutcome(sim.episode_return, sim.step_index, result.info.get("reason", ""),

@@ -8,16 +8,16 @@ locally by default (``num_cpus`` workers) or on a cluster given its address.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from implant_core.bundle import shipped_bundle_path
-from implant_eval.episode import Setting, run_episode
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
+from implant_core.bundle import default_models_directory, shipped_bundle_path
+from implant_core.perturbations import PerturbationConfig
+from implant_eval.episode import run_episode
 
 # The paper's methods, as (planner method, bundle agent); nuisance settings use the confounded agents.
 METHODS: dict[str, tuple[str, str]] = {
@@ -32,11 +32,11 @@ METHODS: dict[str, tuple[str, str]] = {
 CONFOUNDED_AGENTS = {"gail", "bc", "bc_dropout"}
 
 SETTINGS = {
-    "clean": Setting(),
-    **{f"motor {s:g}": Setting("motor", s) for s in (0.1, 0.2, 0.5, 1.0)},
-    **{f"transition {s:g}": Setting("transition", s) for s in (0.001, 0.002, 0.005, 0.01)},
-    "action_nuisance": Setting("action_nuisance", mode="test"),
-    "state_nuisance": Setting("state_nuisance", mode="test"),
+    "clean": PerturbationConfig(),
+    **{f"motor {s:g}": PerturbationConfig("motor", s) for s in (0.1, 0.2, 0.5, 1.0)},
+    **{f"transition {s:g}": PerturbationConfig("transition", s) for s in (0.001, 0.002, 0.005, 0.01)},
+    "action_nuisance": PerturbationConfig("action_nuisance", mode="test"),
+    "state_nuisance": PerturbationConfig("state_nuisance", mode="test"),
 }
 
 
@@ -78,7 +78,9 @@ def run_cell(cell: Cell, models: Path, threads: int = 1) -> dict:
     planner_method, _ = METHODS[cell.method]
     path = cell.bundle_path(models)
     bundle = ModelBundle.load(path, environment=cell.environment)
-    outcome = run_episode(bundle, planner_method, SETTINGS[cell.setting], cell.seed, cell.budget, cell.horizon,
+    # The noise is seeded with the episode's seed: each evaluation seed is one draw of the whole condition.
+    perturbation = dataclasses.replace(SETTINGS[cell.setting], seed=cell.seed)
+    outcome = run_episode(bundle, planner_method, perturbation, cell.seed, cell.budget, cell.horizon,
                           cell.max_steps, threads)
     return {**asdict(cell), "cell_id": cell.cell_id, "bundle": str(path.relative_to(models.parent))
             if path.is_relative_to(models.parent) else str(path), **outcome.to_dict()}
@@ -111,7 +113,7 @@ def run_sweep(cells: list[Cell], results: Path, models: Path | None = None, addr
     import ray
     from tqdm import tqdm
 
-    models = models or REPO_ROOT / "models"
+    models = models or default_models_directory()
     out = results / "cells"
     out.mkdir(parents=True, exist_ok=True)
     todo = [c for c in cells if not (out / f"{c.cell_id}.json").exists()]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,6 +48,12 @@ def code_commit(path: str | Path | None = None) -> str:
         return git("rev-parse", "HEAD") + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+def default_models_directory() -> Path:
+    """Where training writes and evaluation reads bundles by default: ``$IMPLANT_MODELS``, else ``models/`` in
+    the working directory (the repository's, run from its root)."""
+    return Path(os.environ.get("IMPLANT_MODELS") or "models").resolve()
 
 
 def shipped_bundle_path(models: str | Path, environment: str, agent: str) -> Path:
@@ -81,9 +88,6 @@ class ModelBundle:
     value: MLP | None = None
     card: dict[str, Any] = field(default_factory=dict)
     gamma: float = 0.99
-
-    def observation_model(self, env: Environment) -> ObservationModel:
-        return ObservationModel(env, self.variant)
 
     def learned_reward(self, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
         """-log(1 - D(s, a)) for raw observations and actions (batched)."""

@@ -297,10 +297,6 @@ class Simulation:
     def qvel(self) -> np.ndarray:
         return self.data.qvel.copy()
 
-    @property
-    def time(self) -> float:
-        return float(self.data.time)
-
     def observation(self) -> np.ndarray:
         return self.env.observation(self.data.qpos, self.data.qvel)
 
@@ -324,6 +320,17 @@ class Simulation:
     def add_state_delta(self, dqpos: np.ndarray, dqvel: np.ndarray) -> None:
         """Add a perturbation to the current state (transition noise enters the dynamics here)."""
         self.set_state(self.data.qpos + dqpos, self.data.qvel + dqvel)
+
+    def perturbed_step(self, action: np.ndarray, delta: tuple[np.ndarray, np.ndarray] | None = None) -> StepResult:
+        """:meth:`step`, then the state perturbation ``delta`` = (dqpos, dqvel) unless the episode ended: the
+        test-time step of the paper, as the simulator node and the offline evaluation both take it. A delta that
+        leaves the state non-finite ends the episode as truncated (``unstable simulation: non_finite_state``)."""
+        result = self.step(action)
+        if delta is not None and not (result.terminated or result.truncated):
+            self.add_state_delta(*delta)
+            if not (np.isfinite(self.data.qpos).all() and np.isfinite(self.data.qvel).all()):
+                result.truncated, result.info["reason"] = True, "unstable simulation: non_finite_state"
+        return result
 
     def step(self, action: np.ndarray) -> StepResult:
         """Apply ``action`` for one environment step (frame_skip MuJoCo steps).

@@ -24,12 +24,12 @@ from implant_core.observations import NUISANCE_MODES, ObservationModel
 from implant_core.seeding import NUISANCE_STREAM, PERTURBATION_STREAM, state_rng
 
 KINDS = ("none", "motor", "transition", "action_nuisance", "state_nuisance")
-PAPER_SIGMAS = {"motor": (0.1, 0.2, 0.5, 1.0), "transition": (0.001, 0.002, 0.005, 0.01)}
 
 
 @dataclass(frozen=True)
 class PerturbationConfig:
-    """What to inject.
+    """A test-time condition: what to inject, one concept for the perturbation node, a run's configuration and
+    the evaluation sweeps.
 
     :param kind: one of :data:`KINDS`.
     :param sigma: noise standard deviation (motor, transition).
@@ -47,17 +47,28 @@ class PerturbationConfig:
     enabled: bool = True
 
     def validate(self) -> None:
-        """:raises ValueError: naming the first bad field."""
-        if self.kind not in KINDS:
-            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
-        if not (np.isfinite(self.sigma) and self.sigma >= 0):
-            raise ValueError(f"sigma must be a finite number >= 0, got {self.sigma}")
-        if self.threshold is not None and not np.isfinite(self.threshold):
-            raise ValueError(f"threshold must be finite, got {self.threshold}")
-        if self.mode not in NUISANCE_MODES:
-            raise ValueError(f"mode must be one of {NUISANCE_MODES}, got {self.mode!r}")
-        if self.seed < 0:
-            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        """:raises ValueError: one line naming the first bad field and what it accepts."""
+        if not isinstance(self.kind, str) or self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {list(KINDS)}, got {self.kind!r}")
+        if not _is_number(self.sigma) or not (np.isfinite(self.sigma) and self.sigma >= 0):
+            raise ValueError(f"sigma must be a finite number >= 0, got {self.sigma!r}")
+        if self.threshold is not None and not (_is_number(self.threshold) and np.isfinite(self.threshold)):
+            raise ValueError(f"threshold must be a finite number or null, got {self.threshold!r}")
+        if not isinstance(self.mode, str) or self.mode not in NUISANCE_MODES:
+            raise ValueError(f"mode must be one of {list(NUISANCE_MODES)}, got {self.mode!r}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if not isinstance(self.enabled, bool):
+            raise ValueError(f"enabled must be true or false, got {self.enabled!r}")
+
+    @property
+    def label(self) -> str:
+        """How tables name the condition: ``clean``, ``motor 0.1``, ``state_nuisance (test)``."""
+        if self.active_kind == "none":
+            return "clean"
+        if self.kind in ("motor", "transition"):
+            return f"{self.kind} {self.sigma:g}"
+        return f"{self.kind} ({self.mode})"
 
     @property
     def active_kind(self) -> str:
@@ -123,3 +134,7 @@ class Perturber:
             return np.zeros(0)
         return self._models[self.kind].nuisance(qvel, previous_action, self.config.mode,
                                                 state_rng(self.config.seed, NUISANCE_STREAM, qpos, qvel))
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)

@@ -250,11 +250,7 @@ class SimNode(Node):
 
         :param age: the action's (age, lag) in steps, for ``sim/episode_step``.
         """
-        result = self.sim.step(action)
-        if perturbation is not None and not (result.terminated or result.truncated):
-            self.sim.add_state_delta(*perturbation)
-            if not (np.all(np.isfinite(self.sim.data.qpos)) and np.all(np.isfinite(self.sim.data.qvel))):
-                result.truncated, result.info["reason"] = True, "unstable simulation: non_finite_state"
+        result = self.sim.perturbed_step(action, perturbation)
         self.tick += 1
         self.counters["steps"] += 1
         self.publish_episode_step(result, action=action, age=age)

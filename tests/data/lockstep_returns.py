@@ -36,7 +36,8 @@ def main() -> None:
     records = []
     for env, bundle, method, kind, sigma, mode, seed, steps in CASES:
         outcome = run_episode(ModelBundle.load(REPO / "models" / bundle), method,
-                              PerturbationConfig(kind=kind, sigma=sigma, mode=mode), seed=seed, budget=5, horizon=5,
+                              PerturbationConfig(kind=kind, sigma=sigma, mode=mode, seed=seed), seed=seed,
+                              budget=5, horizon=5,
                               max_steps=steps)
         records.append({"environment": env, "bundle": bundle, "method": method, "kind": kind, "sigma": sigma,
                         "mode": mode, "seed": seed, "max_steps": steps, "length": outcome.length,

@@ -17,8 +17,8 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from implant_ros.bag_writer import COMPRESSIONS, BagWriter
-from implant_ros.interfaces import message_class, qos_yaml
+from implant_recording.bag_writer import COMPRESSIONS, BagWriter
+from implant_recording.interfaces import message_class, qos_yaml
 from implant_ros.runner import ParameterError, run_node
 
 ALWAYS_EXCLUDED = ("/parameter_events",)

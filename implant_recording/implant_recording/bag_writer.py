@@ -16,7 +16,7 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from implant_ros.interfaces import ros2msg_schema, type_hash
+from implant_recording.interfaces import ros2msg_schema, type_hash
 
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 RUN_METADATA = "implant_run"
@@ -46,7 +46,7 @@ class BagWriter:
         self.compression = compression
         self._file = self.path.open("wb")
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=COMPRESSIONS[compression])
-        self._writer.start(profile="ros2", library="implant_ros bag_writer")
+        self._writer.start(profile="ros2", library="implant_recording bag_writer")
         self._schemas: dict[str, int] = {}
         self.topics: dict[str, _Topic] = {}
         self.start_ns: int | None = None

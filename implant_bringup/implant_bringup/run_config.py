@@ -10,33 +10,27 @@ import dataclasses
 import json
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from implant_bringup.paths import models_directory
 from implant_core.bundle import code_commit, shipped_bundle_path
 from implant_core.envs import ENV_NAMES, ENV_SPECS
-from implant_core.perturbations import KINDS
+from implant_core.perturbations import PerturbationConfig
 from implant_core.planner import METHODS, ROLLOUT_POLICIES
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
 
-
-def default_bundle(environment: str, method: str) -> str:
+def default_bundle(environment: str, method: str, models: str = "") -> str:
     """The shipped bundle a method uses by default: the expert for ``expert``, GAIL otherwise."""
     agent = "expert" if method == "expert" else "gail"
-    return str(shipped_bundle_path(REPO_ROOT / "models", environment, agent))
+    return str(shipped_bundle_path(models or models_directory(), environment, agent))
 
 
-@dataclass
-class PerturbationSettings:
-    kind: str = "motor"
-    sigma: float = 0.1
-    mode: str = "test"
-    threshold: float | None = None
-    seed: int = 0
+# The README's main job injects motor noise 0.1 (the defaults of implant-run).
+DEFAULT_PERTURBATION = PerturbationConfig(kind="motor", sigma=0.1)
 
 
 @dataclass
@@ -45,7 +39,8 @@ class RunConfig:
 
     :param environment: Hopper, HalfCheetah or Walker2d.
     :param method: implant, policy, reward_only or expert.
-    :param bundle: model bundle folder ('' = the shipped default for environment and method).
+    :param bundle: model bundle folder ('' = the shipped default for environment and method, from ``models``).
+    :param models: folder of the shipped bundles ('' = $IMPLANT_MODELS, else implant_bringup's share/models).
     :param budget: B (0 = the paper's default for the environment).
     :param horizon: H (-1 = the paper's default).
     :param episodes: episodes to run before shutting down.
@@ -59,7 +54,7 @@ class RunConfig:
     :param threads: the planner's MuJoCo threads (-1: 2 in lockstep; in real time all cores but one, which the
         simulator and the other nodes need to answer in time: measured in bench/realtime_bench.py).
     :param preempt: realtime: a newer state stops the plan in progress.
-    :param output: run folder ('' = runs/<timestamp>); the recording is <output>/run.mcap.
+    :param output: run folder ('' = runs/<timestamp> in the working directory); the recording is <output>/run.mcap.
     :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = the environment's ROS_DOMAIN_ID, else one derived
         from the process id).
     """
@@ -67,6 +62,7 @@ class RunConfig:
     environment: str = "Hopper"
     method: str = "implant"
     bundle: str = ""
+    models: str = ""
     budget: int = 0
     horizon: int = -1
     gamma: float = -1.0
@@ -82,7 +78,7 @@ class RunConfig:
     adaptive_horizon: bool = True
     preempt: bool = True
     threads: int = -1
-    perturbation: PerturbationSettings = field(default_factory=PerturbationSettings)
+    perturbation: PerturbationConfig = DEFAULT_PERTURBATION
     record: bool = True
     compression: str = "zstd"
     output: str = ""
@@ -98,6 +94,7 @@ class RunConfig:
         _check(self, "environment", str, choices=ENV_NAMES)
         _check(self, "method", str, choices=METHODS)
         _check(self, "bundle", str)
+        _check(self, "models", str)
         _check(self, "budget", int, low=0, note="0 = the environment's default")
         _check(self, "horizon", int, low=-1, note="-1 = the environment's default")
         _check(self, "gamma", float, low=-1.0, high=1.0, note="-1 = the bundle's")
@@ -117,15 +114,12 @@ class RunConfig:
         _check(self, "output", str)
         _check(self, "domain_id", int, low=-1, high=101, note="-1 = the environment's, else from the process id")
         _check(self, "startup_timeout_s", float, low=0.0, strict=True)
-        p = self.perturbation
-        if not isinstance(p, PerturbationSettings):
-            raise ValueError(f"perturbation must be a mapping of {[f.name for f in dataclasses.fields(p)]}")
-        _check(p, "kind", str, choices=KINDS, prefix="perturbation.")
-        _check(p, "sigma", float, low=0.0, prefix="perturbation.")
-        _check(p, "mode", str, choices=("train", "test"), prefix="perturbation.")
-        if p.threshold is not None:
-            _check(p, "threshold", float, prefix="perturbation.")
-        _check(p, "seed", int, low=0, prefix="perturbation.")
+        if not isinstance(self.perturbation, PerturbationConfig):
+            raise ValueError(f"perturbation must be a mapping of {_PERTURBATION_FIELDS}")
+        try:
+            self.perturbation.validate()
+        except ValueError as error:
+            raise ValueError(f"perturbation.{error}") from None
 
     def resolved(self) -> RunConfig:
         """A checked copy with the defaults filled in (bundle, B, H, gamma, threads, output folder, threshold).
@@ -133,9 +127,9 @@ class RunConfig:
         :raises ValueError: naming the first bad setting.
         """
         self.validate()
-        config = dataclasses.replace(self, perturbation=dataclasses.replace(self.perturbation))
+        config = dataclasses.replace(self)
         spec = ENV_SPECS[config.environment]
-        config.bundle = config.bundle or default_bundle(config.environment, config.method)
+        config.bundle = config.bundle or default_bundle(config.environment, config.method, config.models)
         if config.gamma < 0:  # what the planner will use, so that the run's metadata says it
             manifest = Path(config.bundle) / "bundle.json"
             config.gamma = float(json.loads(manifest.read_text()).get("gamma", 0.99)) if manifest.is_file() else -1.0
@@ -144,10 +138,11 @@ class RunConfig:
         if config.threads < 0:  # real time leaves a core to the simulator and the other nodes
             cores = os.cpu_count() or 1
             config.threads = 2 if config.mode == "lockstep" else max(1, cores - 1)
-        if config.perturbation.threshold is None:
-            config.perturbation.threshold = spec.velocity_threshold
+        p = config.perturbation
+        config.perturbation = dataclasses.replace(
+            p, sigma=float(p.sigma), threshold=spec.velocity_threshold if p.threshold is None else float(p.threshold))
         if not config.output:
-            config.output = str(REPO_ROOT / "runs" / time.strftime("%Y%m%d-%H%M%S"))
+            config.output = str(Path.cwd() / "runs" / time.strftime("%Y%m%d-%H%M%S"))
         return config
 
     def to_dict(self) -> dict[str, Any]:
@@ -161,12 +156,11 @@ class RunConfig:
             raise ValueError(f"unknown run settings {sorted(unknown)}")
         perturbation = data.pop("perturbation", {}) or {}
         if not isinstance(perturbation, dict):
-            raise ValueError(f"perturbation must be a mapping (kind, sigma, mode, threshold, seed), "
-                             f"got {perturbation!r}")
-        unknown = set(perturbation) - {f.name for f in dataclasses.fields(PerturbationSettings)}
+            raise ValueError(f"perturbation must be a mapping of {_PERTURBATION_FIELDS}, got {perturbation!r}")
+        unknown = set(perturbation) - set(_PERTURBATION_FIELDS)
         if unknown:
             raise ValueError(f"unknown perturbation settings {sorted(unknown)}")
-        return cls(**data, perturbation=PerturbationSettings(**perturbation))
+        return cls(**data, perturbation=PerturbationConfig(**perturbation))
 
     @classmethod
     def load(cls, path: str | Path | None = None, overrides: list[str] | None = None) -> RunConfig:
@@ -223,6 +217,7 @@ def _check(owner, name: str, kind: type, choices=None, low=None, high=None, stri
         raise ValueError(f"{label} must be <= {high}{extra}, got {value!r}")
 
 
+_PERTURBATION_FIELDS = [f.name for f in dataclasses.fields(PerturbationConfig)]
 _KIND_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}
 
 
@@ -250,8 +245,6 @@ def run_metadata(config: RunConfig) -> dict[str, Any]:
 
 
 def describe(config: RunConfig) -> str:
-    p = config.perturbation
-    perturbation = p.kind if p.kind in ("none",) else f"{p.kind} sigma {p.sigma}" if p.kind in (
-        "motor", "transition") else f"{p.kind} ({p.mode})"
+    perturbation = config.perturbation.label
     return (f"{config.environment} / {config.method} (B={config.budget}, H={config.horizon}) / {perturbation} / "
             f"{config.mode}, {config.episodes} episode(s) of at most {config.max_episode_steps} steps")

@@ -22,11 +22,11 @@ from pathlib import Path
 
 import yaml
 
-from implant_ros.run_config import RunConfig, describe, run_domain_id
-from implant_ros.stack import NODE_NAMES, node_parameters
+from implant_bringup.run_config import RunConfig, describe, run_domain_id
+from implant_bringup.stack import NODE_NAMES, node_parameters
 
 MODULES = {"sim": "implant_sim_node.sim_node", "perturbation": "implant_perturbation_node.perturbation_node",
-           "planner": "implant_planner_node.planner_node", "recorder": "implant_ros.recorder"}
+           "planner": "implant_planner_node.planner_node", "recorder": "implant_recording.recorder"}
 
 
 class NodeFailed(RuntimeError):
@@ -103,8 +103,8 @@ class Launcher:
         from std_srvs.srv import SetBool
         from tqdm import tqdm
 
+        from implant_bringup.stack import RunMonitor
         from implant_msgs.srv import ResetEpisode
-        from implant_ros.stack import RunMonitor
 
         print(f"implant-run: {describe(self.config)}\n  output {self.output} (ROS_DOMAIN_ID {self.domain_id})",
               flush=True)
@@ -172,7 +172,8 @@ class Launcher:
                 print(f"episode {r['episode']}: return {r['episode_return']:.1f} over {r['length']} steps "
                       f"({r['reason']})")
         if with_report:
-            from implant_ros.bag import format_report, read_recording, write_report
+            from implant_recording.reader import read_recording
+            from implant_recording.report import format_report, write_report
 
             full = write_report(read_recording(self.output / "run.mcap"), self.output / "report")
             print(format_report(full))

@@ -7,8 +7,8 @@ launcher runs it in its own process, :class:`InProcessStack` next to the nodes i
 
 In-process use, e.g. as a pytest fixture in a user's integration tests::
 
-    from implant_ros.run_config import RunConfig
-    from implant_ros.stack import InProcessStack
+    from implant_bringup.run_config import RunConfig
+    from implant_bringup.stack import InProcessStack
 
     config = RunConfig(method="policy", max_episode_steps=200, record=False)
     with InProcessStack(config) as stack:
@@ -28,12 +28,12 @@ from pathlib import Path
 from rclpy.node import Node
 from std_srvs.srv import SetBool
 
+from implant_bringup.run_config import RunConfig, run_domain_id, run_metadata
 from implant_core.bundle import ModelBundle
 from implant_msgs.msg import EpisodeStep, PlannerDiagnostics
 from implant_msgs.srv import ResetEpisode
 from implant_ros import topics
 from implant_ros.qos import LOOP_QOS
-from implant_ros.run_config import RunConfig, run_domain_id, run_metadata
 
 NODE_NAMES = {"sim": "implant_sim", "perturbation": "implant_perturbation", "planner": "implant_planner",
               "recorder": "implant_recorder"}
@@ -170,7 +170,7 @@ class InProcessStack:
 
         from implant_perturbation_node.perturbation_node import PerturbationNode
         from implant_planner_node.planner_node import PlannerNode
-        from implant_ros.recorder import RecorderNode
+        from implant_recording.recorder import RecorderNode
         from implant_sim_node.sim_node import SimNode
 
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

@@ -1,0 +1,28 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>implant_bringup</name>
+  <version>0.1.0</version>
+  <description>Bringup of the IMPLANT stack: run configuration, lifecycle manager, launcher (implant-run), in-process stack, configs and parameter files</description>
+  <maintainer email="implant@example.com">IMPLANT maintainers</maintainer>
+  <license>MIT</license>
+  <!-- implant_core (the ROS-free library) is the pip package implant-core: scripts/setup.sh installs it -->
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>implant_msgs</exec_depend>
+  <exec_depend>implant_ros</exec_depend>
+  <exec_depend>implant_sim_node</exec_depend>
+  <exec_depend>implant_planner_node</exec_depend>
+  <exec_depend>implant_perturbation_node</exec_depend>
+  <exec_depend>implant_recording</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,76 @@
+"""``implant-bag info | report | play``: replay and analysis of recorded runs (see docs/recording.md)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from implant_recording.reader import BagError, read_recording
+from implant_recording.report import format_report, write_report
+from implant_recording.summary import format_info, info
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except BrokenPipeError:  # `implant-bag info ... | head`: the reader left; say nothing more
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
+
+
+def _main(argv: list[str] | None) -> int:
+    parser = argparse.ArgumentParser(prog="implant-bag", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p_info = sub.add_parser("info", help="size, duration, topics, types, counts, run metadata (as ros2 bag info)")
+    p_info.add_argument("bag")
+    p_info.add_argument("--json", action="store_true", help="print the summary as JSON (for scripts)")
+    p_report = sub.add_parser("report", help="returns, planning latency, noise statistics; JSON, CSV and PNG")
+    p_report.add_argument("bag")
+    p_report.add_argument("--out", help="output folder (default: <bag folder>/report)")
+    p_play = sub.add_parser("play", help="republish onto ROS topics at recorded timing")
+    p_play.add_argument("bag")
+    p_play.add_argument("--rate", type=float, default=1.0)
+    p_play.add_argument("--loop", action="store_true")
+    p_play.add_argument("--topics", nargs="*", default=None)
+    args = parser.parse_args(argv)
+    try:
+        recording = read_recording(args.bag)
+    except BagError as error:
+        print(f"implant-bag: {error}", file=sys.stderr)
+        return 2
+    if recording.damage:
+        print(f"warning: {recording.damage}", file=sys.stderr)
+    if args.command == "info":
+        summary = info(recording)
+        print(json.dumps(summary, indent=2) if args.json else format_info(summary))
+        sys.stdout.flush()
+    elif args.command == "report":
+        out = Path(args.out) if args.out else recording.path.parent / "report"
+        result = write_report(recording, out)
+        print(format_report(result))
+        print(f"report written to {out}")
+    else:
+        import rclpy
+
+        from implant_recording.player import play
+        from implant_ros.runner import ensure_localhost_discovery
+
+        ensure_localhost_discovery()
+        rclpy.init()
+        node = rclpy.create_node("implant_bag_play")
+        try:
+            print(f"played {play(recording, args.rate, args.loop, args.topics, node)} messages")
+        except KeyboardInterrupt:
+            pass
+        finally:
+            node.destroy_node()
+            rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

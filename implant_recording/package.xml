@@ -1,0 +1,26 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>implant_recording</name>
+  <version>0.1.0</version>
+  <description>Recording of the IMPLANT stack: the recorder node (rosbag2-layout MCAP) and implant-bag (info, report, play)</description>
+  <maintainer email="implant@example.com">IMPLANT maintainers</maintainer>
+  <license>MIT</license>
+  <!-- implant_core (the ROS-free library) is the pip package implant-core: scripts/setup.sh installs it -->
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>rosidl_runtime_py</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>implant_ros</exec_depend>
+  <exec_depend>implant_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,29 @@
+from setuptools import setup
+
+DESCRIPTION = (
+    "Recording of the IMPLANT stack: the recorder node (rosbag2-layout MCAP) and implant-bag (info, "
+    "report, play)"
+)
+package_name = "implant_recording"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=[package_name],
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="IMPLANT maintainers",
+    maintainer_email="implant@example.com",
+    description=DESCRIPTION,
+    license="MIT",
+    entry_points={
+        "console_scripts": [
+            "implant_recorder = implant_recording.recorder:main",
+            "implant-bag = implant_recording.cli:main",
+        ],
+    },
+)

@@ -30,6 +30,7 @@ from implant_msgs.msg import PlannerDiagnostics  # noqa: E402
 from implant_recording.bag_writer import BagWriter  # noqa: E402
 from implant_recording.interfaces import qos_yaml, ros2msg_schema  # noqa: E402
 from implant_recording.recorder import RecorderNode  # noqa: E402
+from implant_ros.managed import bring_up  # noqa: E402
 from implant_ros.qos import LOOP_QOS  # noqa: E402
 
 
@@ -72,8 +73,8 @@ def bag_writer(path: Path, data: bytes, type_name: str, n: int) -> float:
 def recorder_node(path: Path, msg, n: int) -> tuple[float, int]:
     context = Context()
     rclpy.init(context=context)
-    recorder = RecorderNode(context=context, parameter_overrides=[Parameter("output", value=str(path)),
-                                                                  Parameter("topics", value=["/t"])])
+    recorder = bring_up(RecorderNode(context=context, parameter_overrides=[Parameter("output", value=str(path)),
+                                                                           Parameter("topics", value=["/t"])]))
     source = rclpy.create_node("bench_source", context=context)
     pub = source.create_publisher(type(msg), "/t", LOOP_QOS)
     executor = SingleThreadedExecutor(context=context)

@@ -30,6 +30,7 @@ from implant_core.envs import ENV_NAMES, Simulation  # noqa: E402
 from implant_msgs.msg import ActionCommand  # noqa: E402
 from implant_ros import topics  # noqa: E402
 from implant_ros.conversions import make_action_command, ns_from_time  # noqa: E402
+from implant_ros.managed import bring_up  # noqa: E402
 from implant_ros.qos import LOOP_QOS, STATE_QOS  # noqa: E402
 from implant_sim_node.sim_node import SimNode  # noqa: E402
 
@@ -53,8 +54,8 @@ class ZeroClient(Node):
 def through_ros(name: str, steps: int) -> float:
     context = Context()
     rclpy.init(context=context)
-    sim = SimNode(context=context, parameter_overrides=[Parameter("environment", value=name),
-                                                        Parameter("max_episode_steps", value=steps + 10)])
+    sim = bring_up(SimNode(context=context, parameter_overrides=[Parameter("environment", value=name),
+                                                                 Parameter("max_episode_steps", value=steps + 10)]))
     client = ZeroClient(context, sim.env.nu)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(sim)

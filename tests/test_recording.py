@@ -23,6 +23,7 @@ from implant_recording.recorder import RecorderNode
 from implant_recording.report import format_report, write_report
 from implant_recording.summary import info
 from implant_ros import topics
+from implant_ros.managed import bring_up
 from implant_ros.qos import LOOP_QOS
 from tests.conftest import call_service, spin_until
 from tests.test_stack_nodes import params, start_stack
@@ -51,8 +52,8 @@ def recorded_run(executor, ros_context, tmp_path):
     nodes = start_stack(executor, ros_context, bundle, sim={"max_episode_steps": 80},
                         planner={"method": "implant", "budget": 4, "horizon": 3},
                         perturbation={"kind": "motor", "sigma": 0.1, "seed": 3})
-    recorder = RecorderNode(context=ros_context, parameter_overrides=params(
-        output=str(tmp_path / "run" / "run.mcap"), run_metadata=json.dumps({"environment": "Hopper", "B": 4})))
+    recorder = bring_up(RecorderNode(context=ros_context, parameter_overrides=params(
+        output=str(tmp_path / "run" / "run.mcap"), run_metadata=json.dumps({"environment": "Hopper", "B": 4}))))
     truth = Everything(ros_context)
     executor.add_node(recorder)
     executor.add_node(truth)

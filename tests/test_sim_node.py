@@ -13,15 +13,15 @@ from implant_core.envs import ENV_NAMES, Environment, Simulation
 from implant_msgs.srv import ResetEpisode, StepSimulation
 from implant_ros import topics
 from implant_ros.conversions import dt_ns, ns_from_time, state_from_joint_state
-from implant_ros.runner import ParameterError
+from implant_ros.managed import ParameterError, bring_up
 from implant_sim_node.sim_node import SimNode
 from tests.conftest import call_service, spin_until
 from tests.ros_clients import SimClient
 
 
 def start(executor, ros_context, **parameters):
-    sim = SimNode(context=ros_context,
-                  parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()])
+    sim = bring_up(SimNode(context=ros_context,
+                           parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()]))
     client = SimClient(ros_context)
     executor.add_node(sim)
     executor.add_node(client)
@@ -193,7 +193,7 @@ def test_command_joint_order_parameter(executor, ros_context):
                                              ("max_episode_steps", 0), ("command_joints", ["a", "b", "c"])])
 def test_bad_parameters_stop_the_node_with_a_message_naming_them(ros_context, parameter, value):
     with pytest.raises(ParameterError, match=parameter):
-        SimNode(context=ros_context, parameter_overrides=[Parameter(parameter, value=value)])
+        bring_up(SimNode(context=ros_context, parameter_overrides=[Parameter(parameter, value=value)]))
 
 
 def test_realtime_mode_holds_the_last_command_and_reports_its_rate(executor, ros_context):

@@ -17,8 +17,8 @@ from implant_perturbation_node.perturbation_node import PerturbationNode
 from implant_planner_node.planner_node import PlannerNode
 from implant_ros import topics
 from implant_ros.conversions import make_action_command, state_from_joint_state
+from implant_ros.managed import ParameterError, bring_up
 from implant_ros.qos import LOOP_QOS
-from implant_ros.runner import ParameterError
 from implant_sim_node.sim_node import SimNode
 from tests.conftest import spin_until
 from tests.ros_clients import SimClient
@@ -42,16 +42,17 @@ class Recorder(Node):
 
 
 def start_stack(executor, ros_context, bundle_path, sim=None, planner=None, perturbation=None):
+    # Brought up as the lifecycle manager does: the simulator last (its activation starts the loop).
     nodes = {
-        "sim": SimNode(context=ros_context, parameter_overrides=params(
-            **({"environment": "Hopper", "seed": 3, "expect_state_perturbation": True} | (sim or {})))),
-        "perturbation": PerturbationNode(context=ros_context, parameter_overrides=params(
-            **({"environment": "Hopper"} | (perturbation or {})))),
-        "planner": PlannerNode(context=ros_context, parameter_overrides=params(
-            **({"bundle": str(bundle_path), "budget": 6, "horizon": 5, "seed": 1} | (planner or {})))),
+        "perturbation": bring_up(PerturbationNode(context=ros_context, parameter_overrides=params(
+            **({"environment": "Hopper"} | (perturbation or {}))))),
+        "planner": bring_up(PlannerNode(context=ros_context, parameter_overrides=params(
+            **({"bundle": str(bundle_path), "budget": 6, "horizon": 5, "seed": 1} | (planner or {}))))),
         "client": SimClient(ros_context),
         "recorder": Recorder(ros_context),
     }
+    nodes["sim"] = bring_up(SimNode(context=ros_context, parameter_overrides=params(
+        **({"environment": "Hopper", "seed": 3, "expect_state_perturbation": True} | (sim or {})))))
     for node in nodes.values():
         executor.add_node(node)
     return nodes
@@ -119,7 +120,8 @@ def test_motor_noise_statistics_and_seeded_repeat(executor, ros_context, hopper_
 
 
 def test_pass_through_is_exact(executor, ros_context):
-    pert = PerturbationNode(context=ros_context, parameter_overrides=params(environment="Walker2d", kind="none"))
+    pert = bring_up(PerturbationNode(context=ros_context, parameter_overrides=params(environment="Walker2d",
+                                                                                   kind="none")))
     client = SimClient(ros_context)
     received = []
     client.create_subscription(ActionCommand, topics.SIM_ACTION, received.append, LOOP_QOS)
@@ -155,7 +157,7 @@ def test_transition_noise_changes_the_simulated_trajectory(executor, ros_context
 
 
 def test_rejected_parameters_leave_the_old_value(executor, ros_context):
-    node = PerturbationNode(context=ros_context, parameter_overrides=params(kind="motor", sigma=0.1))
+    node = bring_up(PerturbationNode(context=ros_context, parameter_overrides=params(kind="motor", sigma=0.1)))
     result = node.set_parameters([Parameter("sigma", value=-1.0)])[0]
     assert not result.successful and "sigma" in result.reason
     assert node.perturber.config.sigma == 0.1 and node.get_parameter("sigma").value == 0.1
@@ -208,8 +210,8 @@ def test_state_nuisance_flag_in_train_and_test_mode(executor, ros_context, tmp_p
 
 
 def test_planner_rejects_bad_joint_states_and_keeps_running(executor, ros_context, hopper_bundle):
-    planner = PlannerNode(context=ros_context, parameter_overrides=params(bundle=str(hopper_bundle),
-                                                                          method="policy"))
+    planner = bring_up(PlannerNode(context=ros_context, parameter_overrides=params(bundle=str(hopper_bundle),
+                                                                                   method="policy")))
     source = Node("bad_source", context=ros_context)
     publisher = source.create_publisher(JointState, topics.JOINT_STATES, LOOP_QOS)
     recorder = Recorder(ros_context)
@@ -237,12 +239,13 @@ def test_planner_rejects_bad_joint_states_and_keeps_running(executor, ros_contex
 
 def test_planner_refuses_a_bundle_for_another_environment(ros_context, hopper_bundle, tmp_path):
     with pytest.raises(ParameterError, match="trained on Hopper, not Walker2d"):
-        PlannerNode(context=ros_context, parameter_overrides=params(bundle=str(hopper_bundle),
-                                                                    environment="Walker2d"))
+        bring_up(PlannerNode(context=ros_context, parameter_overrides=params(bundle=str(hopper_bundle),
+                                                                             environment="Walker2d")))
     with pytest.raises(ParameterError, match="does not exist"):
-        PlannerNode(context=ros_context, parameter_overrides=params(bundle=str(tmp_path / "nothing")))
+        bring_up(PlannerNode(context=ros_context, parameter_overrides=params(bundle=str(tmp_path / "nothing"))))
     with pytest.raises(ParameterError, match="method"):
-        PlannerNode(context=ros_context, parameter_overrides=params(bundle=str(hopper_bundle), method="magic"))
+        bring_up(PlannerNode(context=ros_context, parameter_overrides=params(bundle=str(hopper_bundle),
+                                                                             method="magic")))
 
 
 def test_planner_node_never_waits_for_a_late_plan(executor, ros_context, hopper_bundle):

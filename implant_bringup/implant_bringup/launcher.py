@@ -1,7 +1,9 @@
 """``implant-run``: the whole stack as separate processes from one run configuration.
 
-Starts the simulator, perturbation, planner and recorder nodes, waits until they are connected, runs the
-requested episodes, then shuts every node down cleanly (the recording finished) and prints the report. A node
+Starts the simulator, perturbation, planner and recorder nodes as processes (unconfigured), brings them up in
+order as their lifecycle manager (configure all, activate all; the simulator last), runs the requested episodes,
+then brings them down (the recording finished) and prints the report. A node that refuses its configure stops the
+run, named with its reason. A node
 that crashes or exits stops the others, and the launcher exits non-zero showing that node's error. Ctrl-C stops
 everything cleanly and keeps the recording.
 
@@ -22,6 +24,7 @@ from pathlib import Path
 
 import yaml
 
+from implant_bringup.lifecycle_manager import LifecycleError, LifecycleManager
 from implant_bringup.run_config import RunConfig, describe, run_domain_id
 from implant_bringup.stack import NODE_NAMES, node_parameters
 
@@ -95,16 +98,20 @@ class Launcher:
                 process.kill()
                 process.wait()
 
+    def configure_error(self, name: str) -> str:
+        """What a node's log says about its failed configure (the reason the lifecycle manager reports)."""
+        role = next((r for r, n in NODE_NAMES.items() if n == name), name)
+        lines = [line for line in self.log_tail(role, 200).splitlines() if "configure failed:" in line]
+        return lines[-1].split("configure failed:", 1)[1].strip() if lines else f"see {self.logs.get(role)}"
+
     # ------------------------------------------------------------------ the run
     def run(self) -> dict:
+        """Start the nodes, bring them up, run the episodes, bring them down; returns the report."""
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
-        from std_srvs.srv import SetBool
-        from tqdm import tqdm
 
         from implant_bringup.stack import RunMonitor
-        from implant_msgs.srv import ResetEpisode
 
         print(f"implant-run: {describe(self.config)}\n  output {self.output} (ROS_DOMAIN_ID {self.domain_id})",
               flush=True)
@@ -113,57 +120,73 @@ class Launcher:
         context = Context()
         rclpy.init(context=context, domain_id=self.domain_id)
         monitor = RunMonitor(self.config, context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(monitor)
-
-        def spin_until(condition, timeout: float, what: str) -> None:
-            deadline = time.monotonic() + timeout
-            while not condition():
-                self.check_nodes()
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
-                executor.spin_once(timeout_sec=0.05)
-
-        def call(client, request):
-            future = client.call_async(request)
-            spin_until(future.done, 30, f"service {client.srv_name}")
-            return future.result()
-
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(monitor)
+        lifecycle = LifecycleManager(monitor, [NODE_NAMES[r] for r in monitor.roles], self._wait,
+                                     explain=self.configure_error)
         interrupted = False
         try:
             self.start_nodes()
-            spin_until(monitor.connected, self.config.startup_timeout_s,
-                       "the nodes to connect")
-            response = call(monitor.reset_client, ResetEpisode.Request(use_seed=True, seed=self.config.seed))
-            monitor.first_episode = response.episode
-            call(monitor.pause_client, SetBool.Request(data=False))
-            total = self.config.episodes * self.config.max_episode_steps
-            bar = tqdm(total=total, desc="run", unit="step", disable=not self.progress, mininterval=1.0)
-            done_steps = 0
-            while not monitor.done:
-                self.check_nodes()
-                executor.spin_once(timeout_sec=0.1)
-                finished = sum(r.length for r in monitor.results)
-                current = finished + (monitor.step if not monitor.done else 0)
-                bar.update(max(0, current - done_steps))
-                done_steps = max(done_steps, current)
-                latency = monitor.latencies[-1] if monitor.latencies else 0.0
-                bar.set_postfix(episode=len(monitor.results) + 1, ret=f"{monitor.episode_return:.1f}",
-                                plan_ms=f"{latency:.1f}", refresh=False)
-            bar.close()
-            call(monitor.pause_client, SetBool.Request(data=True))
-            end = time.monotonic() + 0.5  # let the last messages reach the recorder
-            while time.monotonic() < end:
-                executor.spin_once(timeout_sec=0.05)
+            self._bring_up(monitor, lifecycle)
+            self._run_episodes(monitor, lifecycle)
+            lifecycle.shutdown()  # the recorder finishes its file at its cleanup
         except KeyboardInterrupt:
             interrupted = True
             print("\nimplant-run: interrupted; stopping the nodes and keeping the recording", flush=True)
         finally:
             self.stop_nodes()
-            executor.shutdown()
+            self.executor.shutdown()
             monitor.destroy_node()
             if context.ok():
                 rclpy.shutdown(context=context)
+        return self._report(monitor, interrupted)
+
+    def _spin_until(self, condition, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            self.check_nodes()
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def _wait(self, future, timeout: float, what: str):
+        self._spin_until(future.done, timeout, what)
+        return future.result()
+
+    def _bring_up(self, monitor, lifecycle: LifecycleManager) -> None:
+        """Configure every node and activate all but the simulator, then wait until they have found each other."""
+        timeout = self.config.startup_timeout_s
+        lifecycle.wait_for_nodes(timeout, poll=lambda: (self.check_nodes(), self.executor.spin_once(timeout_sec=0.05)))
+        lifecycle.startup(activate=[NODE_NAMES[r] for r in monitor.roles if r != "sim"])
+        self._spin_until(monitor.connected, timeout, "the nodes to connect")
+
+    def _run_episodes(self, monitor, lifecycle: LifecycleManager) -> None:
+        """A seeded reset, the simulator activated, progress until the episodes are done, the simulator stopped."""
+        from tqdm import tqdm
+
+        from implant_msgs.srv import ResetEpisode
+
+        response = self._wait(monitor.reset_client.call_async(
+            ResetEpisode.Request(use_seed=True, seed=self.config.seed)), 30, "service sim/reset")
+        monitor.first_episode = response.episode
+        lifecycle.activate([NODE_NAMES["sim"]])
+        total = self.config.episodes * self.config.max_episode_steps
+        bar = tqdm(total=total, desc="run", unit="step", disable=not self.progress, mininterval=1.0)
+        done_steps = 0
+        while not monitor.done:
+            self.check_nodes()
+            self.executor.spin_once(timeout_sec=0.1)
+            finished = sum(r.length for r in monitor.results)
+            current = finished + (monitor.step if not monitor.done else 0)
+            bar.update(max(0, current - done_steps))
+            done_steps = max(done_steps, current)
+            latency = monitor.latencies[-1] if monitor.latencies else 0.0
+            bar.set_postfix(episode=len(monitor.results) + 1, ret=f"{monitor.episode_return:.1f}",
+                            plan_ms=f"{latency:.1f}", refresh=False)
+        bar.close()
+        lifecycle.deactivate([NODE_NAMES["sim"]])
+
+    def _report(self, monitor, interrupted: bool) -> dict:
         results = [r.__dict__ for r in monitor.results]
         report = {"episodes": results, "output": str(self.output), "interrupted": interrupted}
         with_report = self.config.record and self.config.report and (self.output / "run.mcap").exists()
@@ -171,21 +194,22 @@ class Launcher:
             for r in results:
                 print(f"episode {r['episode']}: return {r['episode_return']:.1f} over {r['length']} steps "
                       f"({r['reason']})")
-        if with_report:
-            from implant_recording.reader import read_recording
-            from implant_recording.report import format_report, write_report
+            return report
+        from implant_recording.reader import read_recording
+        from implant_recording.report import format_report, write_report
 
-            full = write_report(read_recording(self.output / "run.mcap"), self.output / "report")
-            print(format_report(full))
-            print(f"recording {self.output / 'run.mcap'}; report and plots in {self.output / 'report'}")
-            report["report"] = full
+        full = write_report(read_recording(self.output / "run.mcap"), self.output / "report")
+        print(format_report(full))
+        print(f"recording {self.output / 'run.mcap'}; report and plots in {self.output / 'report'}")
+        report["report"] = full
         return report
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="implant-run", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", help="run configuration YAML (see configs/)")
+    parser.add_argument("--config", help="run configuration YAML: a path, or a name from implant_bringup/config "
+                        "(hopper_implant_motor)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a setting, e.g. perturbation.sigma=0.2 (repeatable)")
     parser.add_argument("--env", dest="environment")
@@ -211,7 +235,19 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
         overrides.append(f"perturbation.kind={args.perturbation}")
     if args.sigma is not None:
         overrides.append(f"perturbation.sigma={args.sigma}")
-    return RunConfig.load(args.config, overrides)
+    return RunConfig.load(resolve_config_path(args.config), overrides)
+
+
+def resolve_config_path(name: str | None) -> str | None:
+    """A run configuration file: a path, or the name of one of implant_bringup's (``hopper_implant_motor``)."""
+    if name is None or Path(name).exists():
+        return name
+    from implant_bringup.paths import config_directory
+
+    for candidate in (config_directory() / name, config_directory() / f"{name}.yaml"):
+        if candidate.is_file():
+            return str(candidate)
+    return name
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -224,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     launcher = Launcher(config, progress=not args.no_progress)
     try:
         report = launcher.run()
-    except NodeFailed as error:
+    except (NodeFailed, LifecycleError) as error:
         print(f"implant-run: {error}", file=sys.stderr)
         return 1
     except TimeoutError as error:

@@ -1,9 +1,10 @@
 """The whole stack from one run configuration: node parameters, the run monitor, and an in-process form.
 
-``node_parameters`` turns a :class:`RunConfig` into each node's parameters (the launcher writes them to a ROS
-parameter file, the in-process stack passes them as overrides). ``RunMonitor`` is the small node that waits
-until every node is connected, starts the episodes, follows their progress and tells when they are done; the
-launcher runs it in its own process, :class:`InProcessStack` next to the nodes in one executor.
+``node_parameters`` turns a :class:`RunConfig` into each node's parameters, checked against the nodes'
+parameter specs (the launcher writes them to a ROS parameter file, the in-process stack passes them as
+overrides). ``RunMonitor`` is the small node that drives the lifecycle manager, waits until the nodes have found
+each other, starts the episodes, follows their progress and tells when they are done; the launcher runs it in its
+own process, :class:`InProcessStack` next to the nodes.
 
 In-process use, e.g. as a pytest fixture in a user's integration tests::
 
@@ -26,13 +27,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rclpy.node import Node
-from std_srvs.srv import SetBool
 
+from implant_bringup.lifecycle_manager import BRINGUP_ORDER, LifecycleError, LifecycleManager
+
+__all__ = ["EpisodeResult", "InProcessStack", "LifecycleError", "RunMonitor", "node_parameters"]
 from implant_bringup.run_config import RunConfig, run_domain_id, run_metadata
 from implant_core.bundle import ModelBundle
 from implant_msgs.msg import EpisodeStep, PlannerDiagnostics
 from implant_msgs.srv import ResetEpisode
 from implant_ros import topics
+from implant_ros.managed import AUTOSTART, DIAGNOSTICS_PERIOD, ParameterSpec, check_parameters
 from implant_ros.qos import LOOP_QOS
 
 NODE_NAMES = {"sim": "implant_sim", "perturbation": "implant_perturbation", "planner": "implant_planner",
@@ -40,43 +44,65 @@ NODE_NAMES = {"sim": "implant_sim", "perturbation": "implant_perturbation", "pla
 
 
 def node_parameters(config: RunConfig) -> dict[str, dict]:
-    """Each node's parameters for a resolved run configuration."""
+    """Each node's parameters for a resolved run configuration (role -> name -> value), checked against the
+    nodes' parameter specs.
+
+    :raises ValueError: when a value is one a node would refuse (a bug here, or a spec that changed).
+    """
     p = config.perturbation
     parameters = {
         "sim": {"environment": config.environment, "seed": config.seed, "mode": config.mode,
                 "real_time_factor": config.real_time_factor, "max_episode_steps": config.max_episode_steps,
-                "auto_reset": True, "expect_state_perturbation": config.mode == "lockstep", "start_paused": True},
+                "auto_reset": True, "expect_state_perturbation": config.mode == "lockstep", "autostart": False},
         "perturbation": {"environment": config.environment, "kind": p.kind, "sigma": float(p.sigma),
-                         "threshold": float(p.threshold), "mode": p.mode, "seed": p.seed, "enabled": True,
-                         "per_state_transition_noise": config.mode == "realtime"},
+                         "threshold": float(p.threshold), "mode": p.mode, "seed": p.seed, "enabled": p.enabled,
+                         "per_state_transition_noise": config.mode == "realtime", "autostart": False},
         "planner": {"bundle": config.bundle, "environment": config.environment, "method": config.method,
                     "budget": config.budget, "horizon": config.horizon, "gamma": float(config.gamma),
                     "rollout_policy": config.rollout_policy, "seed": config.seed, "threads": config.threads,
                     "deadline_ms": float(config.deadline_ms), "mode": config.mode,
                     "real_time_factor": float(config.real_time_factor), "warm_start": config.warm_start,
                     "latency_compensation": config.latency_compensation,
-                    "adaptive_horizon": config.adaptive_horizon, "preempt": config.preempt},
+                    "adaptive_horizon": config.adaptive_horizon, "preempt": config.preempt, "autostart": False},
     }
     if config.record:
         parameters["recorder"] = {"output": str(Path(config.output) / "run.mcap"), "compression": config.compression,
-                                  "run_metadata": json.dumps(run_metadata(config), default=str)}
+                                  "run_metadata": json.dumps(run_metadata(config), default=str),
+                                  "autostart": False}
+    specs = node_specs()
+    for role, values in parameters.items():
+        problems = check_parameters(specs[role], values)
+        if problems:
+            raise ValueError(f"{NODE_NAMES[role]}: {'; '.join(problems)}")
     return parameters
 
 
+def node_specs() -> dict[str, list[ParameterSpec]]:
+    """Every node's parameter specs, by role (what params files and compose files are checked against)."""
+    from implant_perturbation_node import perturbation_node
+    from implant_planner_node import planner_node
+    from implant_recording import recorder
+    from implant_sim_node import sim_node
+
+    common = [AUTOSTART, DIAGNOSTICS_PERIOD]
+    return {"sim": sim_node.PARAMETERS + common, "perturbation": perturbation_node.PARAMETERS + common,
+            "planner": planner_node.PARAMETERS + common, "recorder": recorder.PARAMETERS + common}
+
+
 def expected_connections(config: RunConfig) -> dict[str, set[str]]:
-    """Topic -> the nodes that must subscribe to it before the run starts."""
+    """Topic (relative, as in implant_ros.topics) -> the nodes that must subscribe to it before the run starts."""
     expected = {
-        "/joint_states": {"implant_planner", "implant_perturbation"},
-        "/planner/action": {"implant_perturbation"},
-        "/sim/action": {"implant_sim"},
-        "/sim/state_perturbation": {"implant_sim"},
+        topics.JOINT_STATES: {"implant_planner", "implant_perturbation"},
+        topics.PLANNER_ACTION: {"implant_perturbation"},
+        topics.SIM_ACTION: {"implant_sim"},
+        topics.STATE_PERTURBATION: {"implant_sim"},
     }
     variant = ModelBundle.load(config.bundle).variant.value
     if variant != "plain":
-        expected["/perturbation/nuisance"] = {"implant_planner"}
+        expected[topics.NUISANCE_FEATURES] = {"implant_planner"}
     if config.record:
-        for topic in ("/joint_states", "/planner/action", "/sim/action", "/sim/state_perturbation",
-                      "/sim/episode_step", "/planner/diagnostics", "/perturbation/applied", "/clock"):
+        for topic in (topics.JOINT_STATES, topics.PLANNER_ACTION, topics.SIM_ACTION, topics.STATE_PERTURBATION,
+                      topics.EPISODE_STEP, topics.PLANNER_DIAGNOSTICS, topics.APPLIED_PERTURBATION, topics.CLOCK):
             expected.setdefault(topic, set()).add("implant_recorder")
     return expected
 
@@ -107,26 +133,17 @@ class RunMonitor(Node):
         self.create_subscription(PlannerDiagnostics, topics.PLANNER_DIAGNOSTICS,
                                  lambda m: self.latencies.append(m.planning_time_ms), LOOP_QOS)
         self.reset_client = self.create_client(ResetEpisode, topics.RESET_SERVICE)
-        self.pause_client = self.create_client(SetBool, topics.PAUSE_SERVICE)
-
-    # The graph shows a subscription as soon as its node announces it; the publishing node's DDS participant
-    # matches it a little later, and messages sent before that are not delivered to it. A connection counts once
-    # it has been in the graph this long.
-    SETTLE_S = 1.0
+        self.roles = [role for role in BRINGUP_ORDER if role != "recorder" or config.record]
 
     def connected(self) -> bool:
-        """True once every expected subscription has been in the graph for SETTLE_S seconds."""
-        if self.missing_connections():
-            self._connected_since = None
-            return False
-        if getattr(self, "_connected_since", None) is None:
-            self._connected_since = time.monotonic()
-        return time.monotonic() - self._connected_since >= self.SETTLE_S
+        """True once the graph shows every subscription the run needs (a message sent before DDS has matched
+        the two ends is re-sent by the lockstep loop: see the simulator's ``resend_after``)."""
+        return not self.missing_connections()
 
     def missing_connections(self) -> list[str]:
         missing = []
         for topic, nodes in self.expected.items():
-            present = {info.node_name for info in self.get_subscriptions_info_by_topic(topic)}
+            present = {info.node_name for info in self.get_subscriptions_info_by_topic(self.resolve_topic_name(topic))}
             missing += [f"{node} on {topic}" for node in sorted(nodes - present)]
         if not self.reset_client.service_is_ready():
             missing.append("service sim/reset")
@@ -148,6 +165,10 @@ class RunMonitor(Node):
 class InProcessStack:
     """Simulator, perturbation, planner (and recorder) nodes in one process, spun on background threads.
 
+    On entry the nodes are made unconfigured and brought up by the :class:`LifecycleManager` (configured, then
+    activated in order; the simulator stays inactive until :meth:`run_episodes` starts it). A node that refuses
+    its configure stops the entry with :class:`LifecycleError` naming it and its reason.
+
     Lockstep: one executor for every node (the loop is sequential anyway). Real time: an executor and a thread per
     node, so that a slow callback of one node (a recorder flush, a planner's bookkeeping) never delays the
     simulator's timer; the planner plans on its agent's own thread in either case.
@@ -161,6 +182,9 @@ class InProcessStack:
         self.config = config.resolved()
         self.domain_id = domain_id if domain_id is not None else run_domain_id(self.config)
         self.nodes: dict[str, Node] = {}
+        self.threads: list[threading.Thread] = []
+        self.executors: list = []
+        self.monitor: RunMonitor | None = None
 
     def __enter__(self) -> InProcessStack:
         import rclpy
@@ -178,27 +202,31 @@ class InProcessStack:
         rclpy.init(context=self.context, domain_id=self.domain_id)
         classes = {"sim": SimNode, "perturbation": PerturbationNode, "planner": PlannerNode,
                    "recorder": RecorderNode}
+        self._stop = threading.Event()
         try:
             for name, values in node_parameters(self.config).items():
                 overrides = [Parameter(k, value=v) for k, v in values.items()]
                 self.nodes[name] = classes[name](context=self.context, parameter_overrides=overrides)
             self.monitor = RunMonitor(self.config, context=self.context)
-        except Exception:
-            self._shutdown()
+            groups = [[*self.nodes.values(), self.monitor]] if self.config.mode == "lockstep" else \
+                [[node] for node in [*self.nodes.values(), self.monitor]]
+            for group in groups:
+                executor = SingleThreadedExecutor(context=self.context)
+                for node in group:
+                    executor.add_node(node)
+                self.executors.append(executor)
+            self.threads = [threading.Thread(target=self._spin, args=(e,), daemon=True, name=f"implant-spin-{i}")
+                            for i, e in enumerate(self.executors)]
+            for thread in self.threads:
+                thread.start()
+            by_name = {NODE_NAMES[role]: node for role, node in self.nodes.items()}
+            self.lifecycle = LifecycleManager(self.monitor, [NODE_NAMES[r] for r in self.monitor.roles],
+                                              _wait_for, explain=lambda name: by_name[name].configure_error)
+            self.lifecycle.wait_for_nodes(self.config.startup_timeout_s)
+            self.lifecycle.startup(activate=[NODE_NAMES[r] for r in self.monitor.roles if r != "sim"])
+        except BaseException:
+            self.__exit__()
             raise
-        groups = [[*self.nodes.values(), self.monitor]] if self.config.mode == "lockstep" else \
-            [[node] for node in [*self.nodes.values(), self.monitor]]
-        self.executors = []
-        for group in groups:
-            executor = SingleThreadedExecutor(context=self.context)
-            for node in group:
-                executor.add_node(node)
-            self.executors.append(executor)
-        self._stop = threading.Event()
-        self.threads = [threading.Thread(target=self._spin, args=(e,), daemon=True, name=f"implant-spin-{i}")
-                        for i, e in enumerate(self.executors)]
-        for thread in self.threads:
-            thread.start()
         return self
 
     def _spin(self, executor) -> None:
@@ -210,29 +238,32 @@ class InProcessStack:
         while not self.monitor.connected():
             if time.monotonic() > deadline:
                 raise TimeoutError(f"the stack did not connect: missing {self.monitor.missing_connections()}")
-            time.sleep(0.05)
+            time.sleep(0.02)
 
     def run_episodes(self, episodes: int | None = None, timeout: float = 3600.0) -> list[EpisodeResult]:
-        """Start from a fresh seeded episode and run ``episodes`` (default: the config's) in lockstep."""
+        """Start from a fresh seeded episode and run ``episodes`` (default: the config's)."""
         self.wait_connected()
         self.config.episodes = episodes or self.config.episodes
         self.monitor.config = self.config
-        response = _call(self.monitor.reset_client, ResetEpisode.Request(use_seed=True, seed=self.config.seed))
+        response = _wait_for(self.monitor.reset_client.call_async(
+            ResetEpisode.Request(use_seed=True, seed=self.config.seed)), 30.0, "service sim/reset")
         with self.monitor.lock:
             self.monitor.results.clear()
             self.monitor.first_episode = response.episode
-        _call(self.monitor.pause_client, SetBool.Request(data=False))
-        deadline = time.monotonic() + timeout
-        while not self.monitor.done:
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"{self.config.episodes} episodes did not finish in {timeout} s")
-            time.sleep(0.02)
-        _call(self.monitor.pause_client, SetBool.Request(data=True))
+        self.lifecycle.activate([NODE_NAMES["sim"]])
+        try:
+            deadline = time.monotonic() + timeout
+            while not self.monitor.done:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"{self.config.episodes} episodes did not finish in {timeout} s")
+                time.sleep(0.02)
+        finally:
+            self.lifecycle.deactivate([NODE_NAMES["sim"]])
         return list(self.monitor.results[: self.config.episodes])
 
     def __exit__(self, *exc) -> None:
         self._stop.set()
-        for thread in getattr(self, "threads", []):
+        for thread in self.threads:
             thread.join(timeout=10)
         self._shutdown()
 
@@ -240,23 +271,20 @@ class InProcessStack:
         import rclpy
 
         for node in self.nodes.values():
-            node.destroy_node()
-        if getattr(self, "monitor", None) is not None:
+            node.destroy_node()  # a managed node deactivates and releases first (the recorder finishes its file)
+        if self.monitor is not None:
             self.monitor.destroy_node()
-        for executor in getattr(self, "executors", []):
+        for executor in self.executors:
             executor.shutdown()
         if self.context.ok():
             rclpy.shutdown(context=self.context)
 
 
-def _call(client, request, timeout: float = 30.0):
-    """A service call from a thread other than the spinning one."""
-    if not client.wait_for_service(timeout_sec=timeout):
-        raise TimeoutError(f"service {client.srv_name} is not available")
-    future = client.call_async(request)
+def _wait_for(future, timeout: float, what: str):
+    """The result of a service call made from a thread other than the spinning one."""
     deadline = time.monotonic() + timeout
     while not future.done():
         if time.monotonic() > deadline:
-            raise TimeoutError(f"service {client.srv_name} did not answer")
-        time.sleep(0.01)
+            raise TimeoutError(f"{what} did not answer in {timeout:.0f} s")
+        time.sleep(0.005)
     return future.result()

@@ -12,11 +12,10 @@ active it publishes that state's ``perturbation/nuisance`` features. Everything 
 from __future__ import annotations
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from implant_core.envs import ENV_NAMES, Environment
+from implant_core.observations import NUISANCE_MODES
 from implant_core.perturbations import KINDS, PerturbationConfig, Perturber
 from implant_msgs.msg import ActionCommand, AppliedPerturbation, NuisanceFeatures, StatePerturbation
 from implant_ros import topics
@@ -28,30 +27,44 @@ from implant_ros.conversions import (
     state_from_joint_state,
     time_from_ns,
 )
+from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec
 from implant_ros.qos import LOOP_QOS, STATE_QOS
-from implant_ros.runner import ParameterError, run_node
+from implant_ros.runner import run_node
 
+PARAMETERS = [
+    ParameterSpec("environment", "Hopper", "the environment of the simulator", choices=ENV_NAMES),
+    ParameterSpec("kind", "none", "what to inject (changeable at run time)", choices=KINDS, reconfigure=False),
+    ParameterSpec("sigma", 0.0, "noise standard deviation for motor and transition noise", low=0.0,
+                  reconfigure=False),
+    ParameterSpec("threshold", -1.0, "forward velocity of the state-nuisance flag (-1 = the environment's)",
+                  reconfigure=False),
+    ParameterSpec("mode", "test", "nuisance mode: train (confounded) or test (confounding removed)",
+                  choices=NUISANCE_MODES, reconfigure=False),
+    ParameterSpec("seed", 0, "seed of the noise generator", low=0, reconfigure=False),
+    ParameterSpec("enabled", True, "false passes everything through unchanged", reconfigure=False),
+    ParameterSpec("per_state_transition_noise", False, "real time: draw transition noise for every state the "
+                  "simulator publishes (lockstep: one with each command, which the simulator waits for)"),
+]
 _RUNTIME = ("kind", "sigma", "threshold", "mode", "seed", "enabled")
 
 
-class PerturbationNode(Node):
-    """Injects motor noise, transition noise or causal-confusion nuisances between planner and simulator."""
+class PerturbationNode(ManagedNode):
+    """Injects motor noise, transition noise or causal-confusion nuisances between planner and simulator.
+
+    Managed: configure checks the perturbation and makes the topics; activate starts forwarding (inactive, the
+    node forwards nothing); kind, sigma, threshold, mode, seed and enabled change at run time.
+    """
+
+    PARAMETERS = PARAMETERS
 
     def __init__(self, **kwargs) -> None:
         super().__init__("implant_perturbation", **kwargs)
-        environment = self._declare("environment", "Hopper", f"environment: one of {', '.join(ENV_NAMES)}")
-        if environment not in ENV_NAMES:
-            raise ParameterError(f"parameter 'environment': {environment!r} is not one of {ENV_NAMES}")
-        self.env = Environment.named(environment)
-        self._declare("kind", "none", f"perturbation: one of {', '.join(KINDS)} (changeable at run time)")
-        self._declare("sigma", 0.0, "noise standard deviation for motor and transition noise")
-        self._declare("threshold", self.env.spec.velocity_threshold, "forward velocity of the state-nuisance flag")
-        self._declare("mode", "test", "nuisance mode: train (confounded) or test (confounding removed)")
-        self._declare("seed", 0, "seed of the noise generator")
-        self._declare("enabled", True, "false passes everything through unchanged")
-        self.per_state_transition_noise = bool(self._declare(
-            "per_state_transition_noise", False, "real time: draw transition noise for every state the simulator "
-            "publishes (lockstep: one with each command, which the simulator waits for)"))
+        self.entities: list = []
+
+    def configure(self, values: dict) -> None:
+        self.env = Environment.named(values["environment"])
+        self.HARDWARE_ID = self.env.name
+        self.per_state_transition_noise = bool(values["per_state_transition_noise"])
         try:
             self.perturber = Perturber(self.env, self._config({}))
         except ValueError as error:
@@ -59,55 +72,69 @@ class PerturbationNode(Node):
         self.period_ns = dt_ns(self.env)
         # The first draw of a process is slow (generator set-up); not on the first command of a run.
         self.perturber.perturb_plan(np.zeros((2, self.env.nu)), np.zeros(self.env.nq), np.zeros(self.env.nv))
-        self.counters = {"forwarded": 0, "rejected_actions": 0, "rejected_states": 0, "nuisance_published": 0}
+        self.counters = {"forwarded": 0, "rejected_actions": 0, "rejected_states": 0, "nuisance_published": 0,
+                         "state_draws": 0, "resent_commands": 0}
         self.last_command: tuple[int, np.ndarray] | None = None
+        self.last_forwarded: tuple[int, int, ActionCommand, StatePerturbation | None] | None = None
         # Recent states by stamp: a step's noise is drawn for the state its command answers.
         self.states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-        self.command_pub = self.create_publisher(ActionCommand, topics.SIM_ACTION, LOOP_QOS)
-        self.state_perturbation_pub = self.create_publisher(StatePerturbation, topics.STATE_PERTURBATION, LOOP_QOS)
-        self.nuisance_pub = self.create_publisher(NuisanceFeatures, topics.NUISANCE_FEATURES, LOOP_QOS)
-        self.applied_pub = self.create_publisher(AppliedPerturbation, topics.APPLIED_PERTURBATION, LOOP_QOS)
-        self.create_subscription(ActionCommand, topics.PLANNER_ACTION, self.on_action, LOOP_QOS)
-        self.create_subscription(JointState, topics.JOINT_STATES, self.on_joint_states, STATE_QOS)
-        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.command_pub = self.create_lifecycle_publisher(ActionCommand, topics.SIM_ACTION, LOOP_QOS)
+        self.state_perturbation_pub = self.create_lifecycle_publisher(StatePerturbation, topics.STATE_PERTURBATION,
+                                                                      LOOP_QOS)
+        self.nuisance_pub = self.create_lifecycle_publisher(NuisanceFeatures, topics.NUISANCE_FEATURES, LOOP_QOS)
+        self.applied_pub = self.create_lifecycle_publisher(AppliedPerturbation, topics.APPLIED_PERTURBATION, LOOP_QOS)
+        self.entities += [self.command_pub, self.state_perturbation_pub, self.nuisance_pub, self.applied_pub,
+                          self.create_subscription(ActionCommand, topics.PLANNER_ACTION, self.on_action, LOOP_QOS),
+                          self.create_subscription(JointState, topics.JOINT_STATES, self.on_joint_states, STATE_QOS)]
         self.get_logger().info(f"{self.env.name}: {self._describe(self.perturber.config)}")
 
-    def _declare(self, name: str, default, description: str):
-        return self.declare_parameter(name, default, ParameterDescriptor(description=description)).value
+    def cleanup(self) -> None:
+        self.destroy_entities(self.entities)
 
     def _config(self, changes: dict) -> PerturbationConfig:
         values = {name: changes.get(name, self.get_parameter(name).value) for name in _RUNTIME}
+        threshold = float(values["threshold"])
         return PerturbationConfig(kind=values["kind"], sigma=float(values["sigma"]),
-                                  threshold=float(values["threshold"]), mode=values["mode"], seed=int(values["seed"]),
-                                  enabled=bool(values["enabled"]))
+                                  threshold=None if threshold == -1.0 else threshold, mode=values["mode"],
+                                  seed=int(values["seed"]), enabled=bool(values["enabled"]))
 
     @staticmethod
     def _describe(config: PerturbationConfig) -> str:
         return (f"kind {config.active_kind}, sigma {config.sigma}, mode {config.mode}, seed {config.seed}"
                 + ("" if config.enabled else " (disabled)"))
 
-    def on_set_parameters(self, parameters) -> SetParametersResult:
-        """Validate run-time changes; a rejected change leaves the old configuration in force."""
-        changes = {p.name: p.value for p in parameters}
-        if "environment" in changes:
-            return SetParametersResult(successful=False, reason="environment cannot change at run time")
-        try:
-            config = self._config(changes)
-            self.perturber.reconfigure(config)
-        except (ValueError, TypeError) as error:
-            self.get_logger().warning(f"rejected parameter change {changes}: {error}")
-            return SetParametersResult(successful=False, reason=str(error))
+    def apply_parameter(self, name: str, value) -> None:
+        """A run-time change of the perturbation; a refused one leaves the old configuration in force."""
+        config = self._config({name: value})
+        self.perturber.reconfigure(config)
         self.get_logger().info(f"perturbation now {self._describe(config)}")
-        return SetParametersResult(successful=True)
+
+    def diagnostics(self) -> tuple[str, dict, bool]:
+        values = dict(self.counters)
+        values["kind"] = self.perturber.kind
+        values["sigma"] = self.perturber.config.sigma
+        warn = bool(self.counters["rejected_actions"] or self.counters["rejected_states"])
+        return self._describe(self.perturber.config), values, warn
 
     # ------------------------------------------------------------------ action path
     def on_action(self, msg: ActionCommand) -> None:
+        if not self.active:
+            return
         try:
             stamp, target, rows = parse_action_command(msg, self.env.nu)
         except ValueError as error:
             self.counters["rejected_actions"] += 1
             self.get_logger().error(f"rejected planner action: {error}", throttle_duration_sec=1.0)
+            return
+        if self.last_forwarded is not None and self.last_forwarded[:2] == (stamp, target) \
+                and not self.per_state_transition_noise:
+            # A re-sent command (the simulator re-sent its waiting state): the same perturbation and command again.
+            _, _, command, perturbation = self.last_forwarded
+            if perturbation is not None:
+                self.state_perturbation_pub.publish(perturbation)
+            self.command_pub.publish(command)
+            self.counters["resent_commands"] += 1
             return
         kind = self.perturber.kind
         state = self.states.get(stamp)
@@ -119,24 +146,27 @@ class PerturbationNode(Node):
         action = rows[0]
         applied_rows, noise_rows, dqpos, dqvel = self.perturber.perturb_plan(rows, *state)
         applied, noise = applied_rows[0], noise_rows[0] if noise_rows.size else noise_rows
+        perturbation = None
         if not self.per_state_transition_noise:
             # The perturbation goes first: the simulator steps once it holds both, and must never miss it.
-            self._publish_state_perturbation(target, dqpos, dqvel)
-        self.command_pub.publish(msg if kind == "none" else
-                                 make_action_command(applied, stamp, target, applied_rows[1:]))
+            perturbation = self._publish_state_perturbation(target, dqpos, dqvel)
+        command = msg if kind == "none" else make_action_command(applied, stamp, target, applied_rows[1:])
+        self.command_pub.publish(command)
+        self.last_forwarded = (stamp, target, command, perturbation)
         self.counters["forwarded"] += 1
         self.last_command = (target, applied)
         if kind == "transition":  # reported where it is drawn
             noise = np.zeros(0) if self.per_state_transition_noise else np.concatenate((dqpos, dqvel))
         self._publish_applied(stamp, action, applied, noise)
 
-    def _publish_state_perturbation(self, stamp: int, dqpos: np.ndarray, dqvel: np.ndarray) -> None:
+    def _publish_state_perturbation(self, stamp: int, dqpos: np.ndarray, dqvel: np.ndarray) -> StatePerturbation:
         perturbation = StatePerturbation()
         perturbation.header.stamp = time_from_ns(stamp)
         perturbation.joint_names = list(self.env.joint_names)
         perturbation.delta_position = dqpos.tolist()
         perturbation.delta_velocity = dqvel.tolist()
         self.state_perturbation_pub.publish(perturbation)
+        return perturbation
 
     def _publish_applied(self, stamp: int, nominal: np.ndarray | None, applied: np.ndarray | None,
                          noise: np.ndarray) -> None:
@@ -152,6 +182,8 @@ class PerturbationNode(Node):
 
     # ------------------------------------------------------------------ observation path
     def on_joint_states(self, msg: JointState) -> None:
+        if not self.active:
+            return
         stamp = ns_from_time(msg.header.stamp)
         try:
             qpos, qvel = state_from_joint_state(self.env, msg)
@@ -166,6 +198,7 @@ class PerturbationNode(Node):
         if self.per_state_transition_noise and kind == "transition":
             # Real time: every simulated step gets its draw, however many commands come.
             _, _, dqpos, dqvel = self.perturber.perturb_step(np.zeros(self.env.nu), qpos, qvel)
+            self.counters["state_draws"] += 1
             self._publish_state_perturbation(stamp, dqpos, dqvel)
             self._publish_applied(stamp, None, None, np.concatenate((dqpos, dqvel)))
         if kind not in ("action_nuisance", "state_nuisance"):

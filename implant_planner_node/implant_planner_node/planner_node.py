@@ -22,8 +22,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from implant_core.bundle import BundleError, ModelBundle
@@ -34,22 +32,66 @@ from implant_core.realtime import RealtimeAgent, RealtimeConfig, RealtimeDecisio
 from implant_msgs.msg import ActionCommand, EpisodeStep, NuisanceFeatures, PlannerDiagnostics
 from implant_ros import topics
 from implant_ros.conversions import dt_ns, make_action_command, ns_from_time, state_from_joint_state, time_from_ns
+from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec, RateMeter
 from implant_ros.qos import LOOP_QOS, STATE_QOS
-from implant_ros.runner import ParameterError, run_node
+from implant_ros.runner import run_node
 
 MODES = ("lockstep", "realtime")
 
 
-class PlannerNode(Node):
-    """Decision-time planning (IMPLANT) and the baselines, one decision per simulator state."""
+PARAMETERS = [
+    ParameterSpec("bundle", "", "model bundle folder (models/<env>/<agent>); required"),
+    ParameterSpec("environment", "", f"environment the bundle must be for ({', '.join(ENV_NAMES)}; '' = the "
+                  "bundle's)", choices=("", *ENV_NAMES)),
+    ParameterSpec("method", "implant", "decision method", choices=METHODS),
+    ParameterSpec("budget", 0, "B, candidate first actions (0 = the paper's default for the environment)", low=0),
+    ParameterSpec("horizon", -1, "H, rollout steps (-1 = the paper's default; 0 = value only)", low=-1),
+    ParameterSpec("gamma", -1.0, "discount of the return estimate (-1 = the bundle's training discount)", low=-1.0,
+                  high=1.0),
+    ParameterSpec("rollout_policy", "mean", "actions after the first", choices=ROLLOUT_POLICIES),
+    ParameterSpec("mixture_prob", 0.5, "policy-sample probability of the mixture rollout policy", low=0.0, high=1.0),
+    ParameterSpec("seed", 0, "seed of the candidate and rollout sampling", low=0),
+    ParameterSpec("threads", 2, "MuJoCo batch threads (0 = all cores)", low=0),
+    ParameterSpec("deadline_ms", 0.0, "planning deadline in ms (0 = none in lockstep; deadline_fraction of the "
+                  "period in real time)", low=0.0),
+    ParameterSpec("deadline_fallback", "best_so_far", "what a late decision returns", choices=FALLBACKS),
+    ParameterSpec("mode", "lockstep", "lockstep (one full plan per state) or realtime (anytime, on a thread of its "
+                  "own)", choices=MODES),
+    ParameterSpec("real_time_factor", 1.0, "realtime: the simulator's real-time factor (the period is dt / factor)",
+                  low=1e-3, high=1e3),
+    ParameterSpec("deadline_fraction", 0.7, "realtime: the default deadline as a fraction of the period", low=0.01,
+                  high=1.0),
+    ParameterSpec("warm_start", True, "realtime: candidate 0 is the previous best plan, shifted"),
+    ParameterSpec("latency_compensation", True, "realtime: plan from the state predicted for when the action acts"),
+    ParameterSpec("adaptive_horizon", True, "realtime: fit the horizon to the deadline (at most 'horizon')"),
+    ParameterSpec("preempt", True, "realtime: a newer state stops the plan in progress (its best candidate is sent)"),
+    ParameterSpec("transport_ms", 3.0, "realtime: allowance for the state's and the action's trips, until the "
+                  "simulator's measurements come in", low=0.0),
+]
 
+
+class PlannerNode(ManagedNode):
+    """Decision-time planning (IMPLANT) and the baselines, one decision per simulator state.
+
+    Managed: configure loads and checks the bundle and builds the planner (and the real-time agent, warmed up);
+    activate starts answering states (and the agent's thread); deactivate stops; cleanup releases the planner.
+    """
+
+    PARAMETERS = PARAMETERS
     WARMUP_STEPS = 2
 
     def __init__(self, **kwargs) -> None:
         super().__init__("implant_planner", **kwargs)
-        p = self._declare_parameters()
+        self.entities: list = []
+        self.agent: RealtimeAgent | None = None
+
+    def configure(self, p: dict) -> None:
+        if not p["bundle"]:
+            raise ParameterError("parameter 'bundle' is required (a model bundle folder)")
+        if not Path(p["bundle"]).exists():
+            raise ParameterError(f"parameter 'bundle': {p['bundle']} does not exist")
         try:
-            self.bundle = ModelBundle.load(p["bundle"], environment=p["environment"])
+            self.bundle = ModelBundle.load(p["bundle"], environment=p["environment"] or None)
             env = Environment.named(self.bundle.environment)
             config = PlannerConfig(
                 method=p["method"],
@@ -64,6 +106,7 @@ class PlannerNode(Node):
         except ValueError as error:
             raise ParameterError(f"planner parameter {error}") from None
         self.env = env
+        self.HARDWARE_ID = env.name
         self.period_ns = dt_ns(env)
         self.realtime = p["mode"] == "realtime"
         self.deadline_s = p["deadline_ms"] / 1e3 if p["deadline_ms"] > 0 else None
@@ -71,9 +114,13 @@ class PlannerNode(Node):
         self.pending_states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.pending_nuisance: dict[int, np.ndarray] = {}
         self.last_answered: int | None = None
-        self.counters = {"decisions": 0, "deadline_misses": 0, "rejected_states": 0, "rejected_nuisance": 0}
+        self.last_command: ActionCommand | None = None
+        self.counters = {"decisions": 0, "deadline_misses": 0, "rejected_states": 0, "rejected_nuisance": 0,
+                         "resent_commands": 0}
+        self.decision_rate = RateMeter()
+        self.recent_latencies_ms: list[float] = []
 
-        self.agent: RealtimeAgent | None = None
+        self.agent = None
         if self.realtime:
             try:
                 realtime = RealtimeConfig(
@@ -86,15 +133,20 @@ class PlannerNode(Node):
                 raise ParameterError(f"real-time parameter {error}") from None
             self.deadline_s = realtime.deadline
         self.last_received: int | None = None
-        self.action_pub = self.create_publisher(ActionCommand, topics.PLANNER_ACTION, LOOP_QOS)
+        self.action_pub = self.create_lifecycle_publisher(ActionCommand, topics.PLANNER_ACTION, LOOP_QOS)
+        self.diagnostics_pub = self.create_lifecycle_publisher(PlannerDiagnostics, topics.PLANNER_DIAGNOSTICS,
+                                                               LOOP_QOS)
+        self.entities += [self.action_pub, self.diagnostics_pub]
         if self.agent is not None:
             # The simulator's word on when each action first acted: the delay latency compensation plans for.
             self.applied_stamp: int | None = None
-            self.create_subscription(EpisodeStep, topics.EPISODE_STEP, self.on_episode_step, LOOP_QOS)
-        self.diagnostics_pub = self.create_publisher(PlannerDiagnostics, topics.PLANNER_DIAGNOSTICS, LOOP_QOS)
-        self.create_subscription(JointState, topics.JOINT_STATES, self.on_joint_states, STATE_QOS)
+            self.entities.append(self.create_subscription(EpisodeStep, topics.EPISODE_STEP, self.on_episode_step,
+                                                          LOOP_QOS))
+        self.entities.append(self.create_subscription(JointState, topics.JOINT_STATES, self.on_joint_states,
+                                                      STATE_QOS))
         if self.needs_nuisance:
-            self.create_subscription(NuisanceFeatures, topics.NUISANCE_FEATURES, self.on_nuisance, LOOP_QOS)
+            self.entities.append(self.create_subscription(NuisanceFeatures, topics.NUISANCE_FEATURES,
+                                                          self.on_nuisance, LOOP_QOS))
         c = self.planner.config
         self.get_logger().info(
             f"{self.env.name}: method {c.method} with {self.bundle.kind} bundle {p['bundle']}, B={c.budget} "
@@ -107,59 +159,43 @@ class PlannerNode(Node):
             sim.reset(p["seed"])
             nuisance = np.zeros(self.planner.obs_model.nuisance_dim) if self.needs_nuisance else None
             self.agent.warm_up(sim.data.qpos.copy(), sim.data.qvel.copy(), nuisance)
+
+    def activate(self) -> None:
+        if self.agent is not None:
             self.agent.start()
 
-    def destroy_node(self) -> None:
+    def deactivate(self) -> None:
         if self.agent is not None:
             self.agent.stop()
-        super().destroy_node()
 
-    def _declare_parameters(self) -> dict:
-        specs = {
-            "bundle": ("", "model bundle folder (models/<env>/<agent>)"),
-            "environment": ("", f"environment the bundle must be for ({', '.join(ENV_NAMES)}; '' = the bundle's)"),
-            "method": ("implant", f"one of {', '.join(METHODS)}"),
-            "budget": (0, "B, candidate first actions (0 = the paper's default for the environment)"),
-            "horizon": (-1, "H, rollout steps (-1 = the paper's default; 0 = value only)"),
-            "gamma": (-1.0, "discount of the return estimate (-1 = the bundle's training discount)"),
-            "rollout_policy": ("mean", f"actions after the first: {', '.join(ROLLOUT_POLICIES)}"),
-            "mixture_prob": (0.5, "policy-sample probability of the mixture rollout policy"),
-            "seed": (0, "seed of the candidate and rollout sampling"),
-            "threads": (2, "MuJoCo batch threads (0 = all cores)"),
-            "deadline_ms": (0.0, "planning deadline in ms (0 = none in lockstep; deadline_fraction of the period in "
-                                 "real time)"),
-            "deadline_fallback": ("best_so_far", f"what a late decision returns: {', '.join(FALLBACKS)}"),
-            "mode": ("lockstep", "lockstep (one full plan per state) or realtime (anytime, on a thread of its own)"),
-            "real_time_factor": (1.0, "realtime: the simulator's real-time factor (the period is dt / factor)"),
-            "deadline_fraction": (0.7, "realtime: the default deadline as a fraction of the period"),
-            "warm_start": (True, "realtime: candidate 0 is the previous best plan, shifted"),
-            "latency_compensation": (True, "realtime: plan from the state predicted for when the action acts"),
-            "adaptive_horizon": (True, "realtime: fit the horizon to the deadline (at most 'horizon')"),
-            "preempt": (True, "realtime: a newer state stops the plan in progress (its best candidate is sent)"),
-            "transport_ms": (3.0, "realtime: allowance for the state's and the action's trips, until the simulator's "
-                                  "measurements come in"),
-        }
-        values = {name: self.declare_parameter(name, default, ParameterDescriptor(description=text)).value
-                  for name, (default, text) in specs.items()}
-        if not values["bundle"]:
-            raise ParameterError("parameter 'bundle' is required (a model bundle folder)")
-        if not Path(values["bundle"]).exists():
-            raise ParameterError(f"parameter 'bundle': {values['bundle']} does not exist")
-        if values["environment"] and values["environment"] not in ENV_NAMES:
-            raise ParameterError(f"parameter 'environment': {values['environment']!r} is not one of {ENV_NAMES}")
-        values["environment"] = values["environment"] or None
-        if values["deadline_ms"] < 0:
-            raise ParameterError(f"parameter 'deadline_ms' must be >= 0, got {values['deadline_ms']}")
-        if values["mode"] not in MODES:
-            raise ParameterError(f"parameter 'mode': {values['mode']!r} is not one of {MODES}")
-        if not values["real_time_factor"] > 0:
-            raise ParameterError(f"parameter 'real_time_factor' must be > 0, got {values['real_time_factor']}")
-        return values
+    def cleanup(self) -> None:
+        self.deactivate()
+        self.agent = None
+        self.destroy_entities(self.entities)
+        self.planner = None
+
+    def diagnostics(self) -> tuple[str, dict, bool]:
+        latencies, self.recent_latencies_ms = np.asarray(self.recent_latencies_ms), []
+        values = dict(self.counters)
+        values["decision_rate_hz"] = round(self.decision_rate.rate(), 2)
+        values["latency_p50_ms"] = round(float(np.percentile(latencies, 50)), 3) if latencies.size else 0.0
+        values["latency_max_ms"] = round(float(latencies.max()), 3) if latencies.size else 0.0
+        values["deadline_ms"] = round((self.deadline_s or 0.0) * 1e3, 3)
+        c = self.planner.config
+        message = f"{c.method} on {self.env.name}, {'real time' if self.realtime else 'lockstep'}"
+        return message, values, bool(self.counters["deadline_misses"] or self.counters["rejected_states"])
 
     # ------------------------------------------------------------------ inputs
     def on_joint_states(self, msg: JointState) -> None:
         received_at = time.perf_counter()
+        if not self.active:
+            return
         stamp = ns_from_time(msg.header.stamp)
+        if stamp == self.last_answered and self.last_command is not None and not self.realtime:
+            # The simulator sent its waiting state again (see its resend_after): the same answer goes out again.
+            self.counters["resent_commands"] += 1
+            self.action_pub.publish(self.last_command)
+            return
         if stamp == self.last_answered or stamp in self.pending_states:
             return
         if self.agent is not None and self.last_received is not None and (
@@ -222,11 +258,14 @@ class PlannerNode(Node):
 
     def _publish(self, decision: Decision, stamp: int, target: int, schedule: RealtimeDecision | None = None) -> None:
         self.counters["decisions"] += 1
+        self.decision_rate.tick()
+        self.recent_latencies_ms.append(decision.planning_time_s * 1e3)
         if not decision.deadline_met:
             self.counters["deadline_misses"] += 1
         # Real time: the rest of the chosen plan goes along, for the steps until the next command arrives.
         plan = decision.plan[1:] if schedule is not None else None
-        self.action_pub.publish(make_action_command(decision.action, stamp, target, plan))
+        self.last_command = make_action_command(decision.action, stamp, target, plan)
+        self.action_pub.publish(self.last_command)
         self.diagnostics_pub.publish(self._diagnostics(stamp, decision, target, schedule))
 
     def _diagnostics(self, msg_stamp: int, decision: Decision, target: int,

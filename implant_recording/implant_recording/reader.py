@@ -64,8 +64,10 @@ class Recording:
     def topic(self, name: str) -> str | None:
         """The recorded topic ``name`` (relative, as in implant_ros.topics) resolves to: itself at the root or
         under a namespace; None when nothing of that name was recorded."""
-        wanted = name if name.startswith("/") else "/" + name
         recorded = {m.topic for m in self.messages}
+        if name.startswith("/"):  # absolute (/clock, /diagnostics): no namespace moves it
+            return name if name in recorded else None
+        wanted = "/" + name
         if wanted in recorded:
             return wanted
         under_namespace = sorted(t for t in recorded if t.endswith(wanted))

@@ -13,48 +13,84 @@ import json
 import time
 from pathlib import Path
 
-from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from implant_recording.bag_writer import COMPRESSIONS, BagWriter
 from implant_recording.interfaces import message_class, qos_yaml
-from implant_ros.runner import ParameterError, run_node
+from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec, RateMeter
+from implant_ros.runner import run_node
 
 ALWAYS_EXCLUDED = ("/parameter_events",)
 
 
-class RecorderNode(Node):
-    """Records topics to ``output`` (an .mcap file) until shut down."""
+PARAMETERS = [
+    ParameterSpec("output", "run.mcap", "the .mcap file to write (its folder becomes a rosbag2 bag)"),
+    ParameterSpec("topics", [""], "topics to record ([''] = every topic)"),
+    ParameterSpec("exclude", [""], "topics not to record"),
+    ParameterSpec("compression", "zstd", "chunk compression", choices=tuple(COMPRESSIONS)),
+    ParameterSpec("flush_period", 0.5, "seconds between chunk flushes (the most a kill loses)", low=0.01),
+    ParameterSpec("discovery_period", 0.1, "seconds between looks for new topics", low=0.01),
+    ParameterSpec("run_metadata", "{}", "JSON object stored as the MCAP metadata record implant_run"),
+]
+
+
+class RecorderNode(ManagedNode):
+    """Records topics to ``output`` (an .mcap file) until shut down.
+
+    Managed: configure checks the parameters and opens the file; activate discovers topics and records them;
+    deactivate stops recording (the file stays open); cleanup and shutdown finish the file (summary, index,
+    metadata).
+    """
+
+    PARAMETERS = PARAMETERS
 
     def __init__(self, **kwargs) -> None:
         super().__init__("implant_recorder", **kwargs)
+        self.writer: BagWriter | None = None
+        self.subscriptions_by_topic: dict[str, object] = {}
+        self.recording_timers: list = []
 
-        def declare(name, default, text):
-            return self.declare_parameter(name, default, ParameterDescriptor(description=text)).value
-
-        output = declare("output", "run.mcap", "the .mcap file to write (its folder becomes a rosbag2 bag)")
-        self.wanted = [t for t in declare("topics", [""], "topics to record ([''] = every topic)") if t]
-        self.excluded = set(declare("exclude", [""], "topics not to record")) | set(ALWAYS_EXCLUDED)
-        compression = declare("compression", "zstd", f"chunk compression: {', '.join(COMPRESSIONS)}")
-        self.flush_period = declare("flush_period", 0.5, "seconds between chunk flushes (the most a kill loses)")
-        discovery_period = declare("discovery_period", 0.1, "seconds between looks for new topics")
-        run_metadata = declare("run_metadata", "{}", "JSON object stored as the MCAP metadata record implant_run")
-        if compression not in COMPRESSIONS:
-            raise ParameterError(f"parameter 'compression': {compression!r} is not one of {list(COMPRESSIONS)}")
-        if not self.flush_period > 0 or not discovery_period > 0:
-            raise ParameterError("parameters 'flush_period' and 'discovery_period' must be > 0")
+    def configure(self, values: dict) -> None:
+        self.wanted = [t for t in values["topics"] if t]
+        self.excluded = set(values["exclude"]) | set(ALWAYS_EXCLUDED)
+        self.flush_period, self.discovery_period = values["flush_period"], values["discovery_period"]
         try:
-            self.run_metadata = json.loads(run_metadata)
+            self.run_metadata = json.loads(values["run_metadata"])
             assert isinstance(self.run_metadata, dict)
         except (json.JSONDecodeError, AssertionError):
-            raise ParameterError(f"parameter 'run_metadata' is not a JSON object: {run_metadata!r}") from None
-        self.writer = BagWriter(Path(output), compression)
-        self.subscriptions_by_topic: dict[str, object] = {}
-        self.create_timer(discovery_period, self.discover)
-        self.create_timer(self.flush_period, self.writer.flush)
+            raise ParameterError(f"parameter 'run_metadata' is not a JSON object: {values['run_metadata']!r}") \
+                from None
+        self.output = values["output"]
+        try:
+            self.writer = BagWriter(Path(self.output), values["compression"])
+        except OSError as error:
+            raise ParameterError(f"parameter 'output': cannot write {self.output}: {error}") from None
+        self.failed_writes = 0
+        self.message_rate = RateMeter()
+
+    def activate(self) -> None:
+        self.recording_timers = [self.create_timer(self.discovery_period, self.discover),
+                       self.create_timer(self.flush_period, self.writer.flush)]
         self.discover()
-        self.get_logger().info(f"recording {'every topic' if not self.wanted else self.wanted} to {output}")
+        self.get_logger().info(f"recording {'every topic' if not self.wanted else self.wanted} to {self.output}")
+
+    def deactivate(self) -> None:
+        self.destroy_entities(self.recording_timers)
+        self.destroy_entities(list(self.subscriptions_by_topic.values()))
+        self.subscriptions_by_topic.clear()
+        if self.writer is not None:
+            self.writer.flush()
+
+    def cleanup(self) -> None:
+        self.deactivate()
+        self.close()
+
+    def diagnostics(self) -> tuple[str, dict, bool]:
+        written = sum(self.counts().values()) if self.writer is not None else 0
+        self.message_rate.count = written
+        values = {"messages_written": written, "messages_dropped": self.failed_writes,
+                  "message_rate_hz": round(self.message_rate.rate(), 1), "topics": len(self.subscriptions_by_topic)}
+        return f"recording to {self.output}", values, bool(self.failed_writes)
 
     def discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
@@ -85,22 +121,24 @@ class RecorderNode(Node):
     def _callback(self, topic: str):
         def record(data: bytes, info: dict) -> None:
             received = info.get("received_timestamp") or time.time_ns()
-            self.writer.write(topic, data, received, info.get("source_timestamp") or received)
+            try:
+                self.writer.write(topic, data, received, info.get("source_timestamp") or received)
+            except Exception as error:  # a full disk, a closed file: counted on /diagnostics, the node goes on
+                self.failed_writes += 1
+                self.get_logger().error(f"could not write a message of {topic}: {error}", throttle_duration_sec=1.0)
         return record
 
     def recorded_topics(self) -> list[str]:
         return list(self.subscriptions_by_topic)
 
     def counts(self) -> dict[str, int]:
-        return {topic: t.count for topic, t in self.writer.topics.items()}
+        return {topic: t.count for topic, t in self.writer.topics.items()} if self.writer is not None else {}
 
     def close(self) -> None:
-        """Finish the file (summary, index, metadata)."""
-        self.writer.close(self.run_metadata)
-
-    def destroy_node(self) -> None:
-        self.close()
-        super().destroy_node()
+        """Finish the file (summary, index, metadata); closing twice does nothing."""
+        if self.writer is not None:
+            self.writer.close(self.run_metadata)
+            self.writer = None
 
 
 def main(args: list[str] | None = None) -> int:

@@ -11,14 +11,14 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from implant_ros.managed import ManagedNode, ParameterError, bring_up
+
+__all__ = ["ParameterError", "ensure_localhost_discovery", "run_node"]
+
 
 def ensure_localhost_discovery() -> None:
     """Keep DDS discovery on loopback unless the user chose a range (the stack's default)."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-
-
-class ParameterError(ValueError):
-    """A node parameter has a bad value; the message names it."""
 
 
 def _wants_help(args: list[str]) -> bool:
@@ -29,7 +29,9 @@ def _wants_help(args: list[str]) -> bool:
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Create the node from ``factory`` and spin it until shutdown; returns the process exit code.
 
-    ``--help`` (before any ``--ros-args``) prints how to start the node and what it does, and exits.
+    ``--help`` (before any ``--ros-args``) prints how to start the node and what it does, and exits. A managed
+    node with ``autostart`` (the default) configures and activates itself; one whose configure fails exits with
+    code 2 and the reason. With ``autostart:=false`` it waits, unconfigured, for a lifecycle manager.
     """
     argv = sys.argv if args is None else args
     if _wants_help(argv):
@@ -45,9 +47,12 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     node = None
     try:
         node = factory()
+        if isinstance(node, ManagedNode) and node.get_parameter("autostart").value:
+            bring_up(node)  # destroys the node and raises ParameterError when configure fails
         rclpy.spin(node)
     except ParameterError as error:
         print(f"error: {error}", file=sys.stderr)
+        node = None
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -29,10 +29,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -50,8 +47,9 @@ from implant_ros.conversions import (
     parse_action_command,
     time_from_ns,
 )
-from implant_ros.qos import CLOCK_QOS, DIAGNOSTICS_QOS, LOOP_QOS, STATE_QOS
-from implant_ros.runner import ParameterError, run_node
+from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec
+from implant_ros.qos import CLOCK_QOS, LOOP_QOS, STATE_QOS
+from implant_ros.runner import run_node
 
 MODES = ("lockstep", "realtime")
 
@@ -81,22 +79,57 @@ class HeldAction:
         return (stamp_ns - self.stamp) // period_ns, (stamp_ns - self.target) // period_ns
 
 
-class SimNode(Node):
-    """MuJoCo simulator of Hopper, HalfCheetah or Walker2d that publishes joint states and takes commands."""
+PARAMETERS = [
+    ParameterSpec("environment", "Hopper", "the environment to simulate", choices=ENV_NAMES),
+    ParameterSpec("seed", 0, "seed of the first episode's initial state (later episodes continue it)", low=0),
+    ParameterSpec("mode", "lockstep", "lockstep (step once per command) or realtime (wall-clock rate)", choices=MODES),
+    ParameterSpec("real_time_factor", 1.0, "realtime mode: sim seconds per wall second", low=1e-3, high=1e3),
+    ParameterSpec("max_episode_steps", 1000, "steps after which an episode is truncated", low=1, reconfigure=False),
+    ParameterSpec("auto_reset", True, "start the next episode when one ends", reconfigure=False),
+    ParameterSpec("command_joints", [""], "actuator names in command order ([''] = model order)"),
+    ParameterSpec("expect_state_perturbation", False, "lockstep: also wait for each step's state perturbation",
+                  reconfigure=False),
+    ParameterSpec("resend_after", 1.0, "lockstep: seconds without a command after which the waiting state is "
+                  "published again (a message lost to a late discovery match costs this much, never the run)",
+                  low=0.05, reconfigure=False),
+    ParameterSpec("start_on_command", True, "realtime: an episode's clock starts with its first command (the robot "
+                  "waits for its controller) instead of at once with the initial hold of zeros", reconfigure=False),
+]
+
+
+class SimNode(ManagedNode):
+    """MuJoCo simulator of Hopper, HalfCheetah or Walker2d that publishes joint states and takes commands.
+
+    Managed: configure compiles the model and makes the topics and services; activate publishes the waiting
+    state and starts stepping (lockstep: on commands; real time: on the wall clock); deactivate pauses; cleanup
+    releases the model.
+    """
+
+    PARAMETERS = PARAMETERS
 
     def __init__(self, **kwargs) -> None:
         super().__init__("implant_sim", **kwargs)
-        self._declare_parameters()
+        self.entities: list = []
+        self.realtime_timer = None
+        self.resend_timer = None
+
+    # ---------------------------------------------------------------- lifecycle
+    def configure(self, values: dict) -> None:
+        for name in ("environment", "seed", "mode", "real_time_factor", "max_episode_steps", "auto_reset",
+                     "command_joints", "expect_state_perturbation", "start_on_command", "resend_after"):
+            setattr(self, name, values[name])
         self.env = Environment(self.environment)
+        self.HARDWARE_ID = self.env.name
         self.sim = Simulation(self.env, seed=self.seed, max_episode_steps=self.max_episode_steps)
         self.command_order = self._command_order()
         self.period_ns = dt_ns(self.env)
+        self.wall_period = self.env.dt / self.real_time_factor
 
         self.tick = 0  # simulator steps since start, over all episodes; stamp = tick * dt
         self.episode = -1
         self.episode_seed = self.seed
         self.episode_over = False
-        self.paused = bool(self.start_paused)
+        self.paused = False
         self.held = HeldAction(np.zeros(self.env.nu))
         self.scheduled: list[HeldAction] = []  # commands planned for later steps, waiting for them
         self.waiting_for_command = False
@@ -107,72 +140,76 @@ class SimNode(Node):
         self.counters = {"rejected_commands": 0, "clipped_commands": 0, "stale_commands": 0,
                          "dropped_commands": 0, "late_actions": 0, "initial_hold_steps": 0,
                          "rejected_perturbations": 0, "stale_perturbations": 0, "late_perturbations": 0,
-                         "missed_ticks": 0, "unstable_episodes": 0, "steps": 0}
+                         "missed_ticks": 0, "unstable_episodes": 0, "resent_states": 0, "steps": 0}
+        self.state_published_at = time.monotonic()
         self.realtime_factor_achieved = 0.0
 
         # The stack's QoS profiles are fixed, so the default incompatible-QoS event handlers are left out of the
         # hot path: each one is an extra entity in every executor wait (about 0.1 ms a step).
         quiet_pub, quiet_sub = PublisherEventCallbacks(use_default_callbacks=False), \
             SubscriptionEventCallbacks(use_default_callbacks=False)
-        self.joint_state_pub = self.create_publisher(
+        self.joint_state_pub = self.create_lifecycle_publisher(
             JointState, topics.JOINT_STATES, STATE_QOS,
             event_callbacks=PublisherEventCallbacks(matched=self.on_state_subscriber_matched,
                                                     use_default_callbacks=False))
-        self.episode_pub = self.create_publisher(EpisodeStep, topics.EPISODE_STEP, LOOP_QOS, event_callbacks=quiet_pub)
-        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS, event_callbacks=quiet_pub)
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self.create_subscription(ActionCommand, topics.SIM_ACTION, self.on_action_command, LOOP_QOS,
-                                 event_callbacks=quiet_sub)
-        self.create_subscription(Float64MultiArray, topics.SIM_COMMANDS, self.on_untagged_command, LOOP_QOS,
-                                 event_callbacks=quiet_sub)
-        self.create_subscription(StatePerturbation, topics.STATE_PERTURBATION, self.on_perturbation, LOOP_QOS,
-                                 event_callbacks=quiet_sub)
-        self.create_service(ResetEpisode, topics.RESET_SERVICE, self.on_reset)
-        self.create_service(SetBool, topics.PAUSE_SERVICE, self.on_pause)
-        self.create_service(StepSimulation, topics.STEP_SERVICE, self.on_step_service)
-        self.create_timer(self.diagnostics_period, self.publish_diagnostics)
-        if self.mode == "realtime":
-            self.wall_period = self.env.dt / self.real_time_factor
-            self._anchor_clock()
-            self.create_timer(self.wall_period, self.on_realtime_tick)
-
+        self.episode_pub = self.create_lifecycle_publisher(EpisodeStep, topics.EPISODE_STEP, LOOP_QOS,
+                                                           event_callbacks=quiet_pub)
+        self.clock_pub = self.create_lifecycle_publisher(Clock, topics.CLOCK, CLOCK_QOS, event_callbacks=quiet_pub)
+        self.entities += [self.joint_state_pub, self.episode_pub, self.clock_pub]
+        self.entities += [
+            self.create_subscription(ActionCommand, topics.SIM_ACTION, self.on_action_command, LOOP_QOS,
+                                     event_callbacks=quiet_sub),
+            self.create_subscription(Float64MultiArray, topics.SIM_COMMANDS, self.on_untagged_command, LOOP_QOS,
+                                     event_callbacks=quiet_sub),
+            self.create_subscription(StatePerturbation, topics.STATE_PERTURBATION, self.on_perturbation, LOOP_QOS,
+                                     event_callbacks=quiet_sub),
+            self.create_service(ResetEpisode, topics.RESET_SERVICE, self.on_reset),
+            self.create_service(SetBool, topics.PAUSE_SERVICE, self.on_pause),
+            self.create_service(StepSimulation, topics.STEP_SERVICE, self.on_step_service),
+        ]
         self.start_episode(self.seed)
         self.get_logger().info(
             f"{self.env.name} in {self.mode} mode, seed {self.seed}, dt {self.env.dt * 1e3:.1f} ms, "
             f"command order {list(self.env.actuator_names[i] for i in self.command_order)}")
 
-    # ---------------------------------------------------------------- parameters
-    def _declare_parameters(self) -> None:
-        def declare(name: str, default, description: str):
-            return self.declare_parameter(name, default, ParameterDescriptor(description=description)).value
+    def activate(self) -> None:
+        # The waiting state (and its episode's start) go out now that the publishers are enabled.
+        if self.sim.step_index == 0:
+            self.publish_state()
+            self.publish_episode_step(None, reason="reset")
+        else:
+            self.publish_state()
+        if self.mode == "realtime":
+            self._anchor_clock()
+            self.realtime_timer = self.create_timer(self.wall_period, self.on_realtime_tick)
+        else:
+            self.resend_timer = self.create_timer(self.resend_after / 2, self.on_resend_check)
+            self.try_lockstep_step()
 
-        self.environment = declare("environment", "Hopper", f"environment: one of {', '.join(ENV_NAMES)}")
-        self.seed = declare("seed", 0, "seed of the first episode's initial state (later episodes continue it)")
-        self.mode = declare("mode", "lockstep", "lockstep (step once per command) or realtime (wall-clock rate)")
-        self.real_time_factor = declare("real_time_factor", 1.0, "realtime mode: sim seconds per wall second")
-        self.max_episode_steps = declare("max_episode_steps", 1000, "steps after which an episode is truncated")
-        self.auto_reset = declare("auto_reset", True, "start the next episode when one ends")
-        self.command_joints = declare("command_joints", [""], "actuator names in command order ([''] = model order)")
-        self.expect_state_perturbation = declare(
-            "expect_state_perturbation", False, "lockstep: also wait for each step's state perturbation")
-        self.diagnostics_period = declare("diagnostics_period", 1.0, "seconds between /diagnostics messages")
-        self.start_paused = declare("start_paused", False, "start paused (a launcher unpauses once all are connected)")
-        self.start_on_command = declare(
-            "start_on_command", True, "realtime: an episode's clock starts with its first command (the robot waits "
-            "for its controller) instead of at once with the initial hold of zeros")
+    def deactivate(self) -> None:
+        for timer in (self.realtime_timer, self.resend_timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        self.realtime_timer = self.resend_timer = None
 
-        if self.environment not in ENV_NAMES:
-            raise ParameterError(f"parameter 'environment': {self.environment!r} is not one of {ENV_NAMES}")
-        if self.mode not in MODES:
-            raise ParameterError(f"parameter 'mode': {self.mode!r} is not one of {MODES}")
-        if not self.real_time_factor > 0:
-            raise ParameterError(f"parameter 'real_time_factor' must be > 0, got {self.real_time_factor}")
-        if self.max_episode_steps <= 0:
-            raise ParameterError(f"parameter 'max_episode_steps' must be > 0, got {self.max_episode_steps}")
-        if self.seed < 0:
-            raise ParameterError(f"parameter 'seed' must be >= 0, got {self.seed}")
-        if not self.diagnostics_period > 0:
-            raise ParameterError(f"parameter 'diagnostics_period' must be > 0, got {self.diagnostics_period}")
+    def on_resend_check(self) -> None:
+        """Lockstep: a state nobody answered for ``resend_after`` seconds goes out again. The planner answers a
+        stamp it has answered with the same command, and the perturbation node forwards it with the same
+        perturbation, so a re-send changes nothing but the wait."""
+        if self.paused or self.episode_over or time.monotonic() - self.state_published_at < self.resend_after:
+            return
+        self.counters["resent_states"] += 1
+        self.publish_state()
+
+    def cleanup(self) -> None:
+        self.deactivate()
+        self.destroy_entities(self.entities)
+        self.sim = None
+
+    def apply_parameter(self, name: str, value) -> None:
+        setattr(self, name, value)
+        if name == "max_episode_steps":
+            self.sim.max_episode_steps = value
 
     def _command_order(self) -> list[int]:
         names = [n for n in self.command_joints if n]
@@ -209,6 +246,7 @@ class SimNode(Node):
         return joint_state_from_state(self.env, data.qpos, data.qvel, effort, self.stamp_ns)
 
     def publish_state(self) -> None:
+        self.state_published_at = time.monotonic()
         self.joint_state_pub.publish(self.joint_state())
         if self.mode == "realtime":
             self.published_at[self.stamp_ns] = time.monotonic()
@@ -267,8 +305,8 @@ class SimNode(Node):
 
     def on_state_subscriber_matched(self, status) -> None:
         # A node that joins while the lockstep loop waits would never see the state it must answer.
-        if status.current_count_change > 0 and (self.mode == "lockstep" or self.waiting_for_command) \
-                and not self.episode_over:
+        if status.current_count_change > 0 and self.active and not self.episode_over \
+                and (self.mode == "lockstep" or self.waiting_for_command):
             self.publish_state()
 
     # ---------------------------------------------------------------- inputs
@@ -343,7 +381,7 @@ class SimNode(Node):
             return
         if stamp < self.episode_start_ns:
             return  # drawn for the previous episode
-        if stamp in self.pending_perturbations:  # two for one step: both are applied
+        if stamp in self.pending_perturbations and self.mode == "realtime":  # two for one step: both are applied
             delta = tuple(a + b for a, b in zip(self.pending_perturbations[stamp], delta))
         self.pending_perturbations[stamp] = delta
         if self.mode == "lockstep":
@@ -364,7 +402,7 @@ class SimNode(Node):
         return dqpos, dqvel
 
     def try_lockstep_step(self) -> None:
-        if self.paused or self.episode_over or self.pending_action is None:
+        if not self.active or self.paused or self.episode_over or self.pending_action is None:
             return
         if self.expect_state_perturbation and self.stamp_ns not in self.pending_perturbations:
             return  # the action waits for its perturbation
@@ -457,20 +495,13 @@ class SimNode(Node):
         response.message = f"stepped {taken}"
         return response
 
-    def publish_diagnostics(self) -> None:
-        status = DiagnosticStatus(level=DiagnosticStatus.OK, name="implant_sim", hardware_id=self.env.name)
-        status.message = f"{self.mode}, episode {self.episode}, step {self.sim.step_index}"
+    def diagnostics(self) -> tuple[str, dict, bool]:
         values = dict(self.counters)
         values["real_time_factor_target"] = self.real_time_factor if self.mode == "realtime" else 0.0
         values["real_time_factor_achieved"] = round(self.realtime_factor_achieved, 4)
-        values["paused"] = self.paused
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-        if self.counters["rejected_commands"] or self.counters["missed_ticks"]:
-            status.level = DiagnosticStatus.WARN
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.diagnostics_pub.publish(msg)
-
+        values["paused"] = self.paused or not self.active
+        warn = bool(self.counters["rejected_commands"] or self.counters["missed_ticks"])
+        return f"{self.mode}, episode {self.episode}, step {self.sim.step_index}", values, warn
 
 def main(args: list[str] | None = None) -> int:
     return run_node(SimNode, args)

@@ -157,10 +157,14 @@ def main() -> int:
     parser.add_argument("--threads-seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--out", default=str(ROOT / "results" / "realtime"))
-    parser.add_argument("--domain-id", type=int, default=88)
+    parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one)")
     parser.add_argument("--unrecorded", action="store_true",
                         help="also run real-time IMPLANT without the recorder (returns only)")
     args = parser.parse_args()
+    if args.domain_id is None:
+        from implant_ros.domain import reserve_domain_id
+
+        args.domain_id = reserve_domain_id()  # held by this process for the whole benchmark
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cores = os.cpu_count() or 1

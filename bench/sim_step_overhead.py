@@ -16,7 +16,9 @@ import time
 import numpy as np
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+from implant_ros.domain import reserve_domain_id  # noqa: E402
+
+os.environ.setdefault("ROS_DOMAIN_ID", str(reserve_domain_id()))
 
 import rclpy  # noqa: E402
 from rclpy.context import Context  # noqa: E402

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -12,12 +11,11 @@ import pytest
 # Before anything creates a ROS context (this file is imported first): no DDS traffic leaves loopback.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
-_domain_ids = itertools.count(1 + os.getpid() % 90)
-
-
 def next_domain_id() -> int:
-    """A ROS_DOMAIN_ID no other test of this run uses (valid ids are 0..101; 0 is left to users)."""
-    return 1 + (next(_domain_ids) - 1) % 101
+    """A ROS_DOMAIN_ID that no other test, test session, benchmark or run on this machine uses now."""
+    from implant_ros.domain import reserve_domain_id
+
+    return reserve_domain_id()
 
 
 @pytest.fixture
@@ -68,3 +66,11 @@ def call_service(executor, client, request, timeout: float = 10.0):
     future = client.call_async(request)
     assert spin_until(executor, future.done, timeout), f"service {client.srv_name} did not answer"
     return future.result()
+
+
+@pytest.fixture
+def hopper_bundle(tmp_path):
+    """A small random Hopper GAIL bundle (policy, reward, value)."""
+    from implant_core.bundle import ModelBundle
+
+    return ModelBundle.random("Hopper", seed=7, kind="gail").save(tmp_path / "hopper")

@@ -58,3 +58,30 @@ class SimClient(Node):
 
     def connected(self, count: int = 1) -> bool:
         return min(self.command_pub.get_subscription_count(), self.untagged_pub.get_subscription_count()) >= count
+
+
+class LifecycleClient(Node):
+    """Drives one managed node through its lifecycle services, as `ros2 lifecycle set` does."""
+
+    def __init__(self, context, node_name: str) -> None:
+        from lifecycle_msgs.srv import ChangeState, GetState
+
+        super().__init__(f"lifecycle_client_for_{node_name}", context=context)
+        self.change_client = self.create_client(ChangeState, f"{node_name}/change_state")
+        self.state_client = self.create_client(GetState, f"{node_name}/get_state")
+
+    def state(self, executor) -> str:
+        from lifecycle_msgs.srv import GetState
+
+        from tests.conftest import call_service
+
+        return call_service(executor, self.state_client, GetState.Request()).current_state.label
+
+    def change(self, executor, transition: int) -> bool:
+        from lifecycle_msgs.srv import ChangeState
+
+        from tests.conftest import call_service
+
+        request = ChangeState.Request()
+        request.transition.id = transition
+        return call_service(executor, self.change_client, request).success

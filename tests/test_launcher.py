@@ -16,7 +16,7 @@ import yaml
 from implant_bringup.run_config import RunConfig
 from implant_bringup.stack import InProcessStack
 from implant_core.bundle import ModelBundle
-from implant_recording.reader import read_recording
+from implant_recording.reader import BagError, read_recording
 from tests.conftest import next_domain_id
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,12 +42,29 @@ def test_launcher_runs_records_and_reports(tmp_path, cheetah_bundle):
                   "/planner/action", "/planner/diagnostics", "/perturbation/applied", "/clock"):
         assert counts[topic] > 0, topic
     assert counts["/planner/diagnostics"] >= 300 and counts["/sim/action"] >= 300
+    # Every node reports on /diagnostics (at least once: each says its last word when it is deactivated).
+    statuses = {s.name: {kv.key: kv.value for kv in s.values}
+                for _, m in recording.decoded("/diagnostics") for s in m.status}
+    assert set(statuses) >= {"implant_sim", "implant_planner", "implant_perturbation", "implant_recorder"}
+    assert int(statuses["implant_planner"]["decisions"]) >= 300 and "decision_rate_hz" in statuses["implant_planner"]
+    assert int(statuses["implant_perturbation"]["forwarded"]) >= 300
+    assert int(statuses["implant_recorder"]["messages_written"]) > 0
+    assert statuses["implant_recorder"]["messages_dropped"] == "0"
     returns = [float(x) for x in re.findall(r"episode \d+: return (-?[\d.]+) over 150 steps", result.stdout)]
     assert len(returns) >= 2
     report = yaml.safe_load((out / "report" / "report.json").read_text())
     assert [round(e["return"], 1) for e in report["episodes"]][:2] == returns[:2]
     assert report["run"]["environment"] == "HalfCheetah" and report["run"]["perturbation_kind"] == "transition"
     assert (out / "report" / "returns.png").exists() and (out / "metadata.yaml").exists()
+
+
+def test_a_node_that_refuses_its_configure_stops_the_run_naming_it_and_its_reason(tmp_path, cheetah_bundle):
+    result = subprocess.run([RUN, "--env", "Hopper", "--bundle", str(cheetah_bundle), "--steps", "20",
+                             "--set", f"domain_id={next_domain_id()}", "--output", str(tmp_path / "run"),
+                             "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 1
+    assert "node implant_planner failed to configure" in result.stderr and "HalfCheetah" in result.stderr
+    assert "Traceback" not in result.stderr
 
 
 def test_a_node_killed_mid_run_fails_the_launcher_naming_it(tmp_path, cheetah_bundle):
@@ -57,9 +74,8 @@ def test_a_node_killed_mid_run_fails_the_launcher_naming_it(tmp_path, cheetah_bu
                                 "--output", str(out), "--no-progress"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not (out / "run.mcap").exists():
+    while time.monotonic() < deadline and _steps_recorded(out / "run.mcap") < 100:  # well into the run
         time.sleep(0.2)
-    time.sleep(3.0)  # well into the run
     pids = yaml.safe_load((out / "pids.yaml").read_text())
     os.kill(pids["planner"], signal.SIGKILL)
     stdout, stderr = process.communicate(timeout=120)
@@ -70,6 +86,16 @@ def test_a_node_killed_mid_run_fails_the_launcher_naming_it(tmp_path, cheetah_bu
             os.kill(pid, 0)
     recording = read_recording(out / "run.mcap")
     assert recording.indexed, "the recorder was stopped cleanly and finished its file"
+
+
+def _steps_recorded(path) -> int:
+    """Simulator steps in a recording being written (read up to its last flushed chunk)."""
+    if not path.exists():
+        return 0
+    try:
+        return read_recording(path).counts().get("/sim/episode_step", 0)
+    except BagError:  # not even a header yet
+        return 0
 
 
 def test_in_process_stack_runs_an_episode(tmp_path):

@@ -58,7 +58,11 @@ def recorded_run(executor, ros_context, tmp_path):
     executor.add_node(recorder)
     executor.add_node(truth)
     assert spin_until(executor, lambda: set(STACK_TOPICS) <= set(recorder.recorded_topics()), timeout=20)
-    spin_until(executor, lambda: False, timeout=0.5)  # let every subscription match
+    # Matched at the DDS level (what the graph shows can run ahead of it): each recorder subscription sees every
+    # publisher of its topic.
+    matched = lambda: all(recorder.subscriptions_by_topic[t].get_publisher_count()  # noqa: E731
+                          >= len(recorder.get_publishers_info_by_topic(t)) > 0 for t in STACK_TOPICS)
+    assert spin_until(executor, matched, timeout=20)
     # Start counting from a fresh episode: everything published from here on must be recorded.
     for topic in truth.received:
         truth.received[topic].clear()
@@ -71,8 +75,10 @@ def recorded_run(executor, ros_context, tmp_path):
     done = lambda: any(m.episode == episode and (m.terminated or m.truncated)  # noqa: E731
                        for m in truth.received["/sim/episode_step"])
     assert spin_until(executor, done, timeout=60)
-    nodes["sim"].paused = True  # stop stepping; let in-flight messages arrive
-    spin_until(executor, lambda: False, timeout=0.5)
+    nodes["sim"].paused = True  # stop stepping; wait until the recorder holds as many as the test's subscriber
+    caught_up = lambda: all(recorder.counts().get(t, 0) - before.get(t, 0) >= len(m)  # noqa: E731
+                            for t, m in truth.received.items())
+    spin_until(executor, caught_up, timeout=10)
     after = recorder.counts()
     executor.remove_node(recorder)
     recorder.destroy_node()
@@ -173,9 +179,8 @@ rclpy.init(domain_id={domain})
 node = rclpy.create_node('kill_test_publisher')
 pub = node.create_publisher(JointState, 'joint_states', LOOP_QOS)
 deadline = time.monotonic() + 20
-while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+while pub.get_subscription_count() == 0 and time.monotonic() < deadline:  # matched: nothing is sent into the void
     time.sleep(0.05)
-time.sleep(0.5)
 start = time.monotonic(); n = 0
 while time.monotonic() - start < {seconds}:
     msg = JointState(name=['j'], position=[float(n)], velocity=[0.0])
@@ -198,7 +203,7 @@ def test_recorder_stopped_by_a_signal(tmp_path, sig, monkeypatch):
     domain = next_domain_id()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     recorder = _start_recorder(tmp_path)
-    publisher = subprocess.Popen([sys.executable, "-c", _publisher_script(domain, 3.0)], stdout=subprocess.PIPE,
+    publisher = subprocess.Popen([sys.executable, "-c", _publisher_script(domain, 60.0)], stdout=subprocess.PIPE,
                                  text=True)
     lines = []
     start = time.monotonic()

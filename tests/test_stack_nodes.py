@@ -58,11 +58,6 @@ def start_stack(executor, ros_context, bundle_path, sim=None, planner=None, pert
     return nodes
 
 
-@pytest.fixture
-def hopper_bundle(tmp_path):
-    return ModelBundle.random("Hopper", seed=7, kind="gail").save(tmp_path / "hopper")
-
-
 def test_lockstep_episode_decisions_equal_the_direct_run(executor, ros_context, hopper_bundle):
     nodes = start_stack(executor, ros_context, hopper_bundle, sim={"max_episode_steps": 60})
     client, recorder = nodes["client"], nodes["recorder"]

@@ -55,8 +55,7 @@ class RunConfig:
         simulator and the other nodes need to answer in time: measured in bench/realtime_bench.py).
     :param preempt: realtime: a newer state stops the plan in progress.
     :param output: run folder ('' = runs/<timestamp> in the working directory); the recording is <output>/run.mcap.
-    :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = the environment's ROS_DOMAIN_ID, else one derived
-        from the process id).
+    :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = the environment's ROS_DOMAIN_ID, else a free one).
     """
 
     environment: str = "Hopper"
@@ -187,13 +186,15 @@ class RunConfig:
 
 def run_domain_id(config: RunConfig) -> int:
     """The ROS_DOMAIN_ID a run uses: the configured one, else the environment's (as every ROS 2 tool does), else
-    one derived from the process id."""
+    one that no other process on this machine holds (implant_ros.domain)."""
     if config.domain_id >= 0:
         return config.domain_id
     value = os.environ.get("ROS_DOMAIN_ID", "")
     if value.isdigit() and 0 <= int(value) <= 101:
         return int(value)
-    return 1 + os.getpid() % 100
+    from implant_ros.domain import reserve_domain_id
+
+    return reserve_domain_id()
 
 
 def _check(owner, name: str, kind: type, choices=None, low=None, high=None, strict: bool = False, note: str = "",

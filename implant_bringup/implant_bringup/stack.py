@@ -175,7 +175,7 @@ class InProcessStack:
 
     :param config: the run configuration (resolved on entry).
     :param domain_id: ROS_DOMAIN_ID for the stack's context (default: the config's, else the environment's, else
-        derived from the pid).
+        a free one: implant_ros.domain).
     """
 
     def __init__(self, config: RunConfig, domain_id: int | None = None) -> None:

@@ -193,6 +193,7 @@ class ManagedNode(LifecycleNode):
         return result
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.publish_diagnostics()  # the last word before the pause, whatever the period
         self.active = False
         self.deactivate()
         return super().on_deactivate(state)

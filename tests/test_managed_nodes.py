@@ -192,3 +192,40 @@ def test_compose_file_parameters_pass_the_node_specs():
         assert check_parameters(specs[commands[command[0]]], values) == [], command
         checked += 1
     assert checked == 4
+
+
+def test_the_defaults_params_file_is_the_specs():
+    from implant_bringup.params import PATH, defaults_yaml
+
+    assert PATH.read_text() == defaults_yaml(), "regenerate: python -m implant_bringup.params"
+    specs, names = node_specs(), {"implant_sim": "sim", "implant_perturbation": "perturbation",
+                                  "implant_planner": "planner", "implant_recorder": "recorder"}
+    for node, section in yaml.safe_load(PATH.read_text()).items():
+        assert check_parameters(specs[names[node]], section["ros__parameters"]) == []
+
+
+def test_diagnostics_are_stamped_in_sim_time_with_use_sim_time(executor, ros_context, hopper_bundle):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from implant_ros.qos import DIAGNOSTICS_QOS
+
+    planner = bring_up(PlannerNode(context=ros_context, parameter_overrides=[
+        Parameter("bundle", value=str(hopper_bundle)), Parameter("method", value="policy"),
+        Parameter("use_sim_time", value=True)]))
+    sim = bring_up(SimNode(context=ros_context))
+    client = SimClient(ros_context)
+    received: list[DiagnosticArray] = []
+    client.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, received.append, DIAGNOSTICS_QOS)
+    for node in (planner, sim, client):
+        executor.add_node(node)
+    assert spin_until(executor, lambda: client.states and client.connected())
+    for _ in range(5):
+        count = len(client.states)
+        client.send([0.0, 0.0, 0.0])
+        assert spin_until(executor, lambda: len(client.states) > count)
+    assert spin_until(executor, lambda: planner.get_clock().now().nanoseconds > 0), "the planner follows /clock"
+    planner.publish_diagnostics()
+    assert spin_until(executor, lambda: any(s.name == "implant_planner" for m in received for s in m.status))
+    message = next(m for m in received if any(s.name == "implant_planner" for s in m.status))
+    stamp = message.header.stamp.sec * 10**9 + message.header.stamp.nanosec
+    assert 0 < stamp <= 5 * sim.period_ns + sim.period_ns, "sim time (a few 8 ms steps), not the wall clock"

@@ -82,8 +82,10 @@ class NoHeavy:
 sys.meta_path.insert(0, NoHeavy())
 import importlib, pkgutil
 import implant_core, implant_ros, implant_sim_node, implant_planner_node, implant_perturbation_node
+import implant_recording, implant_bringup
 names = []
-for package in (implant_core, implant_ros, implant_sim_node, implant_planner_node, implant_perturbation_node):
+for package in (implant_core, implant_ros, implant_sim_node, implant_planner_node, implant_perturbation_node,
+                implant_recording, implant_bringup):
     names += [m.name for m in pkgutil.walk_packages(package.__path__, package.__name__ + '.')]
 names.remove('implant_core.gym_env')  # the Gymnasium wrapper training uses
 for name in names:
@@ -93,4 +95,4 @@ print('ok', len(names))
 
 
 def test_nodes_and_launcher_import_without_torch_sb3_or_ray():
-    assert modules_imported(BLOCK_HEAVY) >= 15
+    assert modules_imported(BLOCK_HEAVY) >= 30

@@ -53,7 +53,8 @@ def recorded_run(executor, ros_context, tmp_path):
                         planner={"method": "implant", "budget": 4, "horizon": 3},
                         perturbation={"kind": "motor", "sigma": 0.1, "seed": 3})
     recorder = bring_up(RecorderNode(context=ros_context, parameter_overrides=params(
-        output=str(tmp_path / "run" / "run.mcap"), run_metadata=json.dumps({"environment": "Hopper", "B": 4}))))
+        output=str(tmp_path / "run" / "run.mcap"), run_metadata=json.dumps({"environment": "Hopper", "B": 4}),
+        flush_period=0.02)))  # several chunks in a short episode
     truth = Everything(ros_context)
     executor.add_node(recorder)
     executor.add_node(truth)

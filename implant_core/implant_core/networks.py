@@ -2,8 +2,8 @@
 
 Training builds these in torch (``implant_training``); a model bundle stores their weights, and the planner and
 the nodes evaluate them here without torch. Small MLPs are several times faster in numpy float32 than in torch
-at planning batch sizes (16 us vs 99 us at batch 1, 56 us vs 141 us at batch 20; see
-shared/notes/performance-facts.md), and every call here is batched over the planner's B rollouts.
+at planning batch sizes (16 us vs 99 us at batch 1, 56 us vs 141 us at batch 20, measured on this project's
+2-core machine), and every call here is batched over the planner's B rollouts.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Write ROS 2 messages to MCAP the way rosbag2 does, so ros2 bag, Foxglove, rosbags and mcap-ros2-support read it.
 
-Conventions (shared/notes/conventions-and-peers.md): header profile ``ros2``; one schema per type, encoding
+rosbag2's MCAP conventions: header profile ``ros2``; one schema per type, encoding
 ``ros2msg`` (the .msg text with its dependencies); channels in ``cdr`` with ``offered_qos_profiles`` and
 ``topic_type_hash`` metadata; a ``rosbag2`` Metadata record carrying the BagMetadata YAML (version 9), plus a
 ``metadata.yaml`` beside the file so the folder is a rosbag2 bag directory; chunked and compressed; log time =

@@ -18,6 +18,10 @@ waits for its controller, instead of stepping the initial hold of zeros.
 Commands: ``implant_msgs/ActionCommand`` on ``sim/action`` (stamped; what the stack sends) or an untagged
 ``std_msgs/Float64MultiArray`` on ``sim/commands`` (for the current step, as forward-command clients send it).
 
+A managed node (implant_ros.managed): configure compiles the model and makes the topics; activate publishes the
+waiting state and starts stepping; deactivate pauses; cleanup releases. In lockstep a state nobody answered for
+``resend_after`` seconds is published again (the planner and the perturbation node answer it identically).
+
 Bad input never stops the node: NaN/Inf or wrong-length commands are rejected and counted, out-of-bound values
 are clipped to the action bounds and counted, lockstep commands stamped for another step are dropped and counted,
 and an unstable simulation ends the episode as truncated (auto-reset starts the next one).

@@ -1,0 +1,63 @@
+# Every node's parameters and defaults (generated from the node specs: python -m implant_bringup.params)
+# Use with: implant_sim_node --ros-args --params-file defaults.yaml (each node reads its own section).
+implant_sim:
+  ros__parameters:
+    environment: "Hopper"  # the environment to simulate (one of Hopper, HalfCheetah, Walker2d)
+    seed: 0  # seed of the first episode's initial state (later episodes continue it) (>= 0)
+    mode: "lockstep"  # lockstep (step once per command) or realtime (wall-clock rate) (one of lockstep, realtime)
+    real_time_factor: 1.0  # realtime mode: sim seconds per wall second (>= 0.001, <= 1000)
+    max_episode_steps: 1000  # steps after which an episode is truncated (>= 1)
+    auto_reset: true  # start the next episode when one ends
+    command_joints: [""]  # actuator names in command order ([''] = model order)
+    expect_state_perturbation: false  # lockstep: also wait for each step's state perturbation
+    resend_after: 1.0  # lockstep: seconds without a command after which the waiting state is published again (a message lost to a late discovery match costs this much, never the run) (>= 0.05)
+    start_on_command: true  # realtime: an episode's clock starts with its first command (the robot waits for its controller) instead of at once with the initial hold of zeros
+    autostart: true  # configure and activate at start (false: wait for a lifecycle manager)
+    diagnostics_period: 1.0  # seconds between /diagnostics messages (>= 0.01)
+implant_perturbation:
+  ros__parameters:
+    environment: "Hopper"  # the environment of the simulator (one of Hopper, HalfCheetah, Walker2d)
+    kind: "none"  # what to inject (changeable at run time) (one of none, motor, transition, action_nuisance, state_nuisance)
+    sigma: 0.0  # noise standard deviation for motor and transition noise (>= 0)
+    threshold: -1.0  # forward velocity of the state-nuisance flag (-1 = the environment's)
+    mode: "test"  # nuisance mode: train (confounded) or test (confounding removed) (one of train, test)
+    seed: 0  # seed of the noise generator (>= 0)
+    enabled: true  # false passes everything through unchanged
+    per_state_transition_noise: false  # real time: draw transition noise for every state the simulator publishes (lockstep: one with each command, which the simulator waits for)
+    autostart: true  # configure and activate at start (false: wait for a lifecycle manager)
+    diagnostics_period: 1.0  # seconds between /diagnostics messages (>= 0.01)
+implant_planner:
+  ros__parameters:
+    bundle: ""  # model bundle folder (models/<env>/<agent>); required
+    environment: ""  # environment the bundle must be for (Hopper, HalfCheetah, Walker2d; '' = the bundle's) (one of '', Hopper, HalfCheetah, Walker2d)
+    method: "implant"  # decision method (one of implant, policy, reward_only, expert)
+    budget: 0  # B, candidate first actions (0 = the paper's default for the environment) (>= 0)
+    horizon: -1  # H, rollout steps (-1 = the paper's default; 0 = value only) (>= -1)
+    gamma: -1.0  # discount of the return estimate (-1 = the bundle's training discount) (>= -1, <= 1)
+    rollout_policy: "mean"  # actions after the first (one of mean, sample, uniform, mixture)
+    mixture_prob: 0.5  # policy-sample probability of the mixture rollout policy (>= 0, <= 1)
+    seed: 0  # seed of the candidate and rollout sampling (>= 0)
+    threads: 2  # MuJoCo batch threads (0 = all cores) (>= 0)
+    deadline_ms: 0.0  # planning deadline in ms (0 = none in lockstep; deadline_fraction of the period in real time) (>= 0)
+    deadline_fallback: "best_so_far"  # what a late decision returns (one of policy_mean, best_so_far)
+    mode: "lockstep"  # lockstep (one full plan per state) or realtime (anytime, on a thread of its own) (one of lockstep, realtime)
+    real_time_factor: 1.0  # realtime: the simulator's real-time factor (the period is dt / factor) (>= 0.001, <= 1000)
+    deadline_fraction: 0.7  # realtime: the default deadline as a fraction of the period (>= 0.01, <= 1)
+    warm_start: true  # realtime: candidate 0 is the previous best plan, shifted
+    latency_compensation: true  # realtime: plan from the state predicted for when the action acts
+    adaptive_horizon: true  # realtime: fit the horizon to the deadline (at most 'horizon')
+    preempt: true  # realtime: a newer state stops the plan in progress (its best candidate is sent)
+    transport_ms: 3.0  # realtime: allowance for the state's and the action's trips, until the simulator's measurements come in (>= 0)
+    autostart: true  # configure and activate at start (false: wait for a lifecycle manager)
+    diagnostics_period: 1.0  # seconds between /diagnostics messages (>= 0.01)
+implant_recorder:
+  ros__parameters:
+    output: "run.mcap"  # the .mcap file to write (its folder becomes a rosbag2 bag)
+    topics: [""]  # topics to record ([''] = every topic)
+    exclude: [""]  # topics not to record
+    compression: "zstd"  # chunk compression (one of zstd, lz4, none)
+    flush_period: 0.5  # seconds between chunk flushes (the most a kill loses) (>= 0.01)
+    discovery_period: 0.1  # seconds between looks for new topics (>= 0.01)
+    run_metadata: "{}"  # JSON object stored as the MCAP metadata record implant_run
+    autostart: true  # configure and activate at start (false: wait for a lifecycle manager)
+    diagnostics_period: 1.0  # seconds between /diagnostics messages (>= 0.01)

@@ -198,3 +198,34 @@ def test_the_run_takes_the_environments_domain_id_unless_one_is_set(monkeypatch)
     assert run_domain_id(RunConfig(domain_id=5)) == 5
     monkeypatch.delenv("ROS_DOMAIN_ID")
     assert 1 <= run_domain_id(RunConfig()) <= 100
+
+
+def test_attach_runs_twice_on_nodes_started_elsewhere_with_autostart_off(tmp_path, cheetah_bundle):
+    """As compose runs it: four node processes wait unconfigured; implant-run --attach sets their parameters,
+    brings them up, runs, and brings them down, twice, into two run folders."""
+    domain = next_domain_id()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    nodes = [subprocess.Popen([str(Path(sys.prefix) / "bin" / script), "--ros-args", "-p", "autostart:=false"],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+             for script in ("implant_sim_node", "implant_perturbation_node", "implant_planner_node",
+                            "implant_recorder")]
+    try:
+        outputs = []
+        for seed in (1, 2):
+            out = tmp_path / f"run{seed}"
+            result = subprocess.run([RUN, "--attach", "--env", "HalfCheetah", "--bundle", str(cheetah_bundle),
+                                     "--steps", "40", "--seed", str(seed), "--set", "budget=2", "--set", "horizon=3",
+                                     "--output", str(out), "--no-progress"], capture_output=True, text=True,
+                                    env=env, timeout=300)
+            assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+            outputs.append(out)
+        for out, seed in zip(outputs, (1, 2)):
+            recording = read_recording(out / "run.mcap")
+            assert recording.indexed and recording.run_metadata()["seeds"]["episode"] == seed
+            assert any(m.step == 40 and m.truncated for _, m in recording.decoded("/sim/episode_step"))
+        assert all(node.poll() is None for node in nodes), "the nodes outlive the runs"
+    finally:
+        for node in nodes:
+            os.killpg(node.pid, signal.SIGINT)
+        for node in nodes:
+            node.wait(timeout=30)

@@ -41,15 +41,24 @@ class NodeFailed(RuntimeError):
 
 
 class Launcher:
-    """Runs one configuration; :meth:`run` returns the report dict (or raises :class:`NodeFailed`)."""
+    """Runs one configuration; :meth:`run` returns the report dict (or raises :class:`NodeFailed`).
 
-    def __init__(self, config: RunConfig, progress: bool = True) -> None:
+    :param attach: the nodes run already (compose services, processes started elsewhere), unconfigured: their
+        parameters are set from the configuration over the parameter services, and they are brought up, run and
+        brought down (back to unconfigured, ready for the next run) instead of started and stopped.
+    """
+
+    def __init__(self, config: RunConfig, progress: bool = True, attach: bool = False) -> None:
         self.config = config.resolved()
         self.output = Path(self.config.output)
         self.domain_id = run_domain_id(self.config)
         self.progress = progress
+        self.attach = attach
         self.processes: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
+        self.lifecycle: LifecycleManager | None = None
+        self._checked_at = 0.0
+        self._attached = False  # attach: every node's services were seen (from then on, one gone is a failure)
 
     # ------------------------------------------------------------------ processes
     def environment(self) -> dict[str, str]:
@@ -65,6 +74,8 @@ class Launcher:
         params_file.write_text(yaml.safe_dump({NODE_NAMES[name]: {"ros__parameters": values}
                                                for name, values in parameters.items()}, sort_keys=False))
         (self.output / "config.yaml").write_text(yaml.safe_dump(self.config.to_dict(), sort_keys=False))
+        if self.attach:
+            return
         for name in parameters:
             self.logs[name] = self.output / "logs" / f"{name}.log"
             with self.logs[name].open("w") as log:
@@ -74,6 +85,11 @@ class Launcher:
         (self.output / "pids.yaml").write_text(yaml.safe_dump({n: p.pid for n, p in self.processes.items()}))
 
     def check_nodes(self) -> None:
+        if self.attach and self._attached and time.monotonic() - self._checked_at > 1.0:
+            self._checked_at = time.monotonic()
+            for name, client in self.lifecycle.change_clients.items():
+                if not client.service_is_ready():
+                    raise NodeFailed(name, None, "its lifecycle services are gone: the node stopped")
         for name, process in self.processes.items():
             code = process.poll()
             if code is not None:
@@ -122,8 +138,8 @@ class Launcher:
         monitor = RunMonitor(self.config, context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(monitor)
-        lifecycle = LifecycleManager(monitor, [NODE_NAMES[r] for r in monitor.roles], self._wait,
-                                     explain=self.configure_error)
+        lifecycle = self.lifecycle = LifecycleManager(monitor, [NODE_NAMES[r] for r in monitor.roles], self._wait,
+                                                      explain=self.configure_error)
         interrupted = False
         try:
             self.start_nodes()
@@ -157,8 +173,33 @@ class Launcher:
         """Configure every node and activate all but the simulator, then wait until they have found each other."""
         timeout = self.config.startup_timeout_s
         lifecycle.wait_for_nodes(timeout, poll=lambda: (self.check_nodes(), self.executor.spin_once(timeout_sec=0.05)))
+        if self.attach:
+            self._attached = True
+            self._set_parameters(monitor, lifecycle)
         lifecycle.startup(activate=[NODE_NAMES[r] for r in monitor.roles if r != "sim"])
         self._spin_until(monitor.connected, timeout, "the nodes to connect")
+
+    def _set_parameters(self, monitor, lifecycle: LifecycleManager) -> None:
+        """Attach: each running node back to unconfigured if a run left it configured, then its parameters."""
+        from lifecycle_msgs.msg import Transition
+        from rclpy.parameter import Parameter
+        from rclpy.parameter_client import AsyncParameterClient
+
+        for role, values in node_parameters(self.config).items():
+            name = NODE_NAMES[role]
+            state = lifecycle.state(name)
+            if state == "active":
+                lifecycle.change(name, Transition.TRANSITION_DEACTIVATE)
+                state = "inactive"
+            if state == "inactive":
+                lifecycle.change(name, Transition.TRANSITION_CLEANUP)
+            client = AsyncParameterClient(monitor, name)
+            self._spin_until(client.services_are_ready, 30, f"the parameter services of {name}")
+            parameters = [Parameter(k, value=v) for k, v in values.items() if k != "autostart"]
+            results = self._wait(client.set_parameters(parameters), 30, f"the parameters of {name}").results
+            refused = [f"{p.name}: {r.reason}" for p, r in zip(parameters, results) if not r.successful]
+            if refused:
+                raise LifecycleError(name, "take its parameters", "; ".join(refused))
 
     def _run_episodes(self, monitor, lifecycle: LifecycleManager) -> None:
         """A seeded reset, the simulator activated, progress until the episodes are done, the simulator stopped."""
@@ -223,6 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int)
     parser.add_argument("--output", help="run folder (default runs/<timestamp>)")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--attach", action="store_true",
+                        help="the nodes run already, unconfigured (e.g. compose services started with "
+                             "autostart:=false): set their parameters, bring them up, run, bring them down")
     return parser
 
 
@@ -257,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as error:
         print(f"implant-run: {error}", file=sys.stderr)
         return 2
-    launcher = Launcher(config, progress=not args.no_progress)
+    launcher = Launcher(config, progress=not args.no_progress, attach=args.attach)
     try:
         report = launcher.run()
     except (NodeFailed, LifecycleError) as error:

@@ -36,9 +36,12 @@ CARD = "card.md"
 
 def code_commit(path: str | Path | None = None) -> str:
     """The git commit of the code at ``path`` (default: this package's checkout), ``-dirty`` when tracked files
-    changed, or ``unknown`` outside a checkout: the provenance bundle cards and recordings carry."""
+    changed, ``$IMPLANT_COMMIT`` when set (a container image), or ``unknown`` outside a checkout: the provenance
+    bundle cards and recordings carry."""
     import subprocess
 
+    if path is None and os.environ.get("IMPLANT_COMMIT"):  # an image built without the .git folder
+        return os.environ["IMPLANT_COMMIT"]
     where = Path(path) if path is not None else Path(__file__).resolve().parent
     try:
         def git(*args: str) -> str:

@@ -1,39 +1,49 @@
-# IMPLANT stack image: the same setup script as the README (scripts/setup.sh), run as a non-root user.
-#   docker build -f docker/Dockerfile -t implant .
-#   docker run --rm implant stack                    # the main job
-#   docker run --rm implant sim --ros-args -p environment:=Walker2d
-FROM python:3.11-bookworm
+# IMPLANT stack images, built with the README's setup script (scripts/setup.sh) as a non-root user.
+#
+#   docker build -f docker/Dockerfile --target runtime -t implant:runtime .   # the nodes, implant-run, implant-bag
+#   docker build -f docker/Dockerfile --target full -t implant:full .         # + training, evaluation, tests
+#   docker run --rm -v "$PWD/runs:/home/implant/runs" implant:runtime stack   # the main job, recorded on the host
+#
+# BASE: any Debian-family image with Python 3.11-3.13 (python:3.11-bookworm by default; a plain Debian root from
+# debootstrap works too: scripts/container-check.sh builds one where no registry is reachable). PIP_FIND_LINKS:
+# a folder of wheels mounted into the build (e.g. a CPU torch wheel; PyPI's x86_64 torch is the CUDA build).
+ARG BASE=python:3.11-bookworm
 
-RUN apt-get update \
-    && apt-get install -y --no-install-recommends cmake g++ make git \
-    && rm -rf /var/lib/apt/lists/*
-
-RUN useradd --create-home --uid 1000 implant
+FROM ${BASE} AS base
+# What building implant_msgs needs; Debian's own python3 also needs its venv module.
+RUN missing=""; \
+    for tool in cmake g++ make git; do command -v "$tool" >/dev/null || missing="$missing $tool"; done; \
+    python3 -c "import ensurepip, venv" 2>/dev/null || missing="$missing python3-venv python3-dev"; \
+    if [ -n "$missing" ]; then \
+      apt-get update && apt-get install -y --no-install-recommends $missing && rm -rf /var/lib/apt/lists/*; \
+    fi
+# The home, the checkout and the run folder belong to the user before anything is copied or installed into them;
+# a named volume mounted at /home/implant/runs starts out owned by the user too.
+RUN useradd --create-home --uid 1000 implant \
+    && mkdir -p /home/implant/implant /home/implant/runs \
+    && chown -R implant:implant /home/implant
 WORKDIR /home/implant/implant
-COPY --chown=implant:implant Makefile pyproject.toml ./
-COPY --chown=implant:implant requirements requirements
-COPY --chown=implant:implant scripts scripts
-COPY --chown=implant:implant implant_core implant_core
-COPY --chown=implant:implant implant_msgs implant_msgs
-COPY --chown=implant:implant implant_ros implant_ros
-COPY --chown=implant:implant implant_sim_node implant_sim_node
-COPY --chown=implant:implant implant_planner_node implant_planner_node
-COPY --chown=implant:implant implant_perturbation_node implant_perturbation_node
-COPY --chown=implant:implant training training
-COPY --chown=implant:implant evaluation evaluation
-COPY --chown=implant:implant implant_recording implant_recording
-COPY --chown=implant:implant implant_bringup implant_bringup
-COPY --chown=implant:implant models models
-COPY --chown=implant:implant docker/entrypoint.sh docker/entrypoint.sh
-
+COPY --chown=implant:implant . .
 USER implant
-# PyPI's torch for x86_64 is the CUDA build (~3 GB). To build a smaller image, pass the index of PyTorch's CPU
-# wheels: docker build --build-arg PIP_EXTRA_INDEX_URL=<cpu wheel index> ...
-ARG PIP_EXTRA_INDEX_URL=""
-RUN PIP_EXTRA_INDEX_URL="$PIP_EXTRA_INDEX_URL" bash scripts/setup.sh
-
+ARG IMPLANT_COMMIT=unknown
 ENV ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
     ROS_DOMAIN_ID=42 \
-    PYTHONUNBUFFERED=1
-ENTRYPOINT ["bash", "docker/entrypoint.sh"]
+    PYTHONUNBUFFERED=1 \
+    IMPLANT_COMMIT=${IMPLANT_COMMIT}
+
+# The robot's image: the nodes, the recorder, implant-run and implant-bag; no torch, stable-baselines3 or Ray.
+FROM base AS runtime
+ARG PIP_FIND_LINKS=""
+RUN PIP_FIND_LINKS="$PIP_FIND_LINKS" bash scripts/setup.sh runtime
+# Run folders (runs/<timestamp>) go under the working directory: mount a volume here to keep them.
+WORKDIR /home/implant
+ENTRYPOINT ["bash", "/home/implant/implant/docker/entrypoint.sh"]
+CMD ["stack"]
+
+# Everything: training, evaluation and the test suite (entrypoint `train`, `make test` in the checkout).
+FROM base AS full
+ARG PIP_FIND_LINKS=""
+RUN PIP_FIND_LINKS="$PIP_FIND_LINKS" bash scripts/setup.sh full
+WORKDIR /home/implant
+ENTRYPOINT ["bash", "/home/implant/implant/docker/entrypoint.sh"]
 CMD ["stack"]

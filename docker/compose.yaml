@@ -1,31 +1,51 @@
-# One service per node. DDS discovery stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST), so the
-# services share the host's network and IPC namespaces (FastDDS uses shared memory between processes).
-# Start the simulator last-but-not-least: it starts paused only under the launcher, so here it runs at once and
-# re-sends its waiting state whenever a node joins.
+# The stack as one service per node plus a one-shot `run` service that is their lifecycle manager.
+#
+#   podman-compose -f docker/compose.yaml up --abort-on-container-exit --exit-code-from run
+#   docker compose -f docker/compose.yaml up --abort-on-container-exit --exit-code-from run
+#
+# The node services start unconfigured (autostart:=false) and wait. `run` (implant-run --attach) sets their
+# parameters from the run configuration, configures them in order, activates them (the simulator last), runs the
+# episodes, brings them back down and writes the report; its exit code is the stack's (non-zero when a node
+# fails), and --abort-on-container-exit stops the node services with it. Every run gets a folder of its own,
+# runs/<timestamp>/ (recording, params, report), on the `runs` volume, or on the host folder IMPLANT_RUNS names
+# (owned by uid 1000, the containers' user). Settings: IMPLANT_CONFIG (a file of implant_bringup/config or a path
+# inside the image), IMPLANT_STEPS, and ROS_DOMAIN_ID here, in one place.
+#
+# DDS discovery stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST), so the services share the host's
+# network and IPC namespaces (Fast DDS uses shared memory between processes).
 x-node: &node
-  image: implant
+  image: localhost/implant:runtime
   build:
     context: ..
     dockerfile: docker/Dockerfile
+    target: runtime
   network_mode: host
   ipc: host
-  environment: &ros
+  environment:
     ROS_AUTOMATIC_DISCOVERY_RANGE: LOCALHOST
-    ROS_DOMAIN_ID: "42"
+    ROS_DOMAIN_ID: "${ROS_DOMAIN_ID:-42}"
+  volumes:
+    - "${IMPLANT_RUNS:-runs}:/home/implant/runs"
 
 services:
   sim:
     <<: *node
-    command: ["sim", "--ros-args", "-p", "environment:=Hopper", "-p", "mode:=lockstep",
-              "-p", "expect_state_perturbation:=true"]
+    command: ["sim", "--ros-args", "-p", "autostart:=false"]
   perturbation:
     <<: *node
-    command: ["perturbation", "--ros-args", "-p", "environment:=Hopper", "-p", "kind:=motor", "-p", "sigma:=0.1"]
+    command: ["perturbation", "--ros-args", "-p", "autostart:=false"]
   planner:
     <<: *node
-    command: ["planner", "--ros-args", "-p", "bundle:=models/hopper/gail", "-p", "method:=implant"]
+    command: ["planner", "--ros-args", "-p", "autostart:=false"]
   recorder:
     <<: *node
-    command: ["recorder", "--ros-args", "-p", "output:=/home/implant/runs/compose/run.mcap"]
-    volumes:
-      - ./runs:/home/implant/runs
+    command: ["recorder", "--ros-args", "-p", "autostart:=false"]
+  run:
+    <<: *node
+    depends_on: [sim, perturbation, planner, recorder]
+    working_dir: /home/implant
+    command: ["stack", "--attach", "--config", "${IMPLANT_CONFIG:-hopper_implant_motor}",
+              "--steps", "${IMPLANT_STEPS:-1000}", "--no-progress"]
+
+volumes:
+  runs:

@@ -15,21 +15,32 @@ usage: entrypoint.sh COMMAND [ARGS...]
   sim | planner | perturbation | recorder   start one node (ROS arguments follow)
   stack                                     run the whole stack (implant-run options follow)
   bag                                       implant-bag info|report|play FILE
-  train                                     implant-train SUBCOMMAND ...
+  train | eval                              implant-train / implant-eval SUBCOMMAND ... (full image)
   help                                      this text
+Each command answers --help.
 USAGE
 }
 
 command=${1:-stack}
 [ $# -gt 0 ] && shift
+run() {  # the project's console script, or a clear word on why this image has none
+  if [ ! -x "$venv/bin/$1" ]; then
+    echo "entrypoint.sh: '$command' is not in this image ($venv/bin/$1 is missing): the runtime image has the" \
+      "nodes, stack and bag; training and evaluation are in the full image" >&2
+    exit 2
+  fi
+  exec "$venv/bin/$@"
+}
+
 case "$command" in
-  sim)          exec "$venv/bin/implant_sim_node" "$@" ;;
-  planner)      exec "$venv/bin/implant_planner_node" "$@" ;;
-  perturbation) exec "$venv/bin/implant_perturbation_node" "$@" ;;
-  recorder)     exec "$venv/bin/implant_recorder" "$@" ;;
-  stack)        exec "$venv/bin/implant-run" "$@" ;;
-  bag)          exec "$venv/bin/implant-bag" "$@" ;;
-  train)        exec "$venv/bin/implant-train" "$@" ;;
+  sim)          run implant_sim_node "$@" ;;
+  planner)      run implant_planner_node "$@" ;;
+  perturbation) run implant_perturbation_node "$@" ;;
+  recorder)     run implant_recorder "$@" ;;
+  stack)        run implant-run "$@" ;;
+  bag)          run implant-bag "$@" ;;
+  train)        run implant-train "$@" ;;
+  eval)         run implant-eval "$@" ;;
   help|-h|--help) usage ;;
   *) echo "entrypoint.sh: unknown command '$command'" >&2; usage >&2; exit 2 ;;
 esac

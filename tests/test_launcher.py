@@ -120,24 +120,26 @@ def test_bad_run_configuration_is_a_clear_error(tmp_path):
     assert result.returncode == 2 and "unknown run settings" in result.stderr
 
 
-def test_dockerfile_installs_through_the_setup_script_and_copies_existing_files():
-    dockerfile = (ROOT / "docker" / "Dockerfile").read_text()
-    assert "python:3.11" in dockerfile and "bookworm" in dockerfile
-    assert re.search(r"^RUN .*scripts/setup\.sh", dockerfile, re.M), "the image installs through scripts/setup.sh"
-    assert re.search(r"^USER (?!root)", dockerfile, re.M), "a non-root user"
-    for line in dockerfile.splitlines():
-        if line.startswith(("COPY", "ADD")) and "--from" not in line:
-            sources = line.split()[1:-1]
-            sources = [s for s in sources if not s.startswith("--")]
-            for source in sources:
-                assert (ROOT / source).exists(), f"{line}: {source} does not exist"
-    compose = yaml.safe_load((ROOT / "docker" / "compose.yaml").read_text())
+def test_compose_brings_the_nodes_up_through_a_run_service_with_the_domain_id_in_one_place():
+    """The structure a user relies on; tests/test_container.py builds and runs it for real."""
+    text = (ROOT / "docker" / "compose.yaml").read_text()
+    compose = yaml.safe_load(text)
     services = compose["services"]
-    assert {"sim", "perturbation", "planner", "recorder"} <= set(services)
-    for service in services.values():
-        environment = service.get("environment", {})
-        assert environment.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST"
-        assert "ROS_DOMAIN_ID" in environment
+    assert set(services) == {"sim", "perturbation", "planner", "recorder", "run"}
+    assert sorted(services["run"]["depends_on"]) == ["perturbation", "planner", "recorder", "sim"]
+    assert services["run"]["command"][:2] == ["stack", "--attach"]
+    for name, service in services.items():
+        assert service["environment"]["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+        assert service["volumes"] == ["${IMPLANT_RUNS:-runs}:/home/implant/runs"], name
+        if name != "run":
+            assert service["command"][-2:] == ["-p", "autostart:=false"], "the run service is their manager"
+    assert len(re.findall(r"^ +ROS_DOMAIN_ID:", text, re.M)) == 1, "the domain id is set in one place"
+    ignored = (ROOT / ".dockerignore").read_text().split()
+    assert {".venv", ".git", "runs", "results"} <= set(ignored)
+    dockerfile = (ROOT / "docker" / "Dockerfile").read_text()
+    assert re.search(r"^ARG BASE=", dockerfile, re.M) and "FROM ${BASE} AS base" in dockerfile
+    assert re.search(r"^FROM base AS runtime$", dockerfile, re.M)
+    assert re.search(r"^FROM base AS full$", dockerfile, re.M)
 
 
 def test_entrypoint_starts_a_node_and_the_stack_outside_the_container(tmp_path, cheetah_bundle):

@@ -7,7 +7,7 @@
 # BASE: any Debian-family image with Python 3.11-3.13 (python:3.11-bookworm by default; a plain Debian root from
 # debootstrap works too: scripts/container-check.sh builds one where no registry is reachable). PIP_FIND_LINKS:
 # a folder of wheels mounted into the build (e.g. a CPU torch wheel; PyPI's x86_64 torch is the CUDA build).
-ARG BASE=python:3.11-bookworm
+ARG BASE=docker.io/library/python:3.11-bookworm
 
 FROM ${BASE} AS base
 # What building implant_msgs needs; Debian's own python3 also needs its venv module.

@@ -55,7 +55,7 @@ if [ "$local_base" = 1 ]; then
     rm -rf "$root"
   fi
 fi
-BASE=${BASE:-python:3.11-bookworm}
+BASE=${BASE:-docker.io/library/python:3.11-bookworm}
 
 build_args=(--build-arg "BASE=$BASE" --build-arg "IMPLANT_COMMIT=$(git rev-parse HEAD 2>/dev/null || echo unknown)")
 mounts=()
@@ -112,7 +112,7 @@ say "compose: four node services and the one-shot run service ($STEPS steps)"
 if [ "$ENGINE" = podman ]; then
   compose=(podman-compose --podman-run-args=--ipc=host)  # podman-compose leaves out `ipc: host`
   if ! command -v podman-compose >/dev/null; then
-    [ -x .venv-tools/bin/podman-compose ] || { python3 -m venv .venv-tools && .venv-tools/bin/pip install -q podman-compose==1.6.0; }
+    [ -x .venv-tools/bin/podman-compose ] || { python3 -m venv .venv-tools && .venv-tools/bin/pip install -q podman-compose==1.6.0 2>/dev/null; }
     compose=(.venv-tools/bin/podman-compose --podman-run-args=--ipc=host)
   fi
 else

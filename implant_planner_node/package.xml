@@ -13,6 +13,7 @@
   <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>implant_msgs</exec_depend>
   <exec_depend>implant_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

@@ -377,7 +377,9 @@ def test_every_recorded_message_decodes_in_foxglove_readers(recorded_run):
     assert len(foxglove) == len(recording.messages) > 0
     types = {m["schema"] for m in foxglove}
     assert {"sensor_msgs/msg/JointState", "implant_msgs/msg/EpisodeStep", "implant_msgs/msg/PlannerDiagnostics",
-            "implant_msgs/msg/AppliedPerturbation", "implant_msgs/msg/ActionCommand"} <= types
+            "implant_msgs/msg/AppliedPerturbation", "implant_msgs/msg/ActionCommand",
+            "visualization_msgs/msg/MarkerArray"} <= types
+    assert {"/sim/robot_markers", "/planner/candidates"} <= {m["topic"] for m in foxglove}
     python = {(m.topic, m.log_time): _plain(decoded) for m, decoded in recording.decoded()}
     mismatched = [(m["topic"], m["log_time"]) for m in foxglove
                   if not _close(m["message"], python[(m["topic"], int(m["log_time"]))])]
@@ -387,7 +389,8 @@ def test_every_recorded_message_decodes_in_foxglove_readers(recorded_run):
     for m in recording.messages:
         if m.type_name not in store.types:
             store.register(get_types_from_msg(m.schema.data.decode(), m.type_name))
-    for m in recording.messages[:200]:
+    markers = [m for m in recording.messages if m.type_name == "visualization_msgs/msg/MarkerArray"]
+    for m in recording.messages[:200] + markers:
         decoded = store.deserialize_cdr(m.data, m.type_name)
         assert decoded.__msgtype__ == m.type_name
 

@@ -11,6 +11,7 @@ implant_sim:
     command_joints: [""]  # actuator names in command order ([''] = model order)
     expect_state_perturbation: false  # lockstep: also wait for each step's state perturbation
     resend_after: 1.0  # lockstep: seconds without a command after which the waiting state is published again (a message lost to a late discovery match costs this much, never the run) (>= 0.05)
+    publish_markers: true  # publish the robot as visualization_msgs/MarkerArray on sim/robot_markers every step (only while someone subscribes: a viewer, the recorder)
     start_on_command: true  # realtime: an episode's clock starts with its first command (the robot waits for its controller) instead of at once with the initial hold of zeros
     autostart: true  # configure and activate at start (false: wait for a lifecycle manager)
     diagnostics_period: 1.0  # seconds between /diagnostics messages (>= 0.01)
@@ -47,6 +48,7 @@ implant_planner:
     latency_compensation: true  # realtime: plan from the state predicted for when the action acts
     adaptive_horizon: true  # realtime: fit the horizon to the deadline (at most 'horizon')
     preempt: true  # realtime: a newer state stops the plan in progress (its best candidate is sent)
+    candidate_markers_period: 0.1  # seconds between two decisions drawn on planner/candidates (0: every decision; published only while someone subscribes) (>= 0)
     transport_ms: 3.0  # realtime: allowance for the state's and the action's trips, until the simulator's measurements come in (>= 0)
     autostart: true  # configure and activate at start (false: wait for a lifecycle manager)
     diagnostics_period: 1.0  # seconds between /diagnostics messages (>= 0.01)

@@ -116,6 +116,8 @@ class Decision:
     simulated_steps: int = 0  # environment steps actually simulated (finished rollouts stop early)
     # The chosen candidate's actions over the horizon reached (first action included): what a warm start shifts.
     plan: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    # Each candidate's root (x, z) from the state over the steps simulated, (B, steps + 1, 2): what viewers draw.
+    root_paths: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))
 
 
 class RolloutDynamics:
@@ -242,6 +244,8 @@ class Planner:
         alive = np.ones(budget, dtype=bool)
         # Rewards are scored in one call after the rollouts: keep each step's inputs and who was alive.
         step_obs, step_actions, step_alive = [], [], []
+        # The robots are planar: qpos starts with the root's x and z.
+        roots = [np.broadcast_to(np.asarray(qpos, dtype=np.float64)[:2], (budget, 2))]
         action = candidates
         steps = max(horizon, 1)
         simulated = 0
@@ -257,6 +261,7 @@ class Planner:
             simulated += int(alive.sum())
             unstable = dynamics.step(action, None if alive.all() else np.flatnonzero(alive).astype(np.int32))
             next_qpos, next_qvel = dynamics.qpos.copy(), dynamics.qvel.copy()
+            roots.append(next_qpos[:, :2])
             obs = self._observe(next_qpos, next_qvel, action)
             # The step that reaches a terminal state keeps its reward; nothing is added after it.
             alive &= ~(env.terminated(next_qpos, next_qvel) | unstable)
@@ -265,17 +270,19 @@ class Planner:
             if t + 1 < steps:
                 if deadline is not None and time.perf_counter() > deadline:
                     late = self._late(candidates, obs0, step_obs, step_actions, step_alive, obs, alive, t + 1)
-                    late.simulated_steps = simulated
+                    late.simulated_steps, late.root_paths = simulated, np.stack(roots, axis=1)
                     return late
                 if should_stop is not None and should_stop():
                     late = self._late(candidates, obs0, step_obs, step_actions, step_alive, obs, alive, t + 1)
                     late.simulated_steps, late.deadline_met, late.fallback = simulated, True, "preempted"
+                    late.root_paths = np.stack(roots, axis=1)
                     return late
 
         returns = self._score(step_obs, step_actions, step_alive, obs, alive, horizon)
         best = int(np.argmax(returns))
         return Decision(action=candidates[best], candidates=candidates, returns=returns, chosen_index=best,
-                        horizon_reached=horizon, simulated_steps=simulated, plan=_plan_of(step_actions, best))
+                        horizon_reached=horizon, simulated_steps=simulated, plan=_plan_of(step_actions, best),
+                        root_paths=np.stack(roots, axis=1))
 
     def _score(self, step_obs, step_actions, step_alive, final_obs, final_alive, horizon: int) -> np.ndarray:
         """sum_{t<H} gamma^t r(s_t, a_t) [alive] + gamma^H V(s_H) [alive]; H = 0 scores V(s_1) alone."""

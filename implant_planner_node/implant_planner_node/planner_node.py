@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 from sensor_msgs.msg import JointState
+from visualization_msgs.msg import MarkerArray
 
 from implant_core.bundle import BundleError, ModelBundle
 from implant_core.envs import ENV_NAMES, Environment, Simulation
@@ -33,6 +34,7 @@ from implant_msgs.msg import ActionCommand, EpisodeStep, NuisanceFeatures, Plann
 from implant_ros import topics
 from implant_ros.conversions import dt_ns, make_action_command, ns_from_time, state_from_joint_state, time_from_ns
 from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec, RateMeter
+from implant_ros.markers import candidate_markers
 from implant_ros.qos import LOOP_QOS, STATE_QOS
 from implant_ros.runner import run_node
 
@@ -65,6 +67,8 @@ PARAMETERS = [
     ParameterSpec("latency_compensation", True, "realtime: plan from the state predicted for when the action acts"),
     ParameterSpec("adaptive_horizon", True, "realtime: fit the horizon to the deadline (at most 'horizon')"),
     ParameterSpec("preempt", True, "realtime: a newer state stops the plan in progress (its best candidate is sent)"),
+    ParameterSpec("candidate_markers_period", 0.1, "seconds between two decisions drawn on planner/candidates "
+                  "(0: every decision; published only while someone subscribes)", low=0.0),
     ParameterSpec("transport_ms", 3.0, "realtime: allowance for the state's and the action's trips, until the "
                   "simulator's measurements come in", low=0.0),
 ]
@@ -136,7 +140,10 @@ class PlannerNode(ManagedNode):
         self.action_pub = self.create_lifecycle_publisher(ActionCommand, topics.PLANNER_ACTION, LOOP_QOS)
         self.diagnostics_pub = self.create_lifecycle_publisher(PlannerDiagnostics, topics.PLANNER_DIAGNOSTICS,
                                                                LOOP_QOS)
-        self.entities += [self.action_pub, self.diagnostics_pub]
+        self.candidates_pub = self.create_lifecycle_publisher(MarkerArray, topics.PLANNER_CANDIDATES, LOOP_QOS)
+        self.candidate_markers_period = p["candidate_markers_period"]
+        self.candidates_drawn_at = -np.inf
+        self.entities += [self.action_pub, self.diagnostics_pub, self.candidates_pub]
         if self.agent is not None:
             # The simulator's word on when each action first acted: the delay latency compensation plans for.
             self.applied_stamp: int | None = None
@@ -266,7 +273,20 @@ class PlannerNode(ManagedNode):
         plan = decision.plan[1:] if schedule is not None else None
         self.last_command = make_action_command(decision.action, stamp, target, plan)
         self.action_pub.publish(self.last_command)
+        self._draw_candidates(decision, stamp, schedule)
         self.diagnostics_pub.publish(self._diagnostics(stamp, decision, target, schedule))
+
+    def _draw_candidates(self, decision: Decision, stamp: int, schedule: RealtimeDecision | None) -> None:
+        """The decision's candidate rollouts as markers, at most every ``candidate_markers_period`` seconds."""
+        now = time.monotonic()
+        if not decision.root_paths.size or now - self.candidates_drawn_at < self.candidate_markers_period \
+                or not self.candidates_pub.get_subscription_count():
+            return
+        self.candidates_drawn_at = now
+        started = schedule.horizon if schedule is not None else self.planner.config.horizon
+        text = f"H {decision.horizon_reached}/{started}" + (f", {decision.fallback}" if decision.fallback else "")
+        self.candidates_pub.publish(candidate_markers(decision.root_paths, decision.returns, decision.chosen_index,
+                                                      stamp, text))
 
     def _diagnostics(self, msg_stamp: int, decision: Decision, target: int,
                      schedule: RealtimeDecision | None) -> PlannerDiagnostics:

@@ -1,4 +1,4 @@
-"""``implant-bag info | report | play``: replay and analysis of recorded runs (see docs/recording.md)."""
+"""``implant-bag info | report | render | play``: replay and analysis of recorded runs (see docs/recording.md)."""
 
 from __future__ import annotations
 
@@ -31,6 +31,16 @@ def _main(argv: list[str] | None) -> int:
     p_report = sub.add_parser("report", help="returns, planning latency, noise statistics; JSON, CSV and PNG")
     p_report.add_argument("bag")
     p_report.add_argument("--out", help="output folder (default: <bag folder>/report)")
+    p_render = sub.add_parser("render", help="a side view of every recorded step (robot, candidates, text) as "
+                                             "an .mp4 or .gif")
+    p_render.add_argument("bag")
+    p_render.add_argument("--out", required=True, help="the video: run.mp4 or run.gif")
+    p_render.add_argument("--fps", type=float, default=None, help="frames per second (default: real time)")
+    p_render.add_argument("--start", type=float, default=0.0, help="first sim second (from the first state)")
+    p_render.add_argument("--end", type=float, default=None, help="last sim second")
+    p_render.add_argument("--every", type=int, default=1, help="draw every N-th recorded step")
+    p_render.add_argument("--episode", type=int, default=None, help="only this episode")
+    p_render.add_argument("--no-progress", action="store_true")
     p_play = sub.add_parser("play", help="republish onto ROS topics at recorded timing")
     p_play.add_argument("bag")
     p_play.add_argument("--rate", type=float, default=1.0)
@@ -53,6 +63,16 @@ def _main(argv: list[str] | None) -> int:
         result = write_report(recording, out)
         print(format_report(result))
         print(f"report written to {out}")
+    elif args.command == "render":
+        from implant_recording.render import RenderError, render
+
+        try:
+            frames = render(recording, args.out, args.fps, args.start, args.end, args.every, args.episode,
+                            progress=not args.no_progress)
+        except RenderError as error:
+            print(f"implant-bag: {error}", file=sys.stderr)
+            return 2
+        print(f"rendered {frames} frames to {args.out}")
     else:
         import rclpy
 

@@ -141,17 +141,79 @@ def _last_sim_diagnostics(recording: Recording) -> dict[str, str]:
     return last
 
 
-def write_report(recording: Recording, out_dir: Path) -> dict[str, Any]:
-    """``report.json``, ``episodes.csv`` and the PNG plots into ``out_dir``; returns the report."""
+def write_report(recording: Recording, out_dir: Path, videos: bool = True) -> dict[str, Any]:
+    """``report.json``, ``episodes.csv``, the PNG plots, a short GIF of the best and the worst episode (the
+    last steps of each: where a fall happens) and ``report.md`` showing them all, into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     result = report(recording)
-    (out_dir / "report.json").write_text(json.dumps(result, indent=2) + "\n")
     with (out_dir / "episodes.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=["episode", "seed", "return", "length", "end"])
         writer.writeheader()
         writer.writerows(result["episodes"])
     result["plots"] = [str(p) for p in _plots(recording, result, out_dir)]
+    result["videos"] = {k: str(v) for k, v in _videos(recording, result, out_dir).items()} if videos else {}
+    (out_dir / "report.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out_dir / "report.md").write_text(_markdown(result, out_dir))
     return result
+
+
+VIDEO_STEPS, VIDEO_EVERY = 120, 3  # the last 120 steps of an episode, every third: 40 frames
+
+
+def _videos(recording: Recording, result: dict[str, Any], out_dir: Path) -> dict[str, Path]:
+    """best.gif and worst.gif (one episode.gif when there is one episode); none without joint states."""
+    from implant_recording.render import RenderError, render
+
+    episodes = [e for e in result["episodes"] if e["length"] > 0]
+    if not episodes:
+        return {}
+    best, worst = max(episodes, key=lambda e: e["return"]), min(episodes, key=lambda e: e["return"])
+    chosen = {"episode": best} if best is worst else {"best": best, "worst": worst}
+    written = {}
+    for name, episode in chosen.items():
+        path = out_dir / f"{name}.gif"
+        try:
+            frames = _episode_frames_range(recording, episode["episode"])
+            if frames is None:
+                continue
+            start_s, end_s = frames
+            render(recording, path, start_s=start_s, end_s=end_s, every=VIDEO_EVERY, episode=episode["episode"],
+                   progress=False, dpi=60)
+        except RenderError:
+            continue
+        written[name] = path
+    return written
+
+
+def _episode_frames_range(recording: Recording, episode: int) -> tuple[float, float] | None:
+    """The sim-time window (from the first state) of an episode's last VIDEO_STEPS steps."""
+    first, last_stamps = None, []
+    for _, msg in recording.decoded_relative(topics.JOINT_STATES):
+        first = _stamp(msg) if first is None else first
+        break
+    for _, msg in recording.decoded_relative(topics.EPISODE_STEP):
+        if msg.episode == episode:
+            last_stamps.append(_stamp(msg))
+    if first is None or not last_stamps:
+        return None
+    period = (last_stamps[-1] - last_stamps[0]) / max(len(last_stamps) - 1, 1)
+    end = (last_stamps[-1] - first) / 1e9
+    return max(0.0, end - VIDEO_STEPS * period / 1e9), end
+
+
+def _markdown(result: dict[str, Any], out_dir: Path) -> str:
+    run = result.get("run", {})
+    lines = [f"# Run report: {Path(result['file']).name}", "",
+             f"{run.get('environment', '?')} / {run.get('method', '?')} / {run.get('perturbation_kind', '?')} "
+             f"{run.get('perturbation_sigma', '')} / {run.get('mode', '?')}", "",
+             "| episode | seed | return | length | end |", "|---|---|---|---|---|"]
+    lines += [f"| {e['episode']} | {e['seed']} | {e['return']:.1f} | {e['length']} | {e['end']} |"
+              for e in result["episodes"]]
+    for name, path in result.get("videos", {}).items():
+        lines += ["", f"## {name} ({VIDEO_STEPS} last steps)", "", f"![{name}]({Path(path).name})"]
+    for path in result.get("plots", []):
+        lines += ["", f"![{Path(path).stem}]({Path(path).name})"]
+    return "\n".join(lines) + "\n"
 
 
 def _plots(recording: Recording, result: dict[str, Any], out_dir: Path) -> list[Path]:

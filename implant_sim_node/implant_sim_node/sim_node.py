@@ -38,6 +38,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
+from visualization_msgs.msg import MarkerArray
 
 from implant_core.envs import ENV_NAMES, Environment, Simulation, StepResult
 from implant_core.realtime import plan_row
@@ -52,6 +53,7 @@ from implant_ros.conversions import (
     time_from_ns,
 )
 from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec
+from implant_ros.markers import RobotMarkers
 from implant_ros.qos import CLOCK_QOS, LOOP_QOS, STATE_QOS
 from implant_ros.runner import run_node
 
@@ -96,6 +98,9 @@ PARAMETERS = [
     ParameterSpec("resend_after", 1.0, "lockstep: seconds without a command after which the waiting state is "
                   "published again (a message lost to a late discovery match costs this much, never the run)",
                   low=0.05, reconfigure=False),
+    ParameterSpec("publish_markers", True, "publish the robot as visualization_msgs/MarkerArray on "
+                  "sim/robot_markers every step (only while someone subscribes: a viewer, the recorder)",
+                  reconfigure=False),
     ParameterSpec("start_on_command", True, "realtime: an episode's clock starts with its first command (the robot "
                   "waits for its controller) instead of at once with the initial hold of zeros", reconfigure=False),
 ]
@@ -120,7 +125,8 @@ class SimNode(ManagedNode):
     # ---------------------------------------------------------------- lifecycle
     def configure(self, values: dict) -> None:
         for name in ("environment", "seed", "mode", "real_time_factor", "max_episode_steps", "auto_reset",
-                     "command_joints", "expect_state_perturbation", "start_on_command", "resend_after"):
+                     "command_joints", "expect_state_perturbation", "start_on_command", "resend_after",
+                     "publish_markers"):
             setattr(self, name, values[name])
         self.env = Environment(self.environment)
         self.HARDWARE_ID = self.env.name
@@ -159,7 +165,10 @@ class SimNode(ManagedNode):
         self.episode_pub = self.create_lifecycle_publisher(EpisodeStep, topics.EPISODE_STEP, LOOP_QOS,
                                                            event_callbacks=quiet_pub)
         self.clock_pub = self.create_lifecycle_publisher(Clock, topics.CLOCK, CLOCK_QOS, event_callbacks=quiet_pub)
-        self.entities += [self.joint_state_pub, self.episode_pub, self.clock_pub]
+        self.robot_markers = RobotMarkers(self.env)
+        self.marker_pub = self.create_lifecycle_publisher(MarkerArray, topics.ROBOT_MARKERS, LOOP_QOS,
+                                                          event_callbacks=quiet_pub)
+        self.entities += [self.joint_state_pub, self.episode_pub, self.clock_pub, self.marker_pub]
         self.entities += [
             self.create_subscription(ActionCommand, topics.SIM_ACTION, self.on_action_command, LOOP_QOS,
                                      event_callbacks=quiet_sub),
@@ -259,6 +268,8 @@ class SimNode(ManagedNode):
         # Messages nobody subscribes to are not built (a lockstep step costs a few tenths of a millisecond).
         if self.clock_pub.get_subscription_count():
             self.clock_pub.publish(Clock(clock=time_from_ns(self.stamp_ns)))
+        if self.publish_markers and self.marker_pub.get_subscription_count():
+            self.marker_pub.publish(self.robot_markers.update(self.sim.data, self.stamp_ns))
 
     def publish_episode_step(self, result: StepResult | None, reason: str = "", action=None,
                              age: tuple[int, int] = (-1, -1)) -> None:

@@ -137,3 +137,30 @@ def test_the_report_shows_the_best_and_the_worst_episode(recorded_run, tmp_path)
     text = (tmp_path / "report" / "report.md").read_text()
     assert all(f"({Path(v).name})" in text for v in result["videos"].values())
     assert "(returns.png)" in text
+
+
+def test_the_foxglove_layout_shows_topics_and_fields_a_recording_has(recorded_run):  # noqa: F811
+    import json
+    import re
+
+    layout = json.loads((Path(__file__).resolve().parents[1] / "docs" / "foxglove-layout.json").read_text())
+
+    def panels(node):
+        return [node] if isinstance(node, str) else panels(node["first"]) + panels(node["second"])
+
+    assert sorted(panels(layout["layout"])) == sorted(layout["configById"])
+    path, *_ = recorded_run
+    recording = read_recording(path)
+    recorded = set(recording.counts())
+    config = layout["configById"]
+    assert set(config["3D!robot"]["topics"]) <= recorded
+    assert config["DiagnosticSummary!nodes"]["topicToRender"] == topics.DIAGNOSTICS
+    for panel, settings in config.items():
+        for plot in settings.get("paths", []):
+            topic, field, index = re.fullmatch(r"(/[\w/]+)\.(\w+)(?:\[(\d+)\])?", plot["value"]).groups()
+            assert topic in recorded, (panel, topic)
+            values = [getattr(m, field) for _, m in recording.decoded(topic)]
+            if index is None:
+                assert all(isinstance(v, (int, float)) for v in values), (panel, plot["value"])
+            else:
+                assert any(int(index) < len(v) for v in values), (panel, plot["value"])

@@ -53,7 +53,8 @@ def node_parameters(config: RunConfig) -> dict[str, dict]:
     parameters = {
         "sim": {"environment": config.environment, "seed": config.seed, "mode": config.mode,
                 "real_time_factor": config.real_time_factor, "max_episode_steps": config.max_episode_steps,
-                "auto_reset": True, "expect_state_perturbation": config.mode == "lockstep", "autostart": False},
+                "auto_reset": True, "expect_state_perturbation": config.mode == "lockstep",
+                "publish_markers": config.markers, "autostart": False},
         "perturbation": {"environment": config.environment, "kind": p.kind, "sigma": float(p.sigma),
                          "threshold": float(p.threshold), "mode": p.mode, "seed": p.seed, "enabled": p.enabled,
                          "per_state_transition_noise": config.mode == "realtime", "autostart": False},
@@ -63,7 +64,8 @@ def node_parameters(config: RunConfig) -> dict[str, dict]:
                     "deadline_ms": float(config.deadline_ms), "mode": config.mode,
                     "real_time_factor": float(config.real_time_factor), "warm_start": config.warm_start,
                     "latency_compensation": config.latency_compensation,
-                    "adaptive_horizon": config.adaptive_horizon, "preempt": config.preempt, "autostart": False},
+                    "adaptive_horizon": config.adaptive_horizon, "preempt": config.preempt,
+                    "publish_candidates": config.markers, "autostart": False},
     }
     if config.record:
         parameters["recorder"] = {"output": str(Path(config.output) / "run.mcap"), "compression": config.compression,

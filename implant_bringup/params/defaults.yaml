@@ -48,6 +48,7 @@ implant_planner:
     latency_compensation: true  # realtime: plan from the state predicted for when the action acts
     adaptive_horizon: true  # realtime: fit the horizon to the deadline (at most 'horizon')
     preempt: true  # realtime: a newer state stops the plan in progress (its best candidate is sent)
+    publish_candidates: true  # draw decisions' candidate rollouts on planner/candidates
     candidate_markers_period: 0.1  # seconds between two decisions drawn on planner/candidates (0: every decision; published only while someone subscribes) (>= 0)
     transport_ms: 3.0  # realtime: allowance for the state's and the action's trips, until the simulator's measurements come in (>= 0)
     autostart: true  # configure and activate at start (false: wait for a lifecycle manager)

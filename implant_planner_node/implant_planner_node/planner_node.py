@@ -67,8 +67,10 @@ PARAMETERS = [
     ParameterSpec("latency_compensation", True, "realtime: plan from the state predicted for when the action acts"),
     ParameterSpec("adaptive_horizon", True, "realtime: fit the horizon to the deadline (at most 'horizon')"),
     ParameterSpec("preempt", True, "realtime: a newer state stops the plan in progress (its best candidate is sent)"),
+    ParameterSpec("publish_candidates", True, "draw decisions' candidate rollouts on planner/candidates",
+                  reconfigure=False),
     ParameterSpec("candidate_markers_period", 0.1, "seconds between two decisions drawn on planner/candidates "
-                  "(0: every decision; published only while someone subscribes)", low=0.0),
+                  "(0: every decision; published only while someone subscribes)", low=0.0, reconfigure=False),
     ParameterSpec("transport_ms", 3.0, "realtime: allowance for the state's and the action's trips, until the "
                   "simulator's measurements come in", low=0.0),
 ]
@@ -142,6 +144,7 @@ class PlannerNode(ManagedNode):
                                                                LOOP_QOS)
         self.candidates_pub = self.create_lifecycle_publisher(MarkerArray, topics.PLANNER_CANDIDATES, LOOP_QOS)
         self.candidate_markers_period = p["candidate_markers_period"]
+        self.publish_candidates = p["publish_candidates"]
         self.candidates_drawn_at = -np.inf
         self.entities += [self.action_pub, self.diagnostics_pub, self.candidates_pub]
         if self.agent is not None:
@@ -174,6 +177,9 @@ class PlannerNode(ManagedNode):
     def deactivate(self) -> None:
         if self.agent is not None:
             self.agent.stop()
+
+    def apply_parameter(self, name: str, value) -> None:
+        setattr(self, name, value)
 
     def cleanup(self) -> None:
         self.deactivate()
@@ -279,7 +285,8 @@ class PlannerNode(ManagedNode):
     def _draw_candidates(self, decision: Decision, stamp: int, schedule: RealtimeDecision | None) -> None:
         """The decision's candidate rollouts as markers, at most every ``candidate_markers_period`` seconds."""
         now = time.monotonic()
-        if not decision.root_paths.size or now - self.candidates_drawn_at < self.candidate_markers_period \
+        if not self.publish_candidates or not decision.root_paths.size \
+                or now - self.candidates_drawn_at < self.candidate_markers_period \
                 or not self.candidates_pub.get_subscription_count():
             return
         self.candidates_drawn_at = now

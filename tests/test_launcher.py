@@ -231,3 +231,17 @@ def test_attach_runs_twice_on_nodes_started_elsewhere_with_autostart_off(tmp_pat
             os.killpg(node.pid, signal.SIGINT)
         for node in nodes:
             node.wait(timeout=30)
+
+
+def test_a_run_configuration_is_found_by_path_by_name_or_by_its_former_path(tmp_path):
+    from implant_bringup.launcher import resolve_config_path
+    from implant_bringup.paths import config_directory
+
+    shipped = config_directory() / "hopper_implant_motor.yaml"
+    assert shipped.is_file()
+    assert resolve_config_path("hopper_implant_motor") == str(shipped)
+    assert resolve_config_path("configs/hopper_implant_motor.yaml") == str(shipped)
+    own = tmp_path / "mine.yaml"
+    own.write_text("environment: Walker2d\n")
+    assert resolve_config_path(str(own)) == str(own)
+    assert RunConfig.load(resolve_config_path("hopper_implant_motor")).perturbation.sigma == 0.1

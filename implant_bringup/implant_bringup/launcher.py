@@ -81,8 +81,17 @@ class Launcher:
             with self.logs[name].open("w") as log:
                 self.processes[name] = subprocess.Popen(
                     [sys.executable, "-m", MODULES[name], "--ros-args", "--params-file", str(params_file)],
-                    stdout=log, stderr=subprocess.STDOUT, env=self.environment())
+                    stdout=log, stderr=subprocess.STDOUT, env=self.environment(), preexec_fn=self._priority(name))
         (self.output / "pids.yaml").write_text(yaml.safe_dump({n: p.pid for n, p in self.processes.items()}))
+
+    RECORDER_NICENESS = 10
+
+    def _priority(self, name: str):
+        """Real time: the recorder yields the CPU to the loop's nodes (its subscriptions buffer what it has not
+        written yet, and it catches up when the planner waits); lockstep runs everything alike."""
+        if name == "recorder" and self.config.mode == "realtime" and self.config.recorder_yields:
+            return lambda: os.nice(self.RECORDER_NICENESS)
+        return None
 
     def check_nodes(self) -> None:
         if self.attach and self._attached and time.monotonic() - self._checked_at > 1.0:
@@ -288,7 +297,8 @@ def resolve_config_path(name: str | None) -> str | None:
         return name
     from implant_bringup.paths import config_directory
 
-    for candidate in (config_directory() / name, config_directory() / f"{name}.yaml"):
+    base = Path(name).name  # configs/<file>.yaml, the folder of earlier versions, names the same file
+    for candidate in (config_directory() / base, config_directory() / f"{base}.yaml"):
         if candidate.is_file():
             return str(candidate)
     return name

@@ -54,6 +54,7 @@ class RunConfig:
     :param threads: the planner's MuJoCo threads (-1: 2 in lockstep; in real time all cores but one, which the
         simulator and the other nodes need to answer in time: measured in bench/realtime_bench.py).
     :param preempt: realtime: a newer state stops the plan in progress.
+    :param recorder_yields: real time: the recorder process runs at a lower CPU priority (nice 10) than the loop.
     :param markers: the robot (sim/robot_markers) and the planner's candidates (planner/candidates) as markers.
     :param output: run folder ('' = runs/<timestamp> in the working directory); the recording is <output>/run.mcap.
     :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = the environment's ROS_DOMAIN_ID, else a free one).
@@ -80,6 +81,7 @@ class RunConfig:
     threads: int = -1
     perturbation: PerturbationConfig = DEFAULT_PERTURBATION
     record: bool = True
+    recorder_yields: bool = True
     markers: bool = True
     compression: str = "zstd"
     output: str = ""
@@ -109,7 +111,7 @@ class RunConfig:
         _check(self, "real_time_factor", float, low=0.0, strict=True)
         _check(self, "deadline_ms", float, low=0.0, note="0 = none in lockstep, 0.7 of the period in real time")
         for name in ("warm_start", "latency_compensation", "adaptive_horizon", "preempt", "record", "report",
-                     "markers"):
+                     "markers", "recorder_yields"):
             _check(self, name, bool)
         _check(self, "threads", int, low=-1, note="-1 = automatic, 0 = all cores")
         _check(self, "compression", str, choices=("zstd", "lz4", "none"))

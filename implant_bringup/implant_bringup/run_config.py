@@ -54,7 +54,8 @@ class RunConfig:
     :param threads: the planner's MuJoCo threads (-1: 2 in lockstep; in real time all cores but one, which the
         simulator and the other nodes need to answer in time: measured in bench/realtime_bench.py).
     :param preempt: realtime: a newer state stops the plan in progress.
-    :param recorder_yields: real time: the recorder process runs at a lower CPU priority (nice 10) than the loop.
+    :param recorder_yields: real time: the recorder process runs at a lower CPU priority (nice 10) than the loop
+        (off by default: on Hopper, motor 0.2, seeds 0-6 it changed nothing measurable; docs/results.md).
     :param markers: the robot (sim/robot_markers) and the planner's candidates (planner/candidates) as markers.
     :param output: run folder ('' = runs/<timestamp> in the working directory); the recording is <output>/run.mcap.
     :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = the environment's ROS_DOMAIN_ID, else a free one).
@@ -81,7 +82,7 @@ class RunConfig:
     threads: int = -1
     perturbation: PerturbationConfig = DEFAULT_PERTURBATION
     record: bool = True
-    recorder_yields: bool = True
+    recorder_yields: bool = False
     markers: bool = True
     compression: str = "zstd"
     output: str = ""

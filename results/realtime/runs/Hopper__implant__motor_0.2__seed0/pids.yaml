@@ -1,4 +1,0 @@
-perturbation: 13717
-planner: 13718
-recorder: 13719
-sim: 13716

@@ -1,4 +1,0 @@
-perturbation: 15062
-planner: 15063
-recorder: 15064
-sim: 15061

@@ -1,4 +1,0 @@
-perturbation: 15312
-planner: 15313
-recorder: 15314
-sim: 15311

@@ -67,8 +67,9 @@ def test_bc_loss_decreases(demos, dropout):
     assert fitted < np.mean((actions - actions.mean(0)) ** 2), "BC fits better than the mean action"
 
 
-def test_sac_export_matches_sb3_and_resume_continues(tmp_path):
-    config = ExpertConfig(env="Hopper", total_steps=400, learning_starts=100, buffer_size=1000,
+@pytest.mark.parametrize("algorithm", ["sac", "tqc"])
+def test_expert_export_matches_sb3_and_resume_continues(tmp_path, algorithm):
+    config = ExpertConfig(env="Hopper", algorithm=algorithm, total_steps=400, learning_starts=100, buffer_size=1000,
                           checkpoint_every=200, eval_every=200, eval_episodes=1, batch_size=32, net_arch=(32, 32))
     model = train_expert(config, tmp_path)
     obs = np.random.default_rng(0).normal(size=(5, 11))
@@ -82,8 +83,8 @@ def test_sac_export_matches_sb3_and_resume_continues(tmp_path):
     state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
     assert int(state["num_timesteps"]) == 600
     with pytest.raises(SystemExit, match="another configuration"):
-        train_expert(ExpertConfig(env="Hopper", total_steps=800, seed=1, learning_starts=100, buffer_size=1000,
-                                  batch_size=32, net_arch=(32, 32)), tmp_path)
+        train_expert(ExpertConfig(env="Hopper", algorithm=algorithm, total_steps=800, seed=1, learning_starts=100,
+                                  buffer_size=1000, batch_size=32, net_arch=(32, 32)), tmp_path)
 
 
 def test_export_expert_of_a_run_without_its_checkpoint_says_so(tmp_path):

@@ -24,7 +24,8 @@ def _expert(args: argparse.Namespace) -> None:
     from implant_training.expert import ExpertConfig, train_expert
     from implant_training.plots import plot_run
 
-    config = ExpertConfig(env=args.env, total_steps=args.steps, seed=args.seed, threads=args.threads,
+    config = ExpertConfig(env=args.env, algorithm=args.algorithm, total_steps=args.steps, seed=args.seed,
+                          threads=args.threads,
                           checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
                           learning_starts=args.learning_starts, buffer_size=args.buffer_size)
     train_expert(config, Path(args.out))
@@ -34,7 +35,7 @@ def _expert(args: argparse.Namespace) -> None:
 def _export_expert(args: argparse.Namespace) -> None:
     import torch
 
-    from implant_training.expert import CHECKPOINT, ExpertConfig, make_sac
+    from implant_training.expert import ALGORITHMS, CHECKPOINT, ExpertConfig, make_model
     from implant_training.export import bundle, evaluate_bundle, make_card, policy_from_sac_actor
 
     run = Path(args.run)
@@ -47,7 +48,7 @@ def _export_expert(args: argparse.Namespace) -> None:
     config = ExpertConfig(**{k: v for k, v in saved.items() if k in ExpertConfig.__dataclass_fields__})
     config.net_arch = tuple(config.net_arch)
     config.buffer_size = 1  # only the actor is needed
-    model = make_sac(config)
+    model = make_model(config)
     if args.checkpoint == "best":
         state = torch.load(wanted, weights_only=True)
         model.actor.load_state_dict(state["actor"])
@@ -62,7 +63,8 @@ def _export_expert(args: argparse.Namespace) -> None:
     env = Environment(config.env)
     result = bundle(env, "expert", policy_from_sac_actor(model.actor, env), gamma=config.gamma)
     result.card = make_card(training_command=f"implant-train expert --env {config.env} --seed {config.seed} "
-                            f"--steps {config.total_steps} --out {run.name}", algorithm="SAC (stable-baselines3)",
+                            f"--algorithm {config.algorithm} --steps {config.total_steps} --out {run.name}",
+                            algorithm=ALGORITHMS[config.algorithm][1],
                             seed=config.seed, steps=steps, training_wall_time_s=round(wall),
                             training_commit=saved.get("commit", "unknown"), checkpoint=args.checkpoint,
                             evaluation=evaluate_bundle(result, args.eval_episodes))
@@ -144,8 +146,10 @@ def build_parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    expert = sub.add_parser("expert", help="train a SAC expert on the true reward (resumable)")
+    expert = sub.add_parser("expert", help="train a SAC or TQC expert on the true reward (resumable)")
     expert.add_argument("--env", choices=ENV_NAMES, default="Hopper")
+    expert.add_argument("--algorithm", choices=["sac", "tqc"], default="sac",
+                        help="sac (stable-baselines3) or tqc (sb3-contrib: higher MuJoCo returns per step)")
     expert.add_argument("--steps", type=int, default=1_000_000)
     expert.add_argument("--seed", type=int, default=0)
     expert.add_argument("--threads", type=int, default=1)

@@ -1,4 +1,7 @@
-"""``expert``: train a SAC expert on the true reward, with checkpoints that resume after an interruption.
+"""``expert``: train a SAC (stable-baselines3) or TQC (sb3-contrib) expert on the true reward, with checkpoints that
+resume after an interruption. TQC (SAC with a distributional critic that drops the top quantiles of its estimates)
+reaches higher MuJoCo returns per environment step than SAC in sb3-contrib's and rl-zoo's benchmarks, which is
+what a 2-core machine needs to reach the paper's experts.
 
 SB3's own ``save``/``load`` cloudpickles parts of the model; our checkpoints hold only tensors and arrays
 (``torch.save`` of state dicts read back with ``weights_only=True``, and an ``.npz`` replay buffer read with
@@ -12,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from sb3_contrib import TQC
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
@@ -29,9 +33,10 @@ from implant_training.common import (
 
 @dataclass
 class ExpertConfig:
-    """Hyperparameters of the SAC expert (SB3 defaults, rl-zoo's learning_starts)."""
+    """Hyperparameters of the expert (SB3 defaults, rl-zoo's learning_starts; TQC: sb3-contrib's defaults)."""
 
     env: str = "Hopper"
+    algorithm: str = "sac"
     total_steps: int = 1_000_000
     seed: int = 0
     learning_rate: float = 3e-4
@@ -54,9 +59,14 @@ BUFFER = "replay_buffer.npz"
 _BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
 
-def make_sac(config: ExpertConfig) -> SAC:
+ALGORITHMS = {"sac": (SAC, "SAC (stable-baselines3)"), "tqc": (TQC, "TQC (sb3-contrib)")}
+
+
+def make_model(config: ExpertConfig) -> SAC | TQC:
+    if config.algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm must be one of {list(ALGORITHMS)}, got {config.algorithm!r}")
     env = ImplantEnv(config.env)
-    return SAC(
+    return ALGORITHMS[config.algorithm][0](
         "MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=config.buffer_size,
         batch_size=config.batch_size, learning_starts=config.learning_starts, gamma=config.gamma, tau=config.tau,
         policy_kwargs={"net_arch": list(config.net_arch)}, seed=config.seed, verbose=0, device="cpu",
@@ -132,11 +142,11 @@ class CheckpointAndEvaluate(BaseCallback):
         return True
 
 
-def train_expert(config: ExpertConfig, out: Path) -> SAC:
-    """Train (or resume training) a SAC expert into ``out``."""
+def train_expert(config: ExpertConfig, out: Path) -> SAC | TQC:
+    """Train (or resume training) an expert into ``out``."""
     set_torch_threads(config.threads)
     claim_run_directory(out, asdict(config), _RESUMABLE)
-    model = make_sac(config)
+    model = make_model(config)
     wall = 0.0
     if (out / CHECKPOINT).exists():
         wall = load_checkpoint(model, out)
@@ -144,7 +154,7 @@ def train_expert(config: ExpertConfig, out: Path) -> SAC:
     stopwatch = Stopwatch(wall)
     remaining = config.total_steps - model.num_timesteps
     if remaining > 0:
-        callbacks = CallbackList([ProgressCallback(config.total_steps, f"SAC {config.env}"),
+        callbacks = CallbackList([ProgressCallback(config.total_steps, f"{config.algorithm.upper()} {config.env}"),
                                   CheckpointAndEvaluate(config, out, stopwatch)])
         model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False)
         save_checkpoint(model, out, stopwatch.elapsed)

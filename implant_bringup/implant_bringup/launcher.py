@@ -87,24 +87,11 @@ class Launcher:
     RECORDER_NICENESS = 10
 
     def _priority(self, name: str):
-        """Real time: optionally, the recorder yields the CPU to the loop's nodes (its subscriptions buffer what it
-        has not written yet) and the planner gets cores of its own (``pin_cores``: the planner on the last
-        ``cores - 1`` cores, every other node on the first, so the loop's latency does not depend on how the
-        scheduler happens to mix them); lockstep runs everything alike."""
-        realtime = self.config.mode == "realtime"
-        nice = name == "recorder" and realtime and self.config.recorder_yields
-        cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-        pin = realtime and self.config.pin_cores and len(cores) >= 2
-        if not (nice or pin):
-            return None
-        mask = set(cores[1:]) if name == "planner" else {cores[0]}
-
-        def apply() -> None:
-            if nice:
-                os.nice(self.RECORDER_NICENESS)
-            if pin:
-                os.sched_setaffinity(0, mask)
-        return apply
+        """Real time: the recorder yields the CPU to the loop's nodes (its subscriptions buffer what it has not
+        written yet, and it catches up when the planner waits); lockstep runs everything alike."""
+        if name == "recorder" and self.config.mode == "realtime" and self.config.recorder_yields:
+            return lambda: os.nice(self.RECORDER_NICENESS)
+        return None
 
     def check_nodes(self) -> None:
         if self.attach and self._attached and time.monotonic() - self._checked_at > 1.0:

@@ -39,6 +39,12 @@ def test_colcon_builds_every_package(tmp_path):
         assert (install / name / "share" / name / "package.xml").exists(), name
     for node in ["implant_sim_node", "implant_planner_node", "implant_perturbation_node"]:
         assert (install / node / "lib" / node / node).exists(), f"console entry point of {node}"
+    # The bringup's installed data: what implant-run finds through the ament index after a colcon install.
+    share = install / "implant_bringup" / "share" / "implant_bringup"
+    assert (share / "models" / "hopper" / "gail" / "bundle.json").is_file()
+    assert (share / "config" / "hopper_implant_motor.yaml").is_file()
+    assert (share / "params" / "defaults.yaml").is_file()
+    assert (install / "implant_bringup" / "lib" / "implant_bringup" / "implant-run").exists()
     # The generated interfaces import from the install tree (as after `source install/setup.bash`).
     msgs = install / "implant_msgs"
     site = msgs / "lib" / f"python{sys.version_info[0]}.{sys.version_info[1]}" / "site-packages"

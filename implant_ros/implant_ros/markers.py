@@ -63,6 +63,7 @@ class RobotMarkers:
         """Pose every marker for ``data`` (the simulator's MjData) at ``stamp_ns``; returns the array."""
         stamp = time_from_ns(stamp_ns)
         positions, quats = self.poser.poses(data)
+        ends: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # one computation per capsule for its two spheres
         for shape, part, marker in self._parts:
             marker.header.stamp = stamp
             p = marker.pose.position
@@ -76,8 +77,9 @@ class RobotMarkers:
                 o = marker.pose.orientation
                 o.w, o.x, o.y, o.z = float(w), float(qx), float(qy), float(qz)
             else:
-                ends = self.poser.capsule_ends(shape, data)
-                x, y, z = ends[0] if part == "end0" else ends[1]
+                if shape.index not in ends:
+                    ends[shape.index] = self.poser.capsule_ends(shape, data)
+                x, y, z = ends[shape.index][0 if part == "end0" else 1]
             p.x, p.y, p.z = float(x), float(y), float(z)
         return self.array
 

@@ -420,3 +420,17 @@ def test_info_reads_like_ros2_bag_info_and_survives_a_closed_pipe(recorded_run):
     closed = subprocess.run(f"'{bag}' info '{path}' | true", shell=True, capture_output=True, text=True, timeout=60)
     for result in (piped, closed):
         assert "Traceback" not in result.stderr and "BrokenPipe" not in result.stderr, result.stderr
+
+
+def test_the_achieved_real_time_factor_is_measured_within_episodes():
+    """Each episode's clock restarts at zero: the rate over two episodes is their simulated over their wall time,
+    and the pause between them (a reset) is not counted."""
+    from implant_recording.report import _TimingStats
+
+    timing = _TimingStats()
+    ms = 1_000_000
+    for k in range(11):  # episode 1: 10 steps of 8 ms in 100 ms of wall time (a factor of 0.8)
+        timing.step(log_time=k * 10 * ms, stamp=k * 8 * ms, episode=1, age=0, lag=0)
+    for k in range(11):  # episode 2, a second later: 10 steps of 8 ms in 60 ms (a factor of 4/3)
+        timing.step(log_time=(1100 + k * 6) * ms, stamp=k * 8 * ms, episode=2, age=0, lag=0)
+    assert timing.summary({})["achieved_real_time_factor"] == pytest.approx((80 + 80) / (100 + 60))

@@ -116,9 +116,16 @@ class _TimingStats:
             "compensated_steps": _percentiles(np.asarray(self.compensated)),
             "warm_started_decisions": self.warm,
         }
-        if len(self.stamps) > 1 and self.log_times[-1] > self.log_times[0]:
-            out["achieved_real_time_factor"] = (self.stamps[-1] - self.stamps[0]) / (self.log_times[-1]
-                                                                                     - self.log_times[0])
+        # Each episode's clock starts again at zero: the rate is simulated time over wall time within episodes.
+        simulated = wall = 0
+        stamps, log_times = np.asarray(self.stamps), np.asarray(self.log_times)
+        for episode in np.unique(episodes):
+            mine = episodes == episode
+            if mine.sum() > 1:
+                simulated += int(stamps[mine][-1] - stamps[mine][0])
+                wall += int(log_times[mine][-1] - log_times[mine][0])
+        if simulated > 0 and wall > 0:
+            out["achieved_real_time_factor"] = simulated / wall
         for key in ("missed_ticks", "late_actions", "dropped_commands", "initial_hold_steps", "late_perturbations"):
             if key in sim_diagnostics:
                 out[key] = int(sim_diagnostics[key])

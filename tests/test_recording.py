@@ -77,6 +77,7 @@ def recorded_run(executor, ros_context, tmp_path):
                        for m in truth.received["/sim/episode_step"])
     assert spin_until(executor, done, timeout=60)
     nodes["sim"].paused = True  # stop stepping; wait until the recorder holds as many as the test's subscriber
+    spin_until(executor, lambda: False, timeout=0.5)  # the answers to the last state, in flight, come in to both
     caught_up = lambda: all(recorder.counts().get(t, 0) - before.get(t, 0) >= len(m)  # noqa: E731
                             for t, m in truth.received.items())
     spin_until(executor, caught_up, timeout=10)
@@ -434,3 +435,27 @@ def test_the_achieved_real_time_factor_is_measured_within_episodes():
     for k in range(11):  # episode 2, a second later: 10 steps of 8 ms in 60 ms (a factor of 4/3)
         timing.step(log_time=(1100 + k * 6) * ms, stamp=k * 8 * ms, episode=2, age=0, lag=0)
     assert timing.summary({})["achieved_real_time_factor"] == pytest.approx((80 + 80) / (100 + 60))
+
+
+def test_what_reached_the_recorder_before_its_deactivate_is_written(ros_context, executor, tmp_path):
+    """A node brought down just before the recorder says its last word on the way: the messages that reached the
+    recorder's subscriptions but not yet its callbacks are in the file (nothing spins the recorder here after its
+    subscription matched, so all of them are waiting when it is deactivated)."""
+    recorder = bring_up(RecorderNode(context=ros_context, parameter_overrides=params(
+        output=str(tmp_path / "bag" / "run.mcap"))))
+    talker = Node("last_words", context=ros_context)
+    publisher = talker.create_publisher(JointState, "/last_words", LOOP_QOS)
+    executor.add_node(recorder)
+    assert spin_until(executor, lambda: "/last_words" in recorder.recorded_topics(), timeout=20)
+    assert spin_until(executor, lambda: publisher.get_subscription_count() > 0
+                      and recorder.subscriptions_by_topic["/last_words"].get_publisher_count() > 0, timeout=20)
+    executor.remove_node(recorder)
+    for k in range(25):
+        publisher.publish(JointState(name=[f"j{k}"]))
+    time.sleep(0.5)  # loopback delivery into the recorder's reader
+    recorder.trigger_deactivate()
+    recorder.trigger_cleanup()
+    recorder.destroy_node()
+    talker.destroy_node()
+    names = [m.name[0] for _, m in read_recording(tmp_path / "bag" / "run.mcap").decoded("/last_words")]
+    assert names == [f"j{k}" for k in range(25)]

@@ -264,28 +264,10 @@ class InProcessStack:
         return list(self.monitor.results[: self.config.episodes])
 
     def __exit__(self, *exc) -> None:
-        self._drain_recorder()
         self._stop.set()
         for thread in self.threads:
             thread.join(timeout=10)
         self._shutdown()
-
-    def _drain_recorder(self, quiet_s: float = 0.2, timeout: float = 3.0) -> None:
-        """Keep spinning until the recorder has had nothing new for ``quiet_s``: the messages still in flight when
-        the simulator stopped (the last steps, their actions) belong in the file, and once the spin threads stop
-        nobody would take them."""
-        recorder = self.nodes.get("recorder")
-        if recorder is None or not self.threads or not hasattr(recorder, "counts"):
-            return
-        deadline = time.monotonic() + timeout
-        written, since = sum(recorder.counts().values()), time.monotonic()
-        while time.monotonic() < deadline:
-            time.sleep(0.02)
-            now = sum(recorder.counts().values())
-            if now != written:
-                written, since = now, time.monotonic()
-            elif time.monotonic() - since >= quiet_s:
-                return
 
     def _shutdown(self) -> None:
         import rclpy

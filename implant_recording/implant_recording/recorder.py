@@ -76,6 +76,7 @@ class RecorderNode(ManagedNode):
 
     def deactivate(self) -> None:
         self.destroy_entities(self.recording_timers)
+        self._take_waiting()
         self.destroy_entities(list(self.subscriptions_by_topic.values()))
         self.subscriptions_by_topic.clear()
         if self.writer is not None:
@@ -117,6 +118,15 @@ class RecorderNode(ManagedNode):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
             self.subscriptions_by_topic[topic] = self.create_subscription(
                 message_class(type_name), topic, self._callback(topic), qos, raw=True)
+
+    def _take_waiting(self) -> None:
+        """Write what has reached the subscriptions but not their callbacks yet (the nodes brought down just before
+        the recorder said their last words): destroying a subscription would drop it."""
+        for topic, subscription in self.subscriptions_by_topic.items():
+            record = self._callback(topic)
+            with subscription.handle:
+                while (taken := subscription.handle.take_message(subscription.msg_type, True)) is not None:
+                    record(*taken)
 
     def _callback(self, topic: str):
         def record(data: bytes, info: dict) -> None:

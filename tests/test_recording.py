@@ -102,6 +102,12 @@ def test_nothing_lost_and_both_readers_agree_with_what_was_published(recorded_ru
         recorded = [m for _, m in recording.decoded(topic) if stamp(m) >= t0]
         assert len(recorded) == len(published) > 0, topic
     assert all(after[t] >= before[t] for t in before)
+    # Taken in batches, written in receive-time order: the file's own order is log-time order.
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        log_times = [m.log_time for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert log_times == sorted(log_times)
     fields = ["episode", "step", "reward", "episode_return", "terminated", "truncated", "reason"]
     published_steps = [m for m in truth.received["/sim/episode_step"] if stamp(m) >= t0]
     recorded_steps = [m for _, m in recording.decoded("/sim/episode_step") if stamp(m) >= t0]

@@ -35,6 +35,7 @@ from implant_bringup.run_config import RunConfig, run_domain_id, run_metadata
 from implant_core.bundle import ModelBundle
 from implant_msgs.msg import EpisodeStep, PlannerDiagnostics
 from implant_msgs.srv import ResetEpisode
+from implant_recording.recorder import TAP_SUFFIX
 from implant_ros import topics
 from implant_ros.managed import AUTOSTART, DIAGNOSTICS_PERIOD, ParameterSpec, check_parameters
 from implant_ros.qos import LOOP_QOS
@@ -105,7 +106,7 @@ def expected_connections(config: RunConfig) -> dict[str, set[str]]:
     if config.record:
         for topic in (topics.JOINT_STATES, topics.PLANNER_ACTION, topics.SIM_ACTION, topics.STATE_PERTURBATION,
                       topics.EPISODE_STEP, topics.PLANNER_DIAGNOSTICS, topics.APPLIED_PERTURBATION, topics.CLOCK):
-            expected.setdefault(topic, set()).add("implant_recorder")
+            expected.setdefault(topic, set()).add(NODE_NAMES["recorder"] + TAP_SUFFIX)
     return expected
 
 

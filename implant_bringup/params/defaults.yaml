@@ -61,6 +61,7 @@ implant_recorder:
     compression: "zstd"  # chunk compression (one of zstd, lz4, none)
     flush_period: 0.5  # seconds between chunk flushes (the most a kill loses) (>= 0.01)
     discovery_period: 0.1  # seconds between looks for new topics (>= 0.01)
+    poll_period: 0.02  # seconds between takes of what waits in the subscriptions (>= 0.001, <= 1)
     run_metadata: "{}"  # JSON object stored as the MCAP metadata record implant_run
     autostart: true  # configure and activate at start (false: wait for a lifecycle manager)
     diagnostics_period: 1.0  # seconds between /diagnostics messages (>= 0.01)

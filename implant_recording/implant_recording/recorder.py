@@ -2,9 +2,15 @@
 
 Generic: topics are discovered from the ROS graph, subscribed raw (the CDR bytes, as rosbag2 records them),
 and their schema comes from the installed message definitions, with no per-type code. The subscription's
-reliability and durability follow what the publishers offer. Receive time is the log time and the
-publisher's source timestamp the publish time. Every ``flush_period`` the chunk in progress is written out, so a
-recorder killed with SIGKILL loses at most that much; SIGINT/SIGTERM finish the file with its index.
+reliability and durability follow what the publishers offer. The middleware's receive time is the log time and
+the publisher's source timestamp the publish time. Every ``flush_period`` the chunk in progress is written out, so
+a recorder killed with SIGKILL loses at most that much; SIGINT/SIGTERM finish the file with its index.
+
+Batched: the subscriptions belong to a second node of the process that no executor spins, and every
+``poll_period`` the recorder takes what waits in each of them (their queues hold 1000 messages) and writes it in
+receive-time order. A real-time stack publishes about a thousand messages a second; one executor callback each
+cost the recorder 0.4 of this machine's two cores, and woke it a thousand times a second beside the simulator's
+timer. The log times are the middleware's, so batching moves no message in time.
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ import json
 import time
 from pathlib import Path
 
+from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from implant_recording.bag_writer import COMPRESSIONS, BagWriter
@@ -21,6 +28,7 @@ from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec, Rate
 from implant_ros.runner import run_node
 
 ALWAYS_EXCLUDED = ("/parameter_events",)
+TAP_SUFFIX = "_tap"  # the node that holds a recorder's subscriptions is the recorder's name and this
 
 
 PARAMETERS = [
@@ -30,6 +38,8 @@ PARAMETERS = [
     ParameterSpec("compression", "zstd", "chunk compression", choices=tuple(COMPRESSIONS)),
     ParameterSpec("flush_period", 0.5, "seconds between chunk flushes (the most a kill loses)", low=0.01),
     ParameterSpec("discovery_period", 0.1, "seconds between looks for new topics", low=0.01),
+    ParameterSpec("poll_period", 0.02, "seconds between takes of what waits in the subscriptions", low=0.001,
+                  high=1.0),
     ParameterSpec("run_metadata", "{}", "JSON object stored as the MCAP metadata record implant_run"),
 ]
 
@@ -47,13 +57,16 @@ class RecorderNode(ManagedNode):
     def __init__(self, **kwargs) -> None:
         super().__init__("implant_recorder", **kwargs)
         self.writer: BagWriter | None = None
+        self.tap: Node | None = None  # holds the subscriptions; never spun (see the module's docstring)
         self.subscriptions_by_topic: dict[str, object] = {}
         self.recording_timers: list = []
+        self.held_back: list[tuple[int, int, str, bytes]] = []
 
     def configure(self, values: dict) -> None:
         self.wanted = [t for t in values["topics"] if t]
         self.excluded = set(values["exclude"]) | set(ALWAYS_EXCLUDED)
         self.flush_period, self.discovery_period = values["flush_period"], values["discovery_period"]
+        self.poll_period = values["poll_period"]
         try:
             self.run_metadata = json.loads(values["run_metadata"])
             assert isinstance(self.run_metadata, dict)
@@ -67,17 +80,24 @@ class RecorderNode(ManagedNode):
             raise ParameterError(f"parameter 'output': cannot write {self.output}: {error}") from None
         self.failed_writes = 0
         self.message_rate = RateMeter()
+        # Not the process's arguments: a remapped node name would be the recorder's twin.
+        self.tap = Node(self.get_name() + TAP_SUFFIX, namespace=self.get_namespace(), context=self.context,
+                        use_global_arguments=False, start_parameter_services=False, enable_rosout=False)
 
     def activate(self) -> None:
         self.recording_timers = [self.create_timer(self.discovery_period, self.discover),
-                       self.create_timer(self.flush_period, self.writer.flush)]
+                                 self.create_timer(self.poll_period, self.take_waiting),
+                                 self.create_timer(self.flush_period, self.writer.flush)]
         self.discover()
         self.get_logger().info(f"recording {'every topic' if not self.wanted else self.wanted} to {self.output}")
 
     def deactivate(self) -> None:
         self.destroy_entities(self.recording_timers)
-        self._take_waiting()
-        self.destroy_entities(list(self.subscriptions_by_topic.values()))
+        # What reached the subscriptions is written before they go (the nodes brought down just before the
+        # recorder said their last words).
+        self.take_waiting(everything=True)
+        for subscription in self.subscriptions_by_topic.values():
+            self.tap.destroy_subscription(subscription)  # only a configured recorder has any
         self.subscriptions_by_topic.clear()
         if self.writer is not None:
             self.writer.flush()
@@ -85,6 +105,9 @@ class RecorderNode(ManagedNode):
     def cleanup(self) -> None:
         self.deactivate()
         self.close()
+        if self.tap is not None:
+            self.tap.destroy_node()
+            self.tap = None
 
     def diagnostics(self) -> tuple[str, dict, bool]:
         written = sum(self.counts().values()) if self.writer is not None else 0
@@ -116,27 +139,30 @@ class RecorderNode(ManagedNode):
             qos = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-            self.subscriptions_by_topic[topic] = self.create_subscription(
-                message_class(type_name), topic, self._callback(topic), qos, raw=True)
+            self.subscriptions_by_topic[topic] = self.tap.create_subscription(
+                message_class(type_name), topic, lambda *_: None, qos, raw=True)
 
-    def _take_waiting(self) -> None:
-        """Write what has reached the subscriptions but not their callbacks yet (the nodes brought down just before
-        the recorder said their last words): destroying a subscription would drop it."""
+    def take_waiting(self, everything: bool = False) -> None:
+        """Write what waits in the subscriptions, in receive-time order. A message received after the take began
+        may sit behind one of another topic not taken yet: those are held back for the next take, so that the
+        file stays in log-time order (``everything``: none held back, at the end)."""
+        began = time.time_ns()
+        taken = self.held_back
         for topic, subscription in self.subscriptions_by_topic.items():
-            record = self._callback(topic)
             with subscription.handle:
-                while (taken := subscription.handle.take_message(subscription.msg_type, True)) is not None:
-                    record(*taken)
-
-    def _callback(self, topic: str):
-        def record(data: bytes, info: dict) -> None:
-            received = info.get("received_timestamp") or time.time_ns()
+                while (message := subscription.handle.take_message(subscription.msg_type, True)) is not None:
+                    data, info = message
+                    received = info.get("received_timestamp") or time.time_ns()
+                    taken.append((received, info.get("source_timestamp") or received, topic, data))
+        taken.sort(key=lambda m: m[0])
+        cut = len(taken) if everything else next((i for i, m in enumerate(taken) if m[0] > began), len(taken))
+        self.held_back = taken[cut:]
+        for received, published, topic, data in taken[:cut]:
             try:
-                self.writer.write(topic, data, received, info.get("source_timestamp") or received)
+                self.writer.write(topic, data, received, published)
             except Exception as error:  # a full disk, a closed file: counted on /diagnostics, the node goes on
                 self.failed_writes += 1
                 self.get_logger().error(f"could not write a message of {topic}: {error}", throttle_duration_sec=1.0)
-        return record
 
     def recorded_topics(self) -> list[str]:
         return list(self.subscriptions_by_topic)

@@ -6,6 +6,7 @@
     implant-train bc --demos models/hopper/demos.npz --out models/hopper/bc [--dropout 0.2]
     implant-train gail --demos models/hopper/demos.npz --run training_runs/hopper_gail --out models/hopper/gail
         [--expert-noise 0.05] [--nuisance action|state]
+    implant-train pipeline --env Hopper --seeds 0 1 2 [--address ray://head:10001]   # all of it, as Ray tasks
 """
 
 from __future__ import annotations
@@ -62,7 +63,8 @@ def _export_expert(args: argparse.Namespace) -> None:
 
     env = Environment(config.env)
     result = bundle(env, "expert", policy_from_sac_actor(model.actor, env), gamma=config.gamma)
-    result.card = make_card(training_command=f"implant-train expert --env {config.env} --seed {config.seed} "
+    result.card = make_card(command=args.invocation,
+                            training_command=f"implant-train expert --env {config.env} --seed {config.seed} "
                             f"--algorithm {config.algorithm} --steps {config.total_steps} --out {run.name}",
                             algorithm=ALGORITHMS[config.algorithm][1],
                             seed=config.seed, steps=steps, training_wall_time_s=round(wall),
@@ -106,7 +108,7 @@ def _bc(args: argparse.Namespace) -> None:
     start = time.monotonic()
     result, losses = train_bc(env_name, obs, actions, args.steps, args.lr, args.dropout, args.seed, variant,
                               CsvLog(log_path, ["step", "loss"]))
-    result.card = make_card(algorithm="behavioural cloning", seed=args.seed, steps=args.steps,
+    result.card = make_card(command=args.invocation, algorithm="behavioural cloning", seed=args.seed, steps=args.steps,
                             pairs=len(actions), dropout=args.dropout, learning_rate=args.lr,
                             final_loss=round(losses[-1], 6), training_wall_time_s=round(time.monotonic() - start),
                             evaluation=evaluate_bundle(result, args.eval_episodes))
@@ -131,7 +133,7 @@ def _gail(args: argparse.Namespace) -> None:
     if variant != "plain":
         kind += f"_{variant}"
     result = trainer.export(kind, {})
-    result.card = make_card(algorithm="GAIL (TRPO generator, sb3-contrib)", seed=args.seed,
+    result.card = make_card(command=args.invocation, algorithm="GAIL (TRPO generator, sb3-contrib)", seed=args.seed,
                             steps=trainer.model.num_timesteps, pairs=len(actions), expert_noise=args.expert_noise,
                             hyperparameters=config.trpo_kwargs(),
                             training_wall_time_s=round(trainer.stopwatch.elapsed),
@@ -139,6 +141,23 @@ def _gail(args: argparse.Namespace) -> None:
     result.save(args.out)
     plot_run(run)
     print(f"{args.out}: {result.card['evaluation']['return_mean']} ± {result.card['evaluation']['return_std']}")
+
+
+def _pipeline(args: argparse.Namespace) -> None:
+    from implant_training.jobs import Budgets, pipeline, run_jobs
+
+    budgets = Budgets(expert_steps=args.expert_steps, expert_algorithm=args.expert_algorithm,
+                      expert_extra=["--learning-starts", str(args.expert_learning_starts), "--eval-every",
+                                    str(args.expert_eval_every), "--checkpoint-every", str(args.expert_eval_every)],
+                      export_checkpoint=args.export_checkpoint, eval_episodes=args.eval_episodes,
+                      demo_episodes=args.demo_episodes, bc_steps=args.bc_steps, gail_steps=args.gail_steps,
+                      variant_steps=args.variant_steps, n_steps=args.n_steps, threads=args.threads)
+    jobs = [job for env in args.env for job in pipeline(env, args.seeds, budgets, tuple(args.stages))]
+    records = run_jobs(jobs, Path(args.models), Path(args.runs), address=args.address, num_cpus=args.num_cpus,
+                       progress=not args.no_progress, shown_roots=(args.models, args.runs))
+    for record in records:
+        print(f"{record['job']}: {record['wall_s']:.0f} s on node {record['node'][:12]} -> {record['product']}")
+    print(f"{len(records)} job(s) ran, {len(jobs) - len(records)} product(s) were already in {args.models}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -200,6 +219,33 @@ def build_parser() -> argparse.ArgumentParser:
     gail.add_argument("--run", required=True, help="run directory for checkpoints and curves (resumable)")
     gail.set_defaults(func=_gail)
 
+    from implant_training.jobs import STAGES
+
+    jobs = sub.add_parser("pipeline", help="every stage (expert, demonstrations, BC, GAIL and its variants) for "
+                          "environments and training seeds, as Ray tasks (local, or a cluster's --address)")
+    jobs.add_argument("--env", nargs="+", choices=ENV_NAMES, default=["Hopper"])
+    jobs.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds of BC and GAIL")
+    jobs.add_argument("--stages", nargs="+", choices=STAGES, default=list(STAGES))
+    jobs.add_argument("--models", default="models", help="where the bundles go (and are found: those are skipped)")
+    jobs.add_argument("--runs", default="training_runs", help="checkpoints, on the node that runs each job")
+    jobs.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray)")
+    jobs.add_argument("--num-cpus", type=int, default=None, help="local Ray: CPUs (default: every core)")
+    jobs.add_argument("--expert-steps", type=int, default=1_000_000)
+    jobs.add_argument("--expert-algorithm", choices=["sac", "tqc"], default="sac")
+    jobs.add_argument("--expert-learning-starts", type=int, default=10_000)
+    jobs.add_argument("--expert-eval-every", type=int, default=10_000)
+    jobs.add_argument("--export-checkpoint", choices=["best", "last"], default="best")
+    jobs.add_argument("--eval-episodes", type=int, default=10)
+    jobs.add_argument("--demo-episodes", type=int, default=10)
+    jobs.add_argument("--bc-steps", type=int, default=20_000)
+    jobs.add_argument("--gail-steps", type=int, default=1_000_000)
+    jobs.add_argument("--variant-steps", type=int, default=500_000)
+    jobs.add_argument("--n-steps", type=int, default=None,
+                      help="TRPO batch (default: the shipped bundles': 1024 for Hopper, 5000 otherwise)")
+    jobs.add_argument("--threads", type=int, default=1, help="torch threads per job")
+    jobs.add_argument("--no-progress", action="store_true")
+    jobs.set_defaults(func=_pipeline)
+
     plot = sub.add_parser("plot", help="write PNG learning curves for a run directory")
     plot.add_argument("run")
     plot.set_defaults(func=lambda a: print(__import__("implant_training.plots", fromlist=["plot_run"])
@@ -207,8 +253,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None, shown_as: list[str] | None = None) -> None:
+    """Run one subcommand. The cards record the command line as ``shown_as`` (default: ``argv`` as given, so that
+    paths typed relative stay relative; the pipeline shows its jobs with the paths the user gave it)."""
+    import sys
+
     args = build_parser().parse_args(argv)
+    args.invocation = " ".join(["implant-train", *(shown_as or (sys.argv[1:] if argv is None else argv))])
     args.func(args)
 
 

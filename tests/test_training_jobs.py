@@ -1,0 +1,93 @@
+"""The training pipeline as Ray tasks on a two-node local Ray cluster, with tiny budgets: every product lands in
+models/ with its card, jobs run on both nodes, a second call makes nothing again, and a lost product is remade."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from implant_core.bundle import ModelBundle
+from implant_training.jobs import Budgets, pipeline, run_jobs
+
+ray = pytest.importorskip("ray")
+from ray.cluster_utils import Cluster  # noqa: E402
+
+TINY = Budgets(expert_steps=300, expert_extra=["--learning-starts", "100", "--eval-every", "300",
+                                               "--checkpoint-every", "300", "--buffer-size", "1000"],
+               export_checkpoint="last", eval_episodes=1, demo_episodes=4, bc_steps=30, gail_steps=1024,
+               variant_steps=1024, n_steps=512)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    cluster.add_node(num_cpus=1)
+    cluster.wait_for_nodes()
+    ray.init(address=cluster.address, log_to_driver=False)
+    yield cluster
+    ray.shutdown()
+    cluster.shutdown()
+
+
+def test_the_pipeline_orders_every_job_after_its_inputs():
+    jobs = pipeline("Walker2d", [0, 2], Budgets())
+    made = set()
+    for job in jobs:
+        assert set(job.inputs) <= made, job.name
+        made.add(job.product)
+    names = {job.product for job in jobs}
+    assert {"walker2d/expert", "walker2d/demos.npz", "walker2d/gail", "walker2d/bc_dropout_state_nuisance",
+            "walker2d/seed2/gail", "walker2d/seed2/gail_action_nuisance", "walker2d/seed2/bc"} <= names
+    assert len(names) == len(jobs) == 2 + 2 * (6 + 4)
+    with pytest.raises(ValueError, match="unknown stages"):
+        pipeline("Hopper", [0], Budgets(), ("expert", "ppo"))
+
+
+@pytest.mark.timeout(900)
+def test_training_jobs_run_on_a_two_node_ray_cluster_and_land_in_models(cluster, tmp_path):
+    models, runs = tmp_path / "models", tmp_path / "runs"
+    jobs = pipeline("Hopper", [0, 1], TINY, ("expert", "demos", "bc", "gail"))
+    jobs = [j for j in jobs if "nuisance" not in j.product and "dropout" not in j.product]  # expert, demos, bc, gail
+    records = run_jobs(jobs, models, runs, progress=False, shown_roots=("models", "training_runs"))
+    assert sorted(r["product"] for r in records) == sorted(j.product for j in jobs)
+    assert len({r["node"] for r in records}) == 2, "the two seeds' jobs ran side by side, one on each node"
+    for product in ("hopper/expert", "hopper/bc", "hopper/gail", "hopper/seed1/bc", "hopper/seed1/gail"):
+        bundle = ModelBundle.load(models / product)
+        assert bundle.environment == "Hopper" and bundle.card["evaluation"]["episodes"] == 1, product
+    card = ModelBundle.load(models / "hopper/seed1/gail").card
+    assert card["seed"] == 1
+    # The card names the command as run from the repository, not the worker's folders nor Ray's own arguments.
+    assert card["command"].startswith("implant-train gail --demos models/hopper/demos.npz --seed 1 ")
+    assert "--run training_runs/hopper_gail_s1 --out models/hopper/seed1/gail" in card["command"]
+    assert str(tmp_path) not in json.dumps(ModelBundle.load(models / "hopper/expert").card)
+    assert json.loads((models / "hopper/gail/bundle.json").read_text())["kind"] == "gail"
+    assert (models / "hopper/demos.npz").exists() and (runs / "hopper_gail_s1").is_dir()
+
+    assert run_jobs(jobs, models, runs, progress=False) == [], "everything is made: nothing runs again"
+    for path in (models / "hopper/seed1/bc").iterdir():
+        path.unlink()
+    (models / "hopper/seed1/bc").rmdir()
+    again = run_jobs(jobs, models, runs, progress=False)
+    assert [r["product"] for r in again] == ["hopper/seed1/bc"]
+
+
+@pytest.mark.timeout(600)
+def test_a_sweep_runs_on_the_two_node_cluster_as_on_one_machine(cluster, tmp_path):
+    from implant_eval.episode import run_episode
+    from implant_eval.sweep import grid, run_sweep
+
+    from implant_core.perturbations import PerturbationConfig
+
+    models = tmp_path / "models"
+    for agent, kind in (("gail", "gail"), ("bc", "bc")):
+        ModelBundle.random("Hopper", seed=len(agent), kind=kind).save(models / "hopper" / agent)
+    assert len([n for n in ray.nodes() if n["Alive"]]) == 2
+    cells = grid(["Hopper"], ["BC", "IMPLANT"], ["motor 0.1"], [0, 1], budget=4, max_steps=20)
+    records = run_sweep(cells, tmp_path / "results", models, address=cluster.address, progress=False)
+    assert len(records) == 4
+    for record in records:
+        bundle = ModelBundle.load(models / "hopper" / ("bc" if record["method"] == "BC" else "gail"))
+        direct = run_episode(bundle, "policy" if record["method"] == "BC" else "implant",
+                             PerturbationConfig("motor", 0.1, seed=record["seed"]), record["seed"], 4, None, 20)
+        assert direct.episode_return == record["episode_return"], record["cell_id"]

@@ -1,0 +1,206 @@
+"""The training pipeline as Ray tasks: (environment, stage, seed) jobs on this machine or on a Ray cluster.
+
+    implant-train pipeline --env Hopper --seeds 0 1 2                        # a local Ray, every core
+    implant-train pipeline --env Hopper Walker2d --address ray://head:10001 # a cluster
+
+One job is one ``implant-train`` subcommand (expert, export-expert, demos, bc, gail), run inside a Ray worker with
+the same arguments as on the command line, so each resumes from its checkpoints exactly as it does there. Jobs wait
+for the ones whose products they read (export for the expert, demonstrations for the export, BC and GAIL for the
+demonstrations); the products (model bundles and the demonstrations: a few hundred kB each) travel as bytes, so a
+job may run on any node, and the driver writes each product into ``models/`` as soon as it is done, card included.
+A product already in ``models/`` is not made again. Checkpoints stay in ``runs/`` on the node that ran the job
+(a job that is started again resumes where that node's directory holds its checkpoint).
+
+Seed 0's bundles keep the shipped names (``models/<env>/gail``); other training seeds go under
+``models/<env>/seed<k>/``. The expert and its demonstrations are shared by every seed, as in the paper.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+STAGES = ("expert", "demos", "bc", "gail", "variants")
+GAIL_VARIANTS = [("gail_expert_noise", ["--expert-noise", "0.05"]), ("gail_state_nuisance", ["--nuisance", "state"]),
+                 ("gail_action_nuisance", ["--nuisance", "action"])]
+
+
+@dataclass
+class Budgets:
+    """Training budgets (the defaults are what the shipped models used; tests pass tiny ones)."""
+
+    expert_steps: int = 1_000_000
+    expert_algorithm: str = "sac"
+    expert_extra: list[str] = field(default_factory=list)  # e.g. --learning-starts for a smoke run
+    export_checkpoint: str = "best"
+    eval_episodes: int = 10
+    demo_episodes: int = 10
+    bc_steps: int = 20_000
+    gail_steps: int = 1_000_000
+    variant_steps: int = 500_000
+    n_steps: int | None = None  # TRPO batch (None: the shipped bundles', 1024 for Hopper, 5000 otherwise)
+    threads: int = 1
+
+
+@dataclass
+class Job:
+    """``implant-train`` calls run one after the other on one node. ``product`` (relative to the models root) is
+    what the job makes; ``inputs`` the products of other jobs it reads."""
+
+    name: str
+    commands: list[list[str]]
+    product: str
+    inputs: list[str] = field(default_factory=list)
+
+
+def pipeline(env: str, seeds: list[int], budgets: Budgets, stages: tuple[str, ...] = STAGES) -> list[Job]:
+    """The jobs that make an environment's bundles, in an order where every job comes after its inputs.
+
+    ``{models}`` and ``{runs}`` in the commands are filled in by the worker that runs the job.
+    """
+    unknown = set(stages) - set(STAGES)
+    if unknown:
+        raise ValueError(f"unknown stages {sorted(unknown)}: choose from {STAGES}")
+    e = env.lower()
+    expert, demos = f"{e}/expert", f"{e}/demos.npz"
+    jobs: list[Job] = []
+    if "expert" in stages:
+        # Training and export in one job: the export reads the run's checkpoints, on the node that wrote them.
+        run = f"{{runs}}/{e}_expert_s0"
+        jobs.append(Job(f"{env} expert", [
+            ["expert", "--env", env, "--algorithm", budgets.expert_algorithm, "--steps", str(budgets.expert_steps),
+             "--seed", "0", "--threads", str(budgets.threads), "--out", run, *budgets.expert_extra],
+            ["export-expert", "--run", run, "--out", f"{{models}}/{expert}", "--eval-episodes",
+             str(budgets.eval_episodes), "--checkpoint", budgets.export_checkpoint]], product=expert))
+    if "demos" in stages:
+        jobs.append(Job(f"{env} demos", [["demos", "--expert", f"{{models}}/{expert}", "--episodes",
+                                         str(budgets.demo_episodes), "--seed", "1000", "--out", f"{{models}}/{demos}"]],
+                        product=demos, inputs=[expert]))
+    # The shipped bundles' TRPO batch (scripts/train_env.sh's reasons): Table 5's 50000 leaves 20 updates in 1M steps.
+    n_steps = ["--n-steps", str(budgets.n_steps or (1024 if env == "Hopper" else 5000))]
+    for seed in seeds:
+        where = e if seed == 0 else f"{e}/seed{seed}"
+        common = ["--demos", f"{{models}}/{demos}", "--seed", str(seed), "--eval-episodes", str(budgets.eval_episodes)]
+        if "bc" in stages:
+            for nuisance, suffix in (("none", ""), ("action", "_action_nuisance"), ("state", "_state_nuisance")):
+                for dropout in (False, True):
+                    name = "bc" + ("_dropout" if dropout else "") + suffix
+                    command = ["bc", *common, "--nuisance", nuisance, "--steps", str(budgets.bc_steps),
+                               "--out", f"{{models}}/{where}/{name}"] + (["--dropout", "0.2"] if dropout else [])
+                    jobs.append(Job(f"{env} {name} seed {seed}", [command], product=f"{where}/{name}",
+                                    inputs=[demos]))
+        gails = ([("gail", [], budgets.gail_steps)] if "gail" in stages else []) + \
+            ([(name, extra, budgets.variant_steps) for name, extra in GAIL_VARIANTS] if "variants" in stages else [])
+        for name, extra, steps in gails:
+            jobs.append(Job(f"{env} {name} seed {seed}",
+                            [["gail", *common, "--steps", str(steps), *n_steps, "--threads", str(budgets.threads),
+                              "--run", f"{{runs}}/{e}_{name}_s{seed}", "--out", f"{{models}}/{where}/{name}", *extra]],
+                            product=f"{where}/{name}", inputs=[demos]))
+    return jobs
+
+
+# ---------------------------------------------------------------------------------------------- files as bytes
+def pack(root: Path, relative: str) -> dict[str, bytes]:
+    """A product (a folder or a file under ``root``) as {path relative to root: bytes}."""
+    path = root / relative
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+    return {str(p.relative_to(root)): p.read_bytes() for p in files}
+
+
+def unpack(root: Path, files: dict[str, bytes]) -> None:
+    """Write packed files under ``root`` (each through a temporary name, so a reader never sees half a file)."""
+    for relative, data in files.items():
+        path = root / relative
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".part")
+        tmp.write_bytes(data)
+        tmp.replace(path)
+
+
+def built(models: Path, product: str) -> bool:
+    path = models / product
+    return (path / "bundle.json").exists() if not product.endswith(".npz") else path.exists()
+
+
+def run_job(job: Job, models: str, runs: str, shown_roots: tuple[str, str], *inputs: dict) -> dict:
+    """Run one job in this process (a Ray worker): the products it reads (``inputs``: the records of the jobs that
+    made them) written under ``models`` first; returns its own product as bytes, with where and how long it ran.
+    The cards show the commands with ``shown_roots`` (the models and runs folders as the user named them), not the
+    worker's paths."""
+    from implant_training.cli import main
+
+    models_root = Path(models)
+    for made in inputs:
+        unpack(models_root, made["files"])
+    start = time.monotonic()
+    for command in job.commands:
+        main([a.replace("{models}", models).replace("{runs}", runs) for a in command],
+             shown_as=[a.replace("{models}", shown_roots[0]).replace("{runs}", shown_roots[1]) for a in command])
+    try:
+        import ray
+
+        node = ray.get_runtime_context().get_node_id() if ray.is_initialized() else "local"
+    except ImportError:
+        node = "local"
+    return {"job": job.name, "node": node, "wall_s": time.monotonic() - start, "pid": os.getpid(),
+            "files": pack(models_root, job.product)}
+
+
+def run_jobs(jobs: list[Job], models: Path, runs: Path, address: str | None = None, num_cpus: int | None = None,
+             work: Path | None = None, progress: bool = True, shown_roots: tuple[str, str] | None = None) -> list[dict]:
+    """Run ``jobs`` as Ray tasks, each after the jobs whose products it reads; products land in ``models``.
+
+    :param models: where the products go (and where those already made are found and skipped).
+    :param runs: checkpoint directory on the node that runs a job (the same path on every node).
+    :param address: a Ray cluster's address (None: a local Ray with ``num_cpus``, default every core).
+    :param work: the models folder the workers write into before the product is sent back (default:
+        ``models`` itself, fine on one machine; give a node-local path on a cluster without shared storage).
+    :param shown_roots: the models and runs folders as the cards name them (default: as given here).
+    :returns: one record per job that ran: job, node id, wall seconds, and the product's file names.
+    """
+    import ray
+    from tqdm import tqdm
+
+    shown_roots = shown_roots or (str(models), str(runs))
+    models, runs = Path(models).resolve(), Path(runs).resolve()
+    work = Path(work).resolve() if work is not None else models
+    models.mkdir(parents=True, exist_ok=True)
+    # product -> the record that carries its files: the ObjectRef of the job making it (Ray passes its value to
+    # the jobs that read it, once it is done), or the files already in models/
+    made: dict[str, object] = {}
+    todo = []
+    for job in jobs:
+        if built(models, job.product):
+            made[job.product] = {"files": pack(models, job.product)}
+        else:
+            todo.append(job)
+    if not todo:
+        return []
+    if not ray.is_initialized():
+        ray.init(address=address, num_cpus=None if address else (num_cpus or os.cpu_count()),
+                 include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(num_cpus=1, max_retries=0)(run_job)
+    pending: dict[object, Job] = {}
+    for job in todo:
+        missing = [p for p in job.inputs if p not in made]
+        if missing:
+            raise ValueError(f"{job.name} reads {missing}: not made by an earlier job nor found in {models}")
+        ref = remote.remote(job, str(work), str(runs), shown_roots, *[made[p] for p in job.inputs])
+        pending[ref] = job
+        made[job.product] = ref
+    records = []
+    bar = tqdm(total=len(todo), desc="training jobs", unit="job", disable=not progress)
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=1)
+        for ref in done:
+            job = pending.pop(ref)
+            result = ray.get(ref)
+            unpack(models, result["files"])
+            records.append({"job": job.name, "node": result["node"], "wall_s": round(result["wall_s"], 1),
+                            "product": job.product, "files": sorted(result["files"])})
+            bar.set_postfix_str(f"{job.name}: {result['wall_s']:.0f} s")
+            bar.update()
+    bar.close()
+    return records

@@ -91,3 +91,23 @@ def test_a_sweep_runs_on_the_two_node_cluster_as_on_one_machine(cluster, tmp_pat
         direct = run_episode(bundle, "policy" if record["method"] == "BC" else "implant",
                              PerturbationConfig("motor", 0.1, seed=record["seed"]), record["seed"], 4, None, 20)
         assert direct.episode_return == record["episode_return"], record["cell_id"]
+
+
+@pytest.mark.timeout(600)
+def test_a_failed_job_is_named_and_the_others_land(cluster, tmp_path):
+    from implant_training.demos import record_demonstrations
+    from implant_training.jobs import Job, JobsFailed
+
+    models = tmp_path / "models"
+    expert = ModelBundle.random("Hopper", seed=0, kind="expert")
+    expert.policy.mean_net.weights[-1] *= 0.1  # calm actions: episodes of a few dozen steps
+    (models / "hopper").mkdir(parents=True)
+    record_demonstrations(expert, episodes=4, seed=0).save(models / "hopper/demos.npz")
+    bc = ["bc", "--demos", "{models}/hopper/demos.npz", "--steps", "20", "--eval-episodes", "1"]
+    jobs = [Job("good", [bc + ["--out", "{models}/hopper/bc"]], "hopper/bc", ["hopper/demos.npz"]),
+            Job("bad", [bc + ["--trajectories", "99", "--out", "{models}/hopper/bc_dropout"]], "hopper/bc_dropout",
+                ["hopper/demos.npz"])]
+    with pytest.raises(JobsFailed, match="bad: .*99 requested") as failure:
+        run_jobs(jobs, models, tmp_path / "runs", progress=False)
+    assert [r["product"] for r in failure.value.records] == ["hopper/bc"]
+    assert ModelBundle.load(models / "hopper/bc").kind == "bc" and not (models / "hopper/bc_dropout").exists()

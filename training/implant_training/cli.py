@@ -144,7 +144,7 @@ def _gail(args: argparse.Namespace) -> None:
 
 
 def _pipeline(args: argparse.Namespace) -> None:
-    from implant_training.jobs import Budgets, pipeline, run_jobs
+    from implant_training.jobs import Budgets, JobsFailed, pipeline, run_jobs
 
     budgets = Budgets(expert_steps=args.expert_steps, expert_algorithm=args.expert_algorithm,
                       expert_extra=["--learning-starts", str(args.expert_learning_starts), "--eval-every",
@@ -153,11 +153,20 @@ def _pipeline(args: argparse.Namespace) -> None:
                       demo_episodes=args.demo_episodes, bc_steps=args.bc_steps, gail_steps=args.gail_steps,
                       variant_steps=args.variant_steps, n_steps=args.n_steps, threads=args.threads)
     jobs = [job for env in args.env for job in pipeline(env, args.seeds, budgets, tuple(args.stages))]
-    records = run_jobs(jobs, Path(args.models), Path(args.runs), address=args.address, num_cpus=args.num_cpus,
-                       progress=not args.no_progress, shown_roots=(args.models, args.runs))
+    try:
+        records = run_jobs(jobs, Path(args.models), Path(args.runs), address=args.address, num_cpus=args.num_cpus,
+                           progress=not args.no_progress, shown_roots=(args.models, args.runs))
+        failed = []
+    except JobsFailed as error:
+        records, failed = error.records, error.failed
     for record in records:
         print(f"{record['job']}: {record['wall_s']:.0f} s on node {record['node'][:12]} -> {record['product']}")
-    print(f"{len(records)} job(s) ran, {len(jobs) - len(records)} product(s) were already in {args.models}")
+    for name, why in failed:
+        print(f"{name}: FAILED: {why}")
+    print(f"{len(records)} job(s) ran, {len(failed)} failed, {len(jobs) - len(records) - len(failed)} product(s) "
+          f"were already in {args.models}")
+    if failed:
+        raise SystemExit(1)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -184,23 +184,43 @@ def run_jobs(jobs: list[Job], models: Path, runs: Path, address: str | None = No
     remote = ray.remote(num_cpus=1, max_retries=0)(run_job)
     pending: dict[object, Job] = {}
     for job in todo:
+        for product in job.inputs:  # already in models/, made by none of these jobs
+            if product not in made and built(models, product):
+                made[product] = {"files": pack(models, product)}
         missing = [p for p in job.inputs if p not in made]
         if missing:
             raise ValueError(f"{job.name} reads {missing}: not made by an earlier job nor found in {models}")
         ref = remote.remote(job, str(work), str(runs), shown_roots, *[made[p] for p in job.inputs])
         pending[ref] = job
         made[job.product] = ref
-    records = []
+    records, failed = [], []
     bar = tqdm(total=len(todo), desc="training jobs", unit="job", disable=not progress)
     while pending:
         done, _ = ray.wait(list(pending), num_returns=1)
         for ref in done:
             job = pending.pop(ref)
-            result = ray.get(ref)
+            try:
+                result = ray.get(ref)
+            except Exception as error:  # the others go on; the jobs that read its product fail with it
+                failed.append((job.name, str(error).strip().splitlines()[-1]))
+                bar.update()
+                continue
             unpack(models, result["files"])
             records.append({"job": job.name, "node": result["node"], "wall_s": round(result["wall_s"], 1),
                             "product": job.product, "files": sorted(result["files"])})
             bar.set_postfix_str(f"{job.name}: {result['wall_s']:.0f} s")
             bar.update()
     bar.close()
+    if failed:
+        raise JobsFailed(records, failed)
     return records
+
+
+class JobsFailed(RuntimeError):
+    """Some jobs failed (the products of the others are in models/): ``records`` of those that ran, ``failed``
+    (job, last line of its error) of the others."""
+
+    def __init__(self, records: list[dict], failed: list[tuple[str, str]]) -> None:
+        super().__init__(f"{len(failed)} job(s) failed ({len(records)} done): "
+                         + "; ".join(f"{name}: {why}" for name, why in failed))
+        self.records, self.failed = records, failed

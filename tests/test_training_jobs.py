@@ -21,13 +21,17 @@ TINY = Budgets(expert_steps=300, expert_extra=["--learning-starts", "100", "--ev
 
 @pytest.fixture(scope="module")
 def cluster():
+    if ray.is_initialized():  # an earlier test's local Ray (run_sweep keeps the one it started)
+        ray.shutdown()
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
-    cluster.add_node(num_cpus=1)
-    cluster.wait_for_nodes()
-    ray.init(address=cluster.address, log_to_driver=False)
-    yield cluster
-    ray.shutdown()
-    cluster.shutdown()
+    try:
+        cluster.add_node(num_cpus=1)
+        cluster.wait_for_nodes()
+        ray.init(address=cluster.address, log_to_driver=False)
+        yield cluster
+    finally:  # a cluster left running would be joined by every later ray.init() on this machine
+        ray.shutdown()
+        cluster.shutdown()
 
 
 def test_the_pipeline_orders_every_job_after_its_inputs():

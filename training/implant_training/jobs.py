@@ -18,6 +18,7 @@ Seed 0's bundles keep the shipped names (``models/<env>/gail``); other training 
 from __future__ import annotations
 
 import os
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -110,11 +111,14 @@ def pack(root: Path, relative: str) -> dict[str, bytes]:
 
 
 def unpack(root: Path, files: dict[str, bytes]) -> None:
-    """Write packed files under ``root`` (each through a temporary name, so a reader never sees half a file)."""
+    """Write packed files under ``root``, each through a temporary name of this process's own (jobs on one node
+    unpack the same inputs side by side; a reader never sees half a file); a file already as packed is kept."""
     for relative, data in files.items():
         path = root / relative
+        if path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data:
+            continue
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".part")
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.part")
         tmp.write_bytes(data)
         tmp.replace(path)
 

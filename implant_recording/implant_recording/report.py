@@ -96,14 +96,20 @@ class _TimingStats:
     def summary(self, sim_diagnostics: dict[str, str]) -> dict[str, Any]:
         ages, lags = np.asarray(self.ages), np.asarray(self.lags)
         planned = ages >= 0
-        # Each episode starts with the initial hold (zeros) until its first stamped action arrives; after that,
-        # a step without a planned action is a gap.
+        # Per episode: it starts with the initial hold (zeros) until its first stamped action arrives, after which a
+        # step without a planned action is a gap; and its clock starts again at zero, so the achieved rate is
+        # simulated time over wall time within episodes.
         episodes = np.asarray(self.episodes)
-        gaps = 0
+        stamps, log_times = np.asarray(self.stamps), np.asarray(self.log_times)
+        gaps = simulated = wall = 0
         for episode in np.unique(episodes):
-            mine = planned[episodes == episode]
-            if mine.any():
-                gaps += int((~mine[int(np.argmax(mine)):]).sum())
+            mine = episodes == episode
+            held = planned[mine]
+            if held.any():
+                gaps += int((~held[int(np.argmax(held)):]).sum())
+            if mine.sum() > 1:
+                simulated += int(stamps[mine][-1] - stamps[mine][0])
+                wall += int(log_times[mine][-1] - log_times[mine][0])
         out: dict[str, Any] = {
             "steps": len(ages),
             "steps_with_a_planned_action": int(planned.sum()),
@@ -116,14 +122,6 @@ class _TimingStats:
             "compensated_steps": _percentiles(np.asarray(self.compensated)),
             "warm_started_decisions": self.warm,
         }
-        # Each episode's clock starts again at zero: the rate is simulated time over wall time within episodes.
-        simulated = wall = 0
-        stamps, log_times = np.asarray(self.stamps), np.asarray(self.log_times)
-        for episode in np.unique(episodes):
-            mine = episodes == episode
-            if mine.sum() > 1:
-                simulated += int(stamps[mine][-1] - stamps[mine][0])
-                wall += int(log_times[mine][-1] - log_times[mine][0])
         if simulated > 0 and wall > 0:
             out["achieved_real_time_factor"] = simulated / wall
         for key in ("missed_ticks", "late_actions", "dropped_commands", "initial_hold_steps", "late_perturbations"):

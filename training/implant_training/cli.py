@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -265,8 +266,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None, shown_as: list[str] | None = None) -> None:
     """Run one subcommand. The cards record the command line as ``shown_as`` (default: ``argv`` as given, so that
     paths typed relative stay relative; the pipeline shows its jobs with the paths the user gave it)."""
-    import sys
-
     args = build_parser().parse_args(argv)
     args.invocation = " ".join(["implant-train", *(shown_as or (sys.argv[1:] if argv is None else argv))])
     args.func(args)

@@ -142,14 +142,10 @@ def run_job(job: Job, models: str, runs: str, shown_roots: tuple[str, str], *inp
     for command in job.commands:
         main([a.replace("{models}", models).replace("{runs}", runs) for a in command],
              shown_as=[a.replace("{models}", shown_roots[0]).replace("{runs}", shown_roots[1]) for a in command])
-    try:
-        import ray
+    import ray
 
-        node = ray.get_runtime_context().get_node_id() if ray.is_initialized() else "local"
-    except ImportError:
-        node = "local"
-    return {"job": job.name, "node": node, "wall_s": time.monotonic() - start, "pid": os.getpid(),
-            "files": pack(models_root, job.product)}
+    node = ray.get_runtime_context().get_node_id() if ray.is_initialized() else "local"
+    return {"job": job.name, "node": node, "wall_s": time.monotonic() - start, "files": pack(models_root, job.product)}
 
 
 def run_jobs(jobs: list[Job], models: Path, runs: Path, address: str | None = None, num_cpus: int | None = None,

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from implant_core.bundle import ModelBundle
-from implant_training.jobs import Budgets, pipeline, run_jobs
+from implant_training.jobs import SHIPPED_GAIL_STEPS, Budgets, pipeline, run_jobs
 
 ray = pytest.importorskip("ray")
 from ray.cluster_utils import Cluster  # noqa: E402
@@ -44,6 +44,11 @@ def test_the_pipeline_orders_every_job_after_its_inputs():
     assert {"walker2d/expert", "walker2d/demos.npz", "walker2d/gail", "walker2d/bc_dropout_state_nuisance",
             "walker2d/seed2/gail", "walker2d/seed2/gail_action_nuisance", "walker2d/seed2/bc"} <= names
     assert len(names) == len(jobs) == 2 + 2 * (6 + 4)
+    # the plain baselines alone (the grid over training seeds): BC, BC-Dropout and GAIL at the shipped budgets
+    plain = pipeline("Hopper", [1], Budgets(), ("bc", "gail"))
+    assert sorted(j.product for j in plain) == ["hopper/seed1/bc", "hopper/seed1/bc_dropout", "hopper/seed1/gail"]
+    steps = {env: next(j for j in pipeline(env, [0], Budgets(), ("gail",))).commands[0] for env in SHIPPED_GAIL_STEPS}
+    assert {env: int(c[c.index("--steps") + 1]) for env, c in steps.items()} == SHIPPED_GAIL_STEPS
     with pytest.raises(ValueError, match="unknown stages"):
         pipeline("Hopper", [0], Budgets(), ("expert", "ppo"))
 

@@ -226,13 +226,13 @@ class Launcher:
         while not monitor.done:
             self.check_nodes()
             self.executor.spin_once(timeout_sec=0.1)
+            monitor.poll()
             finished = sum(r.length for r in monitor.results)
             current = finished + (monitor.step if not monitor.done else 0)
             bar.update(max(0, current - done_steps))
             done_steps = max(done_steps, current)
-            latency = monitor.latencies[-1] if monitor.latencies else 0.0
             bar.set_postfix(episode=len(monitor.results) + 1, ret=f"{monitor.episode_return:.1f}",
-                            plan_ms=f"{latency:.1f}", refresh=False)
+                            plan_ms=f"{monitor.planning_ms:.1f}", refresh=False)
         bar.close()
         lifecycle.deactivate([NODE_NAMES["sim"]])
 

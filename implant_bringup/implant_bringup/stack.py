@@ -35,10 +35,10 @@ from implant_bringup.run_config import RunConfig, run_domain_id, run_metadata
 from implant_core.bundle import ModelBundle
 from implant_msgs.msg import EpisodeStep, PlannerDiagnostics
 from implant_msgs.srv import ResetEpisode
-from implant_recording.recorder import TAP_SUFFIX
 from implant_ros import topics
 from implant_ros.managed import AUTOSTART, DIAGNOSTICS_PERIOD, ParameterSpec, check_parameters
 from implant_ros.qos import LOOP_QOS
+from implant_ros.tap import TAP_SUFFIX, Tap
 
 NODE_NAMES = {"sim": "implant_sim", "perturbation": "implant_perturbation", "planner": "implant_planner",
               "recorder": "implant_recorder"}
@@ -120,7 +120,11 @@ class EpisodeResult:
 
 
 class RunMonitor(Node):
-    """Starts the run once everything is connected, follows it, and collects the finished episodes."""
+    """Starts the run once everything is connected, follows it, and collects the finished episodes.
+
+    It reads the episode steps and planner diagnostics (125 a second each in real time) in batches, through a
+    :class:`~implant_ros.tap.Tap`: whoever waits for the run calls :meth:`poll` a few times a second.
+    """
 
     def __init__(self, config: RunConfig, **kwargs) -> None:
         super().__init__("implant_run_monitor", **kwargs)
@@ -130,11 +134,11 @@ class RunMonitor(Node):
         self.results: list[EpisodeResult] = []
         self.step = 0
         self.episode_return = 0.0
-        self.latencies: list[float] = []
+        self.planning_ms = 0.0  # the newest decision's planning time (the progress bar shows it)
         self.lock = threading.Lock()
-        self.create_subscription(EpisodeStep, topics.EPISODE_STEP, self.on_step, LOOP_QOS)
-        self.create_subscription(PlannerDiagnostics, topics.PLANNER_DIAGNOSTICS,
-                                 lambda m: self.latencies.append(m.planning_time_ms), LOOP_QOS)
+        self.tap = Tap(self)
+        self.steps = self.tap.subscribe(EpisodeStep, topics.EPISODE_STEP, LOOP_QOS)
+        self.planner_diagnostics = self.tap.subscribe(PlannerDiagnostics, topics.PLANNER_DIAGNOSTICS, LOOP_QOS)
         self.reset_client = self.create_client(ResetEpisode, topics.RESET_SERVICE)
         self.roles = [role for role in BRINGUP_ORDER if role != "recorder" or config.record]
 
@@ -151,6 +155,17 @@ class RunMonitor(Node):
         if not self.reset_client.service_is_ready():
             missing.append("service sim/reset")
         return missing
+
+    def poll(self) -> None:
+        """Take the steps and diagnostics that arrived since the last call."""
+        for msg, _, _ in Tap.take(self.steps):
+            self.on_step(msg)
+        for msg, _, _ in Tap.take(self.planner_diagnostics):
+            self.planning_ms = msg.planning_time_ms
+
+    def destroy_node(self) -> None:
+        self.tap.destroy()
+        super().destroy_node()
 
     def on_step(self, msg: EpisodeStep) -> None:
         with self.lock:
@@ -260,6 +275,7 @@ class InProcessStack:
                 if time.monotonic() > deadline:
                     raise TimeoutError(f"{self.config.episodes} episodes did not finish in {timeout} s")
                 time.sleep(0.02)
+                self.monitor.poll()
         finally:
             self.lifecycle.deactivate([NODE_NAMES["sim"]])
         return list(self.monitor.results[: self.config.episodes])

@@ -6,9 +6,9 @@ reliability and durability follow what the publishers offer. The middleware's re
 the publisher's source timestamp the publish time. Every ``flush_period`` the chunk in progress is written out, so
 a recorder killed with SIGKILL loses at most that much; SIGINT/SIGTERM finish the file with its index.
 
-Batched: the subscriptions belong to a second node of the process that no executor spins, and every
-``poll_period`` the recorder takes what waits in each of them (their queues hold 1000 messages) and writes it in
-receive-time order. A real-time stack publishes about a thousand messages a second; one executor callback each
+Batched (implant_ros.tap): the subscriptions belong to a second node of the process that no executor spins, and
+every ``poll_period`` the recorder takes what waits in each of them (their queues hold 1000 messages) and writes it
+in receive-time order. A real-time stack publishes about a thousand messages a second; one executor callback each
 cost the recorder 0.4 of this machine's two cores, and woke it a thousand times a second beside the simulator's
 timer. The log times are the middleware's, so batching moves no message in time.
 """
@@ -19,16 +19,15 @@ import json
 import time
 from pathlib import Path
 
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from implant_recording.bag_writer import COMPRESSIONS, BagWriter
 from implant_recording.interfaces import message_class, qos_yaml
 from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec, RateMeter
 from implant_ros.runner import run_node
+from implant_ros.tap import Tap
 
 ALWAYS_EXCLUDED = ("/parameter_events",)
-TAP_SUFFIX = "_tap"  # the node that holds a recorder's subscriptions is the recorder's name and this
 
 
 PARAMETERS = [
@@ -57,7 +56,7 @@ class RecorderNode(ManagedNode):
     def __init__(self, **kwargs) -> None:
         super().__init__("implant_recorder", **kwargs)
         self.writer: BagWriter | None = None
-        self.tap: Node | None = None  # holds the subscriptions; never spun (see the module's docstring)
+        self.tap: Tap | None = None  # holds the subscriptions; never spun (see the module's docstring)
         self.subscriptions_by_topic: dict[str, object] = {}
         self.recording_timers: list = []
         self.held_back: list[tuple[int, int, str, bytes]] = []
@@ -80,9 +79,7 @@ class RecorderNode(ManagedNode):
             raise ParameterError(f"parameter 'output': cannot write {self.output}: {error}") from None
         self.failed_writes = 0
         self.message_rate = RateMeter()
-        # Not the process's arguments: a remapped node name would be the recorder's twin.
-        self.tap = Node(self.get_name() + TAP_SUFFIX, namespace=self.get_namespace(), context=self.context,
-                        use_global_arguments=False, start_parameter_services=False, enable_rosout=False)
+        self.tap = Tap(self)
 
     def activate(self) -> None:
         self.recording_timers = [self.create_timer(self.discovery_period, self.discover),
@@ -97,7 +94,7 @@ class RecorderNode(ManagedNode):
         # recorder said their last words).
         self.take_waiting(everything=True)
         for subscription in self.subscriptions_by_topic.values():
-            self.tap.destroy_subscription(subscription)  # only a configured recorder has any
+            self.tap.unsubscribe(subscription)  # only a configured recorder has any
         self.subscriptions_by_topic.clear()
         if self.writer is not None:
             self.writer.flush()
@@ -106,7 +103,7 @@ class RecorderNode(ManagedNode):
         self.deactivate()
         self.close()
         if self.tap is not None:
-            self.tap.destroy_node()
+            self.tap.destroy()
             self.tap = None
 
     def diagnostics(self) -> tuple[str, dict, bool]:
@@ -139,8 +136,7 @@ class RecorderNode(ManagedNode):
             qos = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-            self.subscriptions_by_topic[topic] = self.tap.create_subscription(
-                message_class(type_name), topic, lambda *_: None, qos, raw=True)
+            self.subscriptions_by_topic[topic] = self.tap.subscribe(message_class(type_name), topic, qos, raw=True)
 
     def take_waiting(self, everything: bool = False) -> None:
         """Write what waits in the subscriptions, in receive-time order. A message received after the take began
@@ -149,11 +145,8 @@ class RecorderNode(ManagedNode):
         began = time.time_ns()
         taken = self.held_back
         for topic, subscription in self.subscriptions_by_topic.items():
-            with subscription.handle:
-                while (message := subscription.handle.take_message(subscription.msg_type, True)) is not None:
-                    data, info = message
-                    received = info.get("received_timestamp") or time.time_ns()
-                    taken.append((received, info.get("source_timestamp") or received, topic, data))
+            taken += [(received, published, topic, data)
+                      for data, received, published in Tap.take(subscription, raw=True)]
         taken.sort(key=lambda m: m[0])
         cut = len(taken) if everything else next((i for i, m in enumerate(taken) if m[0] > began), len(taken))
         self.held_back = taken[cut:]

@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 STAGES = ("expert", "demos", "bc", "gail", "variants")
+# What the shipped GAIL bundles were trained for (their cards): Hopper's reward model needs the longest.
+SHIPPED_GAIL_STEPS = {"Hopper": 2_000_000, "Walker2d": 1_500_000, "HalfCheetah": 1_000_000}
 GAIL_VARIANTS = [("gail_expert_noise", ["--expert-noise", "0.05"]), ("gail_state_nuisance", ["--nuisance", "state"]),
                  ("gail_action_nuisance", ["--nuisance", "action"])]
 
@@ -39,7 +41,7 @@ class Budgets:
     eval_episodes: int = 10
     demo_episodes: int = 10
     bc_steps: int = 20_000
-    gail_steps: int = 1_000_000
+    gail_steps: int | None = None  # None: the shipped bundles' (SHIPPED_GAIL_STEPS)
     variant_steps: int = 500_000
     n_steps: int | None = None  # TRPO batch (None: the shipped bundles', 1024 for Hopper, 5000 otherwise)
     threads: int = 1
@@ -84,15 +86,20 @@ def pipeline(env: str, seeds: list[int], budgets: Budgets, stages: tuple[str, ..
     for seed in seeds:
         where = e if seed == 0 else f"{e}/seed{seed}"
         common = ["--demos", f"{{models}}/{demos}", "--seed", str(seed), "--eval-episodes", str(budgets.eval_episodes)]
-        if "bc" in stages:
-            for nuisance, suffix in (("none", ""), ("action", "_action_nuisance"), ("state", "_state_nuisance")):
+        # BC on the plain observation is a baseline of every setting; the nuisance BCs (like GAIL's variants)
+        # serve only the causal-confusion settings.
+        bc_nuisances = ([("none", "")] if "bc" in stages else []) + \
+            ([("action", "_action_nuisance"), ("state", "_state_nuisance")] if "variants" in stages else [])
+        if bc_nuisances:
+            for nuisance, suffix in bc_nuisances:
                 for dropout in (False, True):
                     name = "bc" + ("_dropout" if dropout else "") + suffix
                     command = ["bc", *common, "--nuisance", nuisance, "--steps", str(budgets.bc_steps),
                                "--out", f"{{models}}/{where}/{name}"] + (["--dropout", "0.2"] if dropout else [])
                     jobs.append(Job(f"{env} {name} seed {seed}", [command], product=f"{where}/{name}",
                                     inputs=[demos]))
-        gails = ([("gail", [], budgets.gail_steps)] if "gail" in stages else []) + \
+        gail_steps = budgets.gail_steps or SHIPPED_GAIL_STEPS[env]
+        gails = ([("gail", [], gail_steps)] if "gail" in stages else []) + \
             ([(name, extra, budgets.variant_steps) for name, extra in GAIL_VARIANTS] if "variants" in stages else [])
         for name, extra, steps in gails:
             jobs.append(Job(f"{env} {name} seed {seed}",

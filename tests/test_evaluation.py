@@ -103,3 +103,49 @@ def test_paper_numbers_cover_the_noise_tables_of_every_environment():
     assert paper_value("transition 0.005", "Hopper", "GAIL") == (1377, 901)  # Table 6
     assert paper_value("clean", "HalfCheetah", "GAIL-Expert-Noise") == (3481, 635)
     assert paper_value("motor 0.3", "Hopper", "IMPLANT") is None
+
+
+def test_a_sweep_over_training_seeds_reads_each_runs_bundles_and_the_tables_pool_over_runs(models, tmp_path):
+    from implant_eval.cli import main
+
+    # A second training run: other random weights, under models/hopper/seed1/ as the pipeline lays it out.
+    for agent, kind in (("gail", "gail"), ("bc", "bc")):
+        ModelBundle.random("Hopper", seed=100 + len(agent), kind=kind).save(models / "hopper" / "seed1" / agent)
+    cells = grid(["Hopper"], ["Expert", "GAIL", "IMPLANT"], ["clean"], [0, 1], max_steps=20, training_seeds=[0, 1])
+    assert sum(c.method == "Expert" for c in cells) == 2, "one expert: its cells are training seed 0's alone"
+    assert cells[2].bundle_path(models) == models / "hopper" / "gail" and \
+        cells[4].bundle_path(models) == models / "hopper" / "seed1" / "gail"
+    results = tmp_path / "results"
+    assert main(["sweep", "--envs", "Hopper", "--methods", "Expert", "GAIL", "IMPLANT", "--settings", "clean",
+                 "--seeds", "0", "1", "--training-seeds", "0", "1", "--max-steps", "20", "--results", str(results),
+                 "--models", str(models), "--num-cpus", "2"]) == 0
+    records = [json.loads(p.read_text()) for p in sorted((results / "cells").glob("*.json"))]
+    assert len(records) == 10
+    for r in records:
+        assert r["bundle"].startswith("models/hopper/seed1/" if r["training_seed"] else "models/hopper/")
+    gail = {r["training_seed"]: r["episode_return"] for r in records if r["method"] == "GAIL" and r["seed"] == 0}
+    assert gail[0] != gail[1], "the two training runs' policies differ"
+    assert main(["tables", "--results", str(results)]) == 0
+    assert "over training runs" in (results / "summary.md").read_text()
+    assert "2 runs × 2" in (results / "training_seeds.md").read_text()
+    assert "over_training_seeds" in json.loads((results / "improvement.json").read_text())["Hopper"]
+    # The per-evaluation-seed view keeps to the shipped bundles (training seed 0).
+    assert "(n=2)" in (results / "results.md").read_text()
+
+
+def test_training_run_means_and_their_95_percent_interval():
+    from implant_eval.tables import aggregate, improvement_over_training_seeds, mean_interval, training_seed_table
+
+    results = []
+    for run, implant in ((0, 1200.0), (1, 1210.0), (2, 1190.0)):
+        for seed, jitter in enumerate((-5.0, 5.0)):
+            results += [{**_record("Hopper", "IMPLANT", "clean", seed, implant + jitter), "training_seed": run},
+                        {**_record("Hopper", "GAIL", "clean", seed, 1000 + jitter), "training_seed": run}]
+    mean, half = mean_interval([1200.0, 1210.0, 1190.0])
+    assert mean == pytest.approx(1200.0) and half == pytest.approx(4.303 * 10.0 / 3 ** 0.5)
+    table = training_seed_table(results, "Hopper")
+    assert "**1200 ± 25** [1200, 1210, 1190; 3 runs × 2]" in table and "1000 ± 0 [1000, 1000, 1000" in table
+    gain = improvement_over_training_seeds(results, "Hopper", ["clean"])
+    assert gain["per_training_seed"] == pytest.approx({0: 0.2, 1: 0.21, 2: 0.19})
+    assert gain["improvement"] == pytest.approx(0.2) and gain["ci95"][0] < 0.2 < gain["ci95"][1]
+    assert aggregate(results)[("Hopper", "clean", "IMPLANT", None)] == [1195.0, 1205.0], "training seed 0 alone"

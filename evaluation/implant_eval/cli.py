@@ -23,7 +23,15 @@ def _load(results: Path) -> list[dict]:
 
 
 def _tables(args: argparse.Namespace) -> None:
-    from implant_eval.tables import compact_table, horizon_plot, improvement, robustness_plot, write_tables
+    from implant_eval.tables import (
+        compact_table,
+        horizon_plot,
+        improvement,
+        improvement_over_training_seeds,
+        robustness_plot,
+        training_seed_table,
+        write_tables,
+    )
 
     folders = [Path(f) for f in args.results]
     results = [r for folder in folders for r in _load(folder)]
@@ -34,22 +42,48 @@ def _tables(args: argparse.Namespace) -> None:
     path = write_tables(results, out, args.title)
     envs = sorted({r["environment"] for r in results})
     summary = {}
-    (out / "summary.md").write_text("".join(f"## {env}\n\n" + compact_table(results, env) + "\n" for env in envs))
+    # Over training runs first (the paper's ±), where there are several; then the shipped bundles over
+    # evaluation seeds.
+    over_runs = {env: training_seed_table(results, env) for env in envs}
+    over_runs = {env: text for env, text in over_runs.items() if text}
+    if over_runs:
+        text = "".join(f"## {env}: mean over training runs ± 95 % interval [each run's mean; runs × evaluation "
+                       f"seeds]\n\n{table}\n" for env, table in over_runs.items())
+        (out / "training_seeds.md").write_text(text)
+    (out / "summary.md").write_text("".join(f"## {env}: over training runs\n\n{over_runs[env]}\n" if env in over_runs
+                                            else "" for env in envs)
+                                    + "".join(f"## {env}\n\n" + compact_table(results, env) + "\n" for env in envs))
+    perturbed_settings = [s for s in SETTINGS if s != "clean"]
     for env in envs:
         clean = improvement(results, env, ["clean"])
-        perturbed = improvement(results, env, [s for s in SETTINGS if s != "clean"])
+        perturbed = improvement(results, env, perturbed_settings)
         summary[env] = {"clean": clean, "perturbed": perturbed}
+        runs = {"clean": improvement_over_training_seeds(results, env, ["clean"]),
+                "perturbed": improvement_over_training_seeds(results, env, perturbed_settings)}
+        if any(runs.values()):
+            summary[env]["over_training_seeds"] = runs
         for name in (robustness_plot(results, env, out), horizon_plot(results, env, out)):
             if name:
                 print(f"wrote {name}")
     if len(envs) > 1:
         summary["all"] = {"clean": improvement(results, envs, ["clean"]),
-                          "perturbed": improvement(results, envs, [s for s in SETTINGS if s != "clean"])}
+                          "perturbed": improvement(results, envs, perturbed_settings)}
+        runs = {"clean": improvement_over_training_seeds(results, envs, ["clean"]),
+                "perturbed": improvement_over_training_seeds(results, envs, perturbed_settings)}
+        if any(runs.values()):
+            summary["all"]["over_training_seeds"] = runs
     (out / "improvement.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"wrote {path}")
     for env, s in summary.items():
         for key, value in s.items():
-            if value:
+            if key == "over_training_seeds":
+                for part, v in value.items():
+                    if v:
+                        low, high = v["ci95"]
+                        print(f"{env}: IMPLANT vs the best baseline, {part}, over {len(v['per_training_seed'])} "
+                              f"training runs: {100 * v['improvement']:+.1f}% (95% interval {100 * low:+.1f}% .. "
+                              f"{100 * high:+.1f}%)")
+            elif value:
                 low, high = value["ci95"]
                 print(f"{env}: IMPLANT vs the best baseline, {key}: {100 * value['improvement']:+.1f}% "
                       f"(95% CI {100 * low:+.1f}% .. {100 * high:+.1f}%, {value['settings']} settings)")
@@ -63,7 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     sweep.add_argument("--envs", nargs="+", default=["Hopper"])
     sweep.add_argument("--methods", nargs="+", default=list(METHODS))
     sweep.add_argument("--settings", nargs="+", default=list(SETTINGS))
-    sweep.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    sweep.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4], help="evaluation seeds")
+    sweep.add_argument("--training-seeds", nargs="+", type=int, default=[0],
+                       help="training runs whose bundles to evaluate (0: models/<env>/..., k: models/<env>/seed<k>/)")
     ablation = sub.add_parser("ablation", help="IMPLANT's horizon ablation (Figure 3)")
     ablation.add_argument("--env", default="Hopper")
     ablation.add_argument("--horizons", nargs="+", type=int, default=[0, 10, 50, 100])
@@ -85,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
         _tables(args)
         return 0
     if args.command == "sweep":
-        cells = grid(args.envs, args.methods, args.settings, args.seeds, max_steps=args.max_steps)
+        cells = grid(args.envs, args.methods, args.settings, args.seeds, max_steps=args.max_steps,
+                     training_seeds=args.training_seeds)
     else:
         cells = grid([args.env], ["IMPLANT"], args.settings, args.seeds, budget=args.budget,
                      horizons=args.horizons, max_steps=args.max_steps)

@@ -51,6 +51,7 @@ class Cell:
     budget: int | None = None
     horizon: int | None = None
     max_steps: int = 1000
+    training_seed: int = 0  # which training run's bundles (0: the shipped ones; k: models/<env>/seed<k>/)
 
     @property
     def cell_id(self) -> str:
@@ -61,6 +62,8 @@ class Cell:
             parts.append(f"H{self.horizon}")
         if self.max_steps != 1000:
             parts.append(f"T{self.max_steps}")
+        if self.training_seed:
+            parts.append(f"train{self.training_seed}")
         return "__".join(parts)
 
     def bundle_path(self, models: Path) -> Path:
@@ -68,6 +71,8 @@ class Cell:
         kind = SETTINGS[self.setting].kind
         if kind in ("action_nuisance", "state_nuisance") and agent in CONFOUNDED_AGENTS:
             agent = f"{agent}_{kind}"
+        if self.training_seed:
+            return models / self.environment.lower() / f"seed{self.training_seed}" / agent
         return shipped_bundle_path(models, self.environment, agent)
 
 
@@ -87,7 +92,10 @@ def run_cell(cell: Cell, models: Path, threads: int = 1) -> dict:
 
 
 def grid(environments: list[str], methods: list[str], settings: list[str], seeds: list[int],
-         budget: int | None = None, horizons: list[int | None] | None = None, max_steps: int = 1000) -> list[Cell]:
+         budget: int | None = None, horizons: list[int | None] | None = None, max_steps: int = 1000,
+         training_seeds: list[int] | None = None) -> list[Cell]:
+    """Every cell of environments x methods x settings x horizons x training seeds x evaluation seeds. The expert
+    has one training run (every seed's demonstrations come from it): its cells are training seed 0's alone."""
     unknown = [m for m in methods if m not in METHODS] + [s for s in settings if s not in SETTINGS]
     if unknown:
         raise ValueError(f"unknown methods or settings {unknown}; methods {list(METHODS)}, settings {list(SETTINGS)}")
@@ -98,8 +106,11 @@ def grid(environments: list[str], methods: list[str], settings: list[str], seeds
                 if SETTINGS[setting].kind.endswith("nuisance") and METHODS[method][1] not in CONFOUNDED_AGENTS:
                     continue  # the expert and GAIL-Expert-Noise have no confounded version to test
                 for horizon in horizons or [None]:
-                    for seed in seeds:
-                        cells.append(Cell(env, method, setting, seed, budget, horizon, max_steps))
+                    for training_seed in training_seeds or [0]:
+                        if training_seed and METHODS[method][1] == "expert":
+                            continue
+                        for seed in seeds:
+                            cells.append(Cell(env, method, setting, seed, budget, horizon, max_steps, training_seed))
     return cells
 
 
@@ -123,7 +134,10 @@ def run_sweep(cells: list[Cell], results: Path, models: Path | None = None, addr
         print(f"skipping {c.cell_id}: no bundle {c.bundle_path(models)}")
     if todo:
         if not ray.is_initialized():
-            ray.init(address=address, num_cpus=None if address else (num_cpus or os.cpu_count()),
+            # "local": a new Ray of this process's own; with no address Ray would join any cluster already
+            # running on the machine (another sweep's, a training run's) and queue behind its tasks.
+            address = address or os.environ.get("RAY_ADDRESS") or "local"
+            ray.init(address=address, num_cpus=(num_cpus or os.cpu_count()) if address == "local" else None,
                      include_dashboard=False, log_to_driver=False)
         # Planning threads per task: one, so that Ray's workers are the parallelism.
         remote = ray.remote(num_cpus=1)(run_cell)

@@ -95,11 +95,97 @@ def paper_value(setting: str, environment: str, method: str) -> tuple[float, flo
 
 
 def aggregate(results: list[dict]) -> dict[tuple[str, str, str, int | None], list[float]]:
-    """(environment, setting, method, horizon) -> episode returns over seeds."""
+    """(environment, setting, method, horizon) -> episode returns over evaluation seeds, of the shipped bundles
+    (training seed 0; :func:`by_training_seed` holds the others)."""
     table: dict[tuple, list[float]] = defaultdict(list)
     for r in results:
-        table[(r["environment"], r["setting"], r["method"], r.get("horizon"))].append(r["episode_return"])
+        if r.get("training_seed", 0) == 0:
+            table[(r["environment"], r["setting"], r["method"], r.get("horizon"))].append(r["episode_return"])
     return table
+
+
+# Student's t, 0.975 quantile, by degrees of freedom: the 95 % interval of a mean over a few training runs.
+_T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228}
+
+
+def mean_interval(values: list[float]) -> tuple[float, float]:
+    """Mean and the half-width of its 95 % t interval (0 for a single value)."""
+    values = np.asarray(values, dtype=float)
+    if len(values) < 2:
+        return float(values.mean()), 0.0
+    t = _T975.get(len(values) - 1, 1.96)
+    return float(values.mean()), float(t * values.std(ddof=1) / np.sqrt(len(values)))
+
+
+def by_training_seed(results: list[dict]) -> dict[tuple[str, str, str], dict[int, list[float]]]:
+    """(environment, setting, method) -> {training seed: episode returns over evaluation seeds} (horizon cells
+    of the ablation left out)."""
+    table: dict[tuple, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for r in results:
+        if r.get("horizon") is None:
+            table[(r["environment"], r["setting"], r["method"])][r.get("training_seed", 0)].append(r["episode_return"])
+    return table
+
+
+def training_seed_table(results: list[dict], environment: str) -> str:
+    """Settings as rows, methods as columns: the mean over training runs of each run's mean return over the
+    evaluation seeds, ± the 95 % t interval over training runs, and each run's mean in brackets (the paper's
+    ± is over training runs too). Only cells evaluated for more than one training run."""
+    table = {k: v for k, v in by_training_seed(results).items() if k[0] == environment and len(v) > 1}
+    methods = [m for m in _METHOD_ORDER if any(k[2] == m for k in table)]
+    settings = [s for s in _SETTING_ORDER if any(k[1] == s for k in table)]
+    if not table:
+        return ""
+    lines = ["| setting | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    for setting in settings:
+        means = {m: mean_interval([np.mean(v) for v in runs.values()])[0]
+                 for (e, s, m), runs in table.items() if s == setting}
+        best = max(means, key=means.get) if means else None
+        cells = []
+        for method in methods:
+            runs = table.get((environment, setting, method))
+            if not runs:
+                cells.append("–")
+                continue
+            per_run = [np.mean(runs[k]) for k in sorted(runs)]
+            mean, half = mean_interval(per_run)
+            text = f"{mean:.0f} ± {half:.0f}"
+            if method == best:
+                text = f"**{text}**"
+            evaluations = sorted({len(v) for v in runs.values()})
+            text += f" [{', '.join(f'{x:.0f}' for x in per_run)}; {len(runs)} runs × {'/'.join(map(str, evaluations))}]"
+            cells.append(text)
+        lines.append(f"| {setting} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def improvement_over_training_seeds(results: list[dict], environment: str | list[str],
+                                    settings: list[str]) -> dict | None:
+    """The headline figure per training run: for each training seed, IMPLANT's mean relative improvement over the
+    best other imitation method of the same training seed (averaged over the environments' settings); the mean
+    over training seeds with its 95 % t interval. Methods not evaluated for every training seed are left out."""
+    environments = [environment] if isinstance(environment, str) else list(environment)
+    table = by_training_seed(results)
+    gains: dict[int, list[float]] = defaultdict(list)
+    for env in environments:
+        for setting in settings:
+            ours = table.get((env, setting, "IMPLANT"))
+            if not ours or len(ours) < 2:
+                continue
+            seeds = set(ours)
+            others = {m: runs for (e, s, m), runs in table.items()
+                      if e == env and s == setting and m not in ("IMPLANT", "Expert") and set(runs) >= seeds}
+            if not others:
+                continue
+            for k in seeds:
+                best = max(np.mean(runs[k]) for runs in others.values())
+                gains[k].append((np.mean(ours[k]) - best) / abs(best))
+    if len(gains) < 2:
+        return None
+    per_seed = {k: float(np.mean(v)) for k, v in sorted(gains.items())}
+    mean, half = mean_interval(list(per_seed.values()))
+    return {"improvement": mean, "ci95": (mean - half, mean + half), "per_training_seed": per_seed,
+            "settings": len(next(iter(gains.values())))}
 
 
 def _fmt(values: list[float] | None) -> str:
@@ -251,6 +337,9 @@ def robustness_plot(results: list[dict], environment: str, out: Path) -> Path | 
     for ax in axes:
         for handle, label in zip(*ax.get_legend_handles_labels()):
             labels.setdefault(label, handle)
+    if not labels:  # no method has a noise level besides clean: nothing to draw
+        plt.close(fig)
+        return None
     fig.legend(list(labels.values()), list(labels), loc="lower center", ncol=len(labels), fontsize=8)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     path = out / f"robustness_{environment}.png"

@@ -186,7 +186,10 @@ def run_jobs(jobs: list[Job], models: Path, runs: Path, address: str | None = No
     if not todo:
         return []
     if not ray.is_initialized():
-        ray.init(address=address, num_cpus=None if address else (num_cpus or os.cpu_count()),
+        # "local": a new Ray of this process's own; with no address Ray would join any cluster already
+        # running on the machine (another sweep's, a training run's) and queue behind its tasks.
+        address = address or os.environ.get("RAY_ADDRESS") or "local"
+        ray.init(address=address, num_cpus=(num_cpus or os.cpu_count()) if address == "local" else None,
                  include_dashboard=False, log_to_driver=False)
     remote = ray.remote(num_cpus=1, max_retries=0)(run_job)
     pending: dict[object, Job] = {}

@@ -175,6 +175,7 @@ def test_entrypoint_starts_a_node_and_the_stack_outside_the_container(tmp_path, 
     ("compression=gzip", "compression"), ("gamma=-0.5", "gamma"), ("record=maybe", "record"),
     ("threads=1.5", "threads"), ("seed=-1", "seed"), ("perturbation.kind=3", "perturbation.kind"),
     ("domain_id=500", "domain_id"), ("real_time_factor=.nan", "real_time_factor"),
+    ("realtime_priority=100", "realtime_priority"), ("realtime_priority=-1", "realtime_priority"),
 ])
 def test_every_run_setting_is_checked_before_anything_starts(item, named):
     with pytest.raises(ValueError, match=rf"^{re.escape(named)} must"):
@@ -245,3 +246,44 @@ def test_a_run_configuration_is_found_by_path_by_name_or_by_its_former_path(tmp_
     own.write_text("environment: Walker2d\n")
     assert resolve_config_path(str(own)) == str(own)
     assert RunConfig.load(resolve_config_path("hopper_implant_motor")).perturbation.sigma == 0.1
+
+
+def _may_use_fifo() -> bool:
+    try:
+        subprocess.run([sys.executable, "-c", ""], check=True,
+                       preexec_fn=lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5)))
+        return True
+    except (subprocess.SubprocessError, OSError):
+        return False
+
+
+def test_realtime_priority_puts_every_thread_of_the_loops_nodes_under_sched_fifo(tmp_path, cheetah_bundle):
+    if not _may_use_fifo():
+        out = tmp_path / "refused"
+        result = subprocess.run([RUN, "--mode", "realtime", "--env", "HalfCheetah", "--bundle", str(cheetah_bundle),
+                                 "--steps", "20", "--set", "realtime_priority=5", "--output", str(out)],
+                                capture_output=True, text=True, timeout=120)
+        assert result.returncode == 1 and "realtime_priority 5" in result.stderr and "CAP_SYS_NICE" in result.stderr
+        pytest.skip("this user may not use SCHED_FIFO: only the refusal is checked")
+    out = tmp_path / "run"
+    process = subprocess.Popen([RUN, "--mode", "realtime", "--env", "HalfCheetah", "--bundle", str(cheetah_bundle),
+                                "--steps", "100000", "--set", "budget=2", "--set", "horizon=3", "--set",
+                                "realtime_priority=5", "--set", f"domain_id={next_domain_id()}", "--output", str(out),
+                                "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and _steps_recorded(out / "run.mcap") < 100:  # the planner's agent runs
+            time.sleep(0.2)
+        pids = yaml.safe_load((out / "pids.yaml").read_text())
+        policies = {}
+        for role, pid in pids.items():
+            threads = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+            policies[role] = {os.sched_getscheduler(t) for t in threads}
+            if role != "recorder":
+                assert {os.sched_getparam(t).sched_priority for t in threads} == {5}, role
+        assert policies == {"sim": {os.SCHED_FIFO}, "perturbation": {os.SCHED_FIFO}, "planner": {os.SCHED_FIFO},
+                            "recorder": {os.SCHED_OTHER}}, "the loop's nodes, every thread; the recorder batches"
+    finally:
+        process.send_signal(signal.SIGINT)
+        process.communicate(timeout=120)
+    assert process.returncode in (0, 130)

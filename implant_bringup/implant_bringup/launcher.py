@@ -76,6 +76,7 @@ class Launcher:
         (self.output / "config.yaml").write_text(yaml.safe_dump(self.config.to_dict(), sort_keys=False))
         if self.attach:
             return
+        self.check_realtime_priority()
         for name in parameters:
             self.logs[name] = self.output / "logs" / f"{name}.log"
             with self.logs[name].open("w") as log:
@@ -86,12 +87,33 @@ class Launcher:
 
     RECORDER_NICENESS = 10
 
+    LOOP_ROLES = ("sim", "perturbation", "planner")
+
     def _priority(self, name: str):
         """Real time: the recorder yields the CPU to the loop's nodes (its subscriptions buffer what it has not
-        written yet, and it catches up when the planner waits); lockstep runs everything alike."""
-        if name == "recorder" and self.config.mode == "realtime" and self.config.recorder_yields:
+        written yet, and it catches up when the planner waits), and with ``realtime_priority`` the loop's nodes
+        run under SCHED_FIFO (set before exec, so that every thread of the node inherits it: DDS's receive
+        threads, the planner's agent); lockstep runs everything alike."""
+        if self.config.mode != "realtime":
+            return None
+        if name == "recorder" and self.config.recorder_yields:
             return lambda: os.nice(self.RECORDER_NICENESS)
+        if name in self.LOOP_ROLES and self.config.realtime_priority:
+            return _fifo(self.config.realtime_priority)
         return None
+
+    def check_realtime_priority(self) -> None:
+        """:raises PermissionError: with what to do, when this user may not use SCHED_FIFO at that priority."""
+        priority = self.config.realtime_priority
+        if self.config.mode != "realtime" or not priority:
+            return
+        try:
+            subprocess.run([sys.executable, "-c", ""], preexec_fn=_fifo(priority), check=True)
+        except (subprocess.SubprocessError, OSError):
+            raise PermissionError(
+                f"realtime_priority {priority}: this user may not run processes under SCHED_FIFO at priority "
+                f"{priority} (needs CAP_SYS_NICE, or an rtprio limit of at least {priority}: ulimit -r; in a "
+                "container, --cap-add=SYS_NICE); set realtime_priority=0 to run at normal priority") from None
 
     def check_nodes(self) -> None:
         if self.attach and self._attached and time.monotonic() - self._checked_at > 1.0:
@@ -314,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
     launcher = Launcher(config, progress=not args.no_progress, attach=args.attach)
     try:
         report = launcher.run()
-    except (NodeFailed, LifecycleError) as error:
+    except (NodeFailed, LifecycleError, PermissionError) as error:
         print(f"implant-run: {error}", file=sys.stderr)
         return 1
     except TimeoutError as error:
@@ -323,6 +345,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"--- {name} log ---\n{launcher.log_tail(name, 10)}", file=sys.stderr)
         return 1
     return 130 if report["interrupted"] else 0
+
+
+def _fifo(priority: int):
+    """A preexec_fn that puts the child under SCHED_FIFO at ``priority``."""
+    return lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
 
 if __name__ == "__main__":

@@ -56,6 +56,9 @@ class RunConfig:
     :param preempt: realtime: a newer state stops the plan in progress.
     :param recorder_yields: real time: the recorder process runs at a lower CPU priority (nice 10) than the loop
         (off by default: on Hopper, motor 0.2, seeds 0-6 it changed nothing measurable; docs/results.md).
+    :param realtime_priority: real time: 1-99 runs the loop's processes (simulator, perturbation, planner) under
+        SCHED_FIFO at this priority, so that other work on the machine never makes them wait for a core (the
+        recorder and the launcher batch, and stay at normal priority); needs CAP_SYS_NICE or ``ulimit -r``; 0: off.
     :param markers: the robot (sim/robot_markers) and the planner's candidates (planner/candidates) as markers.
     :param output: run folder ('' = runs/<timestamp> in the working directory); the recording is <output>/run.mcap.
     :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = the environment's ROS_DOMAIN_ID, else a free one).
@@ -83,6 +86,7 @@ class RunConfig:
     perturbation: PerturbationConfig = DEFAULT_PERTURBATION
     record: bool = True
     recorder_yields: bool = False
+    realtime_priority: int = 0
     markers: bool = True
     compression: str = "zstd"
     output: str = ""
@@ -111,6 +115,7 @@ class RunConfig:
         _check(self, "mode", str, choices=("lockstep", "realtime"))
         _check(self, "real_time_factor", float, low=0.0, strict=True)
         _check(self, "deadline_ms", float, low=0.0, note="0 = none in lockstep, 0.7 of the period in real time")
+        _check(self, "realtime_priority", int, low=0, high=99, note="0 = off, 1-99 = SCHED_FIFO priority")
         for name in ("warm_start", "latency_compensation", "adaptive_horizon", "preempt", "record", "report",
                      "markers", "recorder_yields"):
             _check(self, name, bool)

@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/realtime_bench.py [--envs Hopper Walker2d] [--settings motor:0.2 transition:0.005]
                                              [--seeds 0 1 2 3 4] [--out results/realtime] [--unrecorded]
+                                             [--priority 10] [--contention-seeds 0 1 2 3 4] [--max-steal 2]
 
 Every real-time run is the stack as users start it: ``implant-run --mode realtime`` (simulator, perturbation,
 planner and recorder as separate processes, real-time factor 1.0, the shipped GAIL bundle, B and H the paper's),
@@ -12,7 +13,11 @@ achieved real-time factor and the missed simulator ticks. Lockstep IMPLANT is th
 (results/<env>/cells: implant_core episodes, shown equal to lockstep node runs by tests/test_evaluation.py).
 
 Then the decision time of one B=20, H=50 plan versus the planner's MuJoCo threads (1 .. cores), and real-time
-IMPLANT on Hopper, motor 0.2, with each thread count. Run it on an idle machine: it measures time.
+IMPLANT on Hopper, motor 0.2, with each thread count. Run it on an idle machine: it measures time. On a virtual
+machine the hypervisor may still take CPU time from it (steal, in /proc/stat): each run measures its share, and a
+run above ``--max-steal`` is run again (the table lists the runs it replaced). ``--priority N`` adds real-time
+IMPLANT with the loop's nodes under SCHED_FIFO; ``--contention-seeds`` runs Hopper motor 0.2 beside a busy loop,
+at normal priority and under SCHED_FIFO.
 """
 
 from __future__ import annotations
@@ -33,9 +38,33 @@ ROOT = Path(__file__).resolve().parents[1]
 RUN = str(Path(sys.prefix) / "bin" / "implant-run")
 
 
+def cpu_ticks() -> tuple[int, int]:
+    """(steal, total) CPU ticks of the machine so far, from /proc/stat: the time a hypervisor ran something else
+    on this virtual machine's CPUs, which no setting of the stack can win back."""
+    fields = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:9]]
+    return fields[7], sum(fields)
+
+
 def realtime_run(out: Path, env: str, method: str, kind: str, sigma: float, seed: int, domain_id: int,
-                 extra: list[str] | None = None, record: bool = True) -> dict:
-    """One real-time episode through the nodes; the summary of its recording (without one: the return only)."""
+                 extra: list[str] | None = None, record: bool = True, max_steal: float | None = None,
+                 tries: int = 3, label: str = "") -> dict:
+    """One real-time episode through the nodes; the summary of its recording (without one: the return only), and
+    the share of the machine's CPU time stolen by the hypervisor meanwhile. A run with more than ``max_steal``
+    (percent) is run again, up to ``tries`` times: the runs it replaces are kept under ``disturbed``."""
+    disturbed = []
+    for _ in range(tries):
+        row = _realtime_run(out, env, method, kind, sigma, seed, domain_id, extra, record, label)
+        if max_steal is None or row["steal_pct"] <= max_steal:
+            break
+        print(f"  {env} {method} seed {seed}: {row['steal_pct']:.1f}% of the CPU time stolen by the hypervisor "
+              f"(return {row['return']:.0f}): run again", flush=True)
+        disturbed.append({k: row[k] for k in ("return", "length", "steal_pct")})
+    row["disturbed"] = disturbed
+    return row
+
+
+def _realtime_run(out: Path, env: str, method: str, kind: str, sigma: float, seed: int, domain_id: int,
+                  extra: list[str] | None, record: bool, label: str) -> dict:
     extra = list(extra or []) + ([] if record else ["record=false"])
     folder = out / "runs" / f"{env}__{method}__{kind}_{sigma:g}__seed{seed}" / "_".join(extra or []).replace("=", "")
     command = [RUN, "--mode", "realtime", "--env", env, "--method", method, "--perturbation", kind, "--sigma",
@@ -43,19 +72,22 @@ def realtime_run(out: Path, env: str, method: str, kind: str, sigma: float, seed
                f"domain_id={domain_id}", "--output", str(folder), "--no-progress"]
     for item in extra or []:
         command += ["--set", item]
-    started = time.monotonic()
+    started, (steal0, total0) = time.monotonic(), cpu_ticks()
     result = subprocess.run(command, capture_output=True, text=True, timeout=600,
                             env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+    steal1, total1 = cpu_ticks()
+    steal_pct = 100.0 * (steal1 - steal0) / max(1, total1 - total0)
     if result.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} failed:\n{result.stdout[-2000:]}\n{result.stderr[-2000:]}")
     if not record:
         found = re.search(r"episode \d+: return (-?[\d.]+) over (\d+) steps", result.stdout)
-        return {"env": env, "method": f"{method} (real time, not recorded)", "setting": f"{kind} {sigma:g}",
+        return {"env": env, "method": f"{method} (real time, not recorded{label})", "setting": f"{kind} {sigma:g}",
                 "seed": seed, "return": float(found.group(1)), "length": int(found.group(2)),
-                "wall_s": time.monotonic() - started, "extra": extra}
+                "wall_s": time.monotonic() - started, "extra": extra, "steal_pct": steal_pct}
     report = json.loads((folder / "report" / "report.json").read_text())
     episode, timing = report["episodes"][0], report["timing"]
-    return {"env": env, "method": f"{method} (real time)", "setting": f"{kind} {sigma:g}", "seed": seed,
+    return {"env": env, "method": f"{method} (real time{label})", "setting": f"{kind} {sigma:g}", "seed": seed,
+            "steal_pct": steal_pct,
             "return": episode["return"], "length": episode["length"],
             "on_time_share": timing["share_computed_for_this_or_the_previous_step"],
             "age_p50": timing["action_age"].get("p50"), "age_p95": timing["action_age"].get("p95"),
@@ -105,7 +137,8 @@ def _mean(rows: list[dict], key: str) -> float:
 
 def table(rows: list[dict]) -> str:
     lines = ["| env | setting | method | return (mean ± sd over seeds) | per seed | on-time share | age p50 / p95 "
-             "| H reached p50 | RTF | missed ticks |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| H reached p50 | RTF | missed ticks | steal % max | runs repeated |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         groups.setdefault((r["env"], r["setting"], r["method"]), []).append(r)
@@ -118,8 +151,17 @@ def table(rows: list[dict]) -> str:
             + (f"{_mean(group, 'on_time_share'):.1%} | {_mean(group, 'age_p50'):.1f} / {_mean(group, 'age_p95'):.1f} | "
                f"{_mean(group, 'horizon_p50'):.1f} | {_mean(group, 'rtf'):.3f} | "
                f"{sum(g['missed_ticks'] or 0 for g in group)} |" if realtime else
-               "— | — | 50 | — | — |" if "lockstep" in method else "— | — | — | — | — |"))
+               "— | — | 50 | — | — |" if "lockstep" in method else "— | — | — | — | — |")
+            + (f" {max(g['steal_pct'] for g in group):.1f} | {_repeated(group)} |" if "lockstep" not in method
+               else " — | — |"))
     return "\n".join(lines)
+
+
+def _repeated(group: list[dict]) -> str:
+    """The runs that were repeated because the hypervisor took CPU time: seed, return and steal of each."""
+    text = [f"seed {g['seed']}: {d['return']:.0f} at {d['steal_pct']:.0f}%"
+            for g in group for d in g.get("disturbed", [])]
+    return "; ".join(text) or "none"
 
 
 def plot(rows: list[dict], path: Path) -> None:
@@ -154,12 +196,20 @@ def main() -> int:
     parser.add_argument("--envs", nargs="+", default=["Hopper", "Walker2d"])
     parser.add_argument("--settings", nargs="+", default=["motor:0.2", "transition:0.005"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
-    parser.add_argument("--threads-seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--threads-seeds", nargs="*", type=int, default=[0, 1, 2])
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--out", default=str(ROOT / "results" / "realtime"))
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one)")
     parser.add_argument("--unrecorded", action="store_true",
                         help="also run real-time IMPLANT without the recorder (returns only)")
+    parser.add_argument("--max-steal", type=float, default=2.0,
+                        help="a run during which the hypervisor took more than this %% of the CPU time is run "
+                             "again (up to twice; the replaced runs are listed)")
+    parser.add_argument("--priority", type=int, default=0,
+                        help="also run real-time IMPLANT with realtime_priority=N (SCHED_FIFO loop nodes)")
+    parser.add_argument("--contention-seeds", nargs="*", type=int, default=[],
+                        help="Hopper motor 0.2 with a busy loop beside the run: real-time IMPLANT at normal "
+                             "priority and with --priority (default 10)")
     args = parser.parse_args()
     if args.domain_id is None:
         from implant_ros.domain import reserve_domain_id
@@ -176,23 +226,44 @@ def main() -> int:
             kind, sigma = setting.split(":")
             for seed in args.seeds:
                 rows.append(lockstep_cell(env, kind, float(sigma), seed))
-                for method in ("implant", "policy"):
-                    row = realtime_run(out, env, method, kind, float(sigma), seed, args.domain_id)
+                variants = [("implant", [], ""), ("policy", [], "")]
+                if args.priority:
+                    variants.append(("implant", [f"realtime_priority={args.priority}"], ", SCHED_FIFO"))
+                for method, extra, label in variants:
+                    row = realtime_run(out, env, method, kind, float(sigma), seed, args.domain_id, extra,
+                                       max_steal=args.max_steal, label=label)
                     rows.append(row)
                     print(f"{env} {setting} {row['method']} seed {seed}: return {row['return']:.0f} "
                           f"({row['length']} steps), on time {row['on_time_share']:.1%}, age p50 {row['age_p50']}, "
                           f"H p50 {row['horizon_p50']}, RTF {row['rtf']:.3f}, {row['wall_s']:.0f} s", flush=True)
                 if args.unrecorded:  # the recorder's share of two cores, measured by leaving it out
-                    row = realtime_run(out, env, "implant", kind, float(sigma), seed, args.domain_id, record=False)
+                    row = realtime_run(out, env, "implant", kind, float(sigma), seed, args.domain_id, record=False,
+                                       max_steal=args.max_steal)
                     rows.append(row)
                     print(f"{env} {setting} {row['method']} seed {seed}: return {row['return']:.0f} "
                           f"({row['length']} steps)", flush=True)
+
+    contention_rows = []
+    if args.contention_seeds:
+        hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])  # one core's worth of other work
+        try:
+            for seed in args.contention_seeds:
+                fifo = [f"realtime_priority={args.priority or 10}"]
+                for extra, label in (([], ", beside a busy loop"), (fifo, ", SCHED_FIFO, beside a busy loop")):
+                    row = realtime_run(out, "Hopper", "implant", "motor", 0.2, seed, args.domain_id, extra,
+                                       max_steal=args.max_steal, label=label)
+                    contention_rows.append(row)
+                    print(f"{row['method']} seed {seed}: return {row['return']:.0f} ({row['length']} steps), "
+                          f"age p50 {row['age_p50']}, planning p50 {row['planning_p50_ms']:.1f} ms", flush=True)
+        finally:
+            hog.kill()
 
     timing = decision_times(list(range(1, cores + 1)), args.repeats)
     thread_rows = []
     for n in range(1, cores + 1):
         for seed in args.threads_seeds:
-            row = realtime_run(out, "Hopper", "implant", "motor", 0.2, seed, args.domain_id, [f"threads={n}"])
+            row = realtime_run(out, "Hopper", "implant", "motor", 0.2, seed, args.domain_id, [f"threads={n}"],
+                               max_steal=args.max_steal)
             row["threads"] = n
             thread_rows.append(row)
             print(f"threads {n} seed {seed}: return {row['return']:.0f}, age p50 {row['age_p50']}, "
@@ -201,7 +272,10 @@ def main() -> int:
     text = [f"# Real-time benchmark ({time.strftime('%Y-%m-%d')}, {cores} cores, "
             f"{time.monotonic() - started:.0f} s)", "",
             "Command: `.venv/bin/python bench/realtime_bench.py " + " ".join(sys.argv[1:]) + "`", "",
-            table(rows), "", "## Decision time and planner threads (Hopper, B=20, H=50)", "",
+            table(rows), "",
+            *(["## Beside a busy loop (one core's worth of other work)", "", table(contention_rows), ""]
+              if contention_rows else []),
+            "## Decision time and planner threads (Hopper, B=20, H=50)", "",
             "| threads | one decision (ms, median) | real-time IMPLANT, motor 0.2: returns | age p50 | H reached p50 |"
             " planning p50 (ms) |", "|---|---|---|---|---|---|"]
     for n, ms in timing:
@@ -212,7 +286,7 @@ def main() -> int:
                     f"{_mean(group, 'planning_p50_ms'):.1f} |")
     report = "\n".join(text) + "\n"
     (out / "realtime.md").write_text(report)
-    (out / "realtime.json").write_text(json.dumps({"rows": rows, "threads": thread_rows,
+    (out / "realtime.json").write_text(json.dumps({"rows": rows, "contention": contention_rows, "threads": thread_rows,
                                                    "decision_ms": timing}, indent=1) + "\n")
     plot(rows, out / "realtime.png")
     print(report)

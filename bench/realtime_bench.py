@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/realtime_bench.py [--envs Hopper Walker2d] [--settings motor:0.2 transition:0.005]
                                              [--seeds 0 1 2 3 4] [--out results/realtime] [--unrecorded]
-                                             [--priority 10] [--contention-seeds 0 1 2 3 4] [--max-steal 2]
+                                             [--normal-priority] [--contention-seeds 0 1 2 3 4] [--max-steal 2]
 
 Every real-time run is the stack as users start it: ``implant-run --mode realtime`` (simulator, perturbation,
 planner and recorder as separate processes, real-time factor 1.0, the shipped GAIL bundle, B and H the paper's),
@@ -15,9 +15,9 @@ achieved real-time factor and the missed simulator ticks. Lockstep IMPLANT is th
 Then the decision time of one B=20, H=50 plan versus the planner's MuJoCo threads (1 .. cores), and real-time
 IMPLANT on Hopper, motor 0.2, with each thread count. Run it on an idle machine: it measures time. On a virtual
 machine the hypervisor may still take CPU time from it (steal, in /proc/stat): each run measures its share, and a
-run above ``--max-steal`` is run again (the table lists the runs it replaced). ``--priority N`` adds real-time
-IMPLANT with the loop's nodes under SCHED_FIFO; ``--contention-seeds`` runs Hopper motor 0.2 beside a busy loop,
-at normal priority and under SCHED_FIFO.
+run above ``--max-steal`` is run again (the table lists the runs it replaced). The loop's nodes run under
+SCHED_FIFO where this user may (``realtime_priority``'s default); ``--normal-priority`` adds real-time IMPLANT with
+them at normal priority, and ``--contention-seeds`` runs Hopper motor 0.2 beside a busy loop, both ways.
 """
 
 from __future__ import annotations
@@ -205,11 +205,12 @@ def main() -> int:
     parser.add_argument("--max-steal", type=float, default=2.0,
                         help="a run during which the hypervisor took more than this %% of the CPU time is run "
                              "again (up to twice; the replaced runs are listed)")
-    parser.add_argument("--priority", type=int, default=0,
-                        help="also run real-time IMPLANT with realtime_priority=N (SCHED_FIFO loop nodes)")
+    parser.add_argument("--normal-priority", action="store_true",
+                        help="also run real-time IMPLANT with realtime_priority=0 (the loop's nodes at normal "
+                             "priority; the default puts them under SCHED_FIFO where this user may)")
     parser.add_argument("--contention-seeds", nargs="*", type=int, default=[],
-                        help="Hopper motor 0.2 with a busy loop beside the run: real-time IMPLANT at normal "
-                             "priority and with --priority (default 10)")
+                        help="Hopper motor 0.2 with a busy loop beside the run: real-time IMPLANT as default and at "
+                             "normal priority")
     args = parser.parse_args()
     if args.domain_id is None:
         from implant_ros.domain import reserve_domain_id
@@ -227,8 +228,8 @@ def main() -> int:
             for seed in args.seeds:
                 rows.append(lockstep_cell(env, kind, float(sigma), seed))
                 variants = [("implant", [], ""), ("policy", [], "")]
-                if args.priority:
-                    variants.append(("implant", [f"realtime_priority={args.priority}"], ", SCHED_FIFO"))
+                if args.normal_priority:
+                    variants.append(("implant", ["realtime_priority=0"], ", normal priority"))
                 for method, extra, label in variants:
                     row = realtime_run(out, env, method, kind, float(sigma), seed, args.domain_id, extra,
                                        max_steal=args.max_steal, label=label)
@@ -248,8 +249,8 @@ def main() -> int:
         hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])  # one core's worth of other work
         try:
             for seed in args.contention_seeds:
-                fifo = [f"realtime_priority={args.priority or 10}"]
-                for extra, label in (([], ", beside a busy loop"), (fifo, ", SCHED_FIFO, beside a busy loop")):
+                for extra, label in (([], ", beside a busy loop"),
+                                     (["realtime_priority=0"], ", normal priority, beside a busy loop")):
                     row = realtime_run(out, "Hopper", "implant", "motor", 0.2, seed, args.domain_id, extra,
                                        max_steal=args.max_steal, label=label)
                     contention_rows.append(row)

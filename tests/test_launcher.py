@@ -175,7 +175,7 @@ def test_entrypoint_starts_a_node_and_the_stack_outside_the_container(tmp_path, 
     ("compression=gzip", "compression"), ("gamma=-0.5", "gamma"), ("record=maybe", "record"),
     ("threads=1.5", "threads"), ("seed=-1", "seed"), ("perturbation.kind=3", "perturbation.kind"),
     ("domain_id=500", "domain_id"), ("real_time_factor=.nan", "real_time_factor"),
-    ("realtime_priority=100", "realtime_priority"), ("realtime_priority=-1", "realtime_priority"),
+    ("realtime_priority=100", "realtime_priority"), ("realtime_priority=-2", "realtime_priority"),
 ])
 def test_every_run_setting_is_checked_before_anything_starts(item, named):
     with pytest.raises(ValueError, match=rf"^{re.escape(named)} must"):
@@ -287,3 +287,17 @@ def test_realtime_priority_puts_every_thread_of_the_loops_nodes_under_sched_fifo
         process.send_signal(signal.SIGINT)
         process.communicate(timeout=120)
     assert process.returncode in (0, 130)
+
+
+def test_realtime_priority_by_default_is_50_where_permitted_and_normal_priority_elsewhere(tmp_path, cheetah_bundle):
+    out = tmp_path / "run"
+    result = subprocess.run([RUN, "--mode", "realtime", "--env", "HalfCheetah", "--bundle", str(cheetah_bundle),
+                             "--steps", "20", "--set", "budget=2", "--set", "horizon=2", "--set",
+                             f"domain_id={next_domain_id()}", "--output", str(out), "--no-progress"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    recorded = yaml.safe_load((out / "config.yaml").read_text())["realtime_priority"]
+    if _may_use_fifo():
+        assert recorded == 50 and "normal priority" not in result.stderr
+    else:
+        assert recorded == 0 and "the loop's nodes run at normal priority" in result.stderr

@@ -73,10 +73,11 @@ class Launcher:
         params_file = self.output / "params.yaml"
         params_file.write_text(yaml.safe_dump({NODE_NAMES[name]: {"ros__parameters": values}
                                                for name, values in parameters.items()}, sort_keys=False))
+        if not self.attach:
+            self.check_realtime_priority()  # resolved before the run records its configuration
         (self.output / "config.yaml").write_text(yaml.safe_dump(self.config.to_dict(), sort_keys=False))
         if self.attach:
             return
-        self.check_realtime_priority()
         for name in parameters:
             self.logs[name] = self.output / "logs" / f"{name}.log"
             with self.logs[name].open("w") as log:
@@ -102,14 +103,29 @@ class Launcher:
             return _fifo(self.config.realtime_priority)
         return None
 
+    AUTOMATIC_PRIORITY = 50  # ros2_control's controller manager asks for the same
+
     def check_realtime_priority(self) -> None:
-        """:raises PermissionError: with what to do, when this user may not use SCHED_FIFO at that priority."""
+        """Resolve ``realtime_priority`` -1 (automatic) to 50 or, where this user may not, to 0 (saying so).
+
+        :raises PermissionError: with what to do, when a priority asked for explicitly is not permitted.
+        """
         priority = self.config.realtime_priority
         if self.config.mode != "realtime" or not priority:
+            self.config.realtime_priority = 0
             return
+        automatic = priority < 0
+        priority = self.AUTOMATIC_PRIORITY if automatic else priority
         try:
             subprocess.run([sys.executable, "-c", ""], preexec_fn=_fifo(priority), check=True)
+            self.config.realtime_priority = priority
         except (subprocess.SubprocessError, OSError):
+            if automatic:
+                self.config.realtime_priority = 0
+                print("implant-run: the loop's nodes run at normal priority (SCHED_FIFO is not permitted to this "
+                      "user: CAP_SYS_NICE or ulimit -r; set realtime_priority=0 to say so and silence this)",
+                      file=sys.stderr)
+                return
             raise PermissionError(
                 f"realtime_priority {priority}: this user may not run processes under SCHED_FIFO at priority "
                 f"{priority} (needs CAP_SYS_NICE, or an rtprio limit of at least {priority}: ulimit -r; in a "

@@ -58,7 +58,8 @@ class RunConfig:
         (off by default: on Hopper, motor 0.2, seeds 0-6 it changed nothing measurable; docs/results.md).
     :param realtime_priority: real time: 1-99 runs the loop's processes (simulator, perturbation, planner) under
         SCHED_FIFO at this priority, so that other work on the machine never makes them wait for a core (the
-        recorder and the launcher batch, and stay at normal priority); needs CAP_SYS_NICE or ``ulimit -r``; 0: off.
+        recorder and the launcher batch, and stay at normal priority); needs CAP_SYS_NICE or ``ulimit -r``; 0: off;
+        -1 (default): 50 where this user may, else normal priority, saying so (as ros2_control's node does).
     :param markers: the robot (sim/robot_markers) and the planner's candidates (planner/candidates) as markers.
     :param output: run folder ('' = runs/<timestamp> in the working directory); the recording is <output>/run.mcap.
     :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = the environment's ROS_DOMAIN_ID, else a free one).
@@ -86,7 +87,7 @@ class RunConfig:
     perturbation: PerturbationConfig = DEFAULT_PERTURBATION
     record: bool = True
     recorder_yields: bool = False
-    realtime_priority: int = 0
+    realtime_priority: int = -1
     markers: bool = True
     compression: str = "zstd"
     output: str = ""
@@ -115,7 +116,8 @@ class RunConfig:
         _check(self, "mode", str, choices=("lockstep", "realtime"))
         _check(self, "real_time_factor", float, low=0.0, strict=True)
         _check(self, "deadline_ms", float, low=0.0, note="0 = none in lockstep, 0.7 of the period in real time")
-        _check(self, "realtime_priority", int, low=0, high=99, note="0 = off, 1-99 = SCHED_FIFO priority")
+        _check(self, "realtime_priority", int, low=-1, high=99,
+               note="-1 = 50 where permitted, 0 = off, 1-99 = SCHED_FIFO priority")
         for name in ("warm_start", "latency_compensation", "adaptive_horizon", "preempt", "record", "report",
                      "markers", "recorder_yields"):
             _check(self, name, bool)

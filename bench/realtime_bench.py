@@ -52,9 +52,10 @@ def realtime_run(out: Path, env: str, method: str, kind: str, sigma: float, seed
     the share of the machine's CPU time stolen by the hypervisor meanwhile. A run with more than ``max_steal``
     (percent) is run again, up to ``tries`` times: the runs it replaces are kept under ``disturbed``."""
     disturbed = []
-    for _ in range(tries):
+    for attempt in range(tries):
         row = _realtime_run(out, env, method, kind, sigma, seed, domain_id, extra, record, label)
-        if max_steal is None or row["steal_pct"] <= max_steal:
+        row["still_disturbed"] = max_steal is not None and row["steal_pct"] > max_steal
+        if not row["still_disturbed"] or attempt == tries - 1:
             break
         print(f"  {env} {method} seed {seed}: {row['steal_pct']:.1f}% of the CPU time stolen by the hypervisor "
               f"(return {row['return']:.0f}): run again", flush=True)
@@ -66,7 +67,8 @@ def realtime_run(out: Path, env: str, method: str, kind: str, sigma: float, seed
 def _realtime_run(out: Path, env: str, method: str, kind: str, sigma: float, seed: int, domain_id: int,
                   extra: list[str] | None, record: bool, label: str) -> dict:
     extra = list(extra or []) + ([] if record else ["record=false"])
-    folder = out / "runs" / f"{env}__{method}__{kind}_{sigma:g}__seed{seed}" / "_".join(extra or []).replace("=", "")
+    variant = "_".join(extra or []).replace("=", "") + label.replace(", ", "_").replace(" ", "-")
+    folder = out / "runs" / f"{env}__{method}__{kind}_{sigma:g}__seed{seed}" / variant
     command = [RUN, "--mode", "realtime", "--env", env, "--method", method, "--perturbation", kind, "--sigma",
                str(sigma), "--seed", str(seed), "--set", f"perturbation.seed={seed}", "--set",
                f"domain_id={domain_id}", "--output", str(folder), "--no-progress"]
@@ -161,6 +163,8 @@ def _repeated(group: list[dict]) -> str:
     """The runs that were repeated because the hypervisor took CPU time: seed, return and steal of each."""
     text = [f"seed {g['seed']}: {d['return']:.0f} at {d['steal_pct']:.0f}%"
             for g in group for d in g.get("disturbed", [])]
+    text += [f"seed {g['seed']} kept at {g['steal_pct']:.0f}% (every try disturbed)"
+             for g in group if g.get("still_disturbed")]
     return "; ".join(text) or "none"
 
 

@@ -16,8 +16,9 @@ cd "$(dirname "$0")/.."
 args=(--env "$ENV" --seeds ${SEEDS:-0} --runs "${RUNS:-training_runs}" --models "${MODELS:-models}"
       --expert-steps "${EXPERT_STEPS:-1000000}" --expert-algorithm "${EXPERT_ALGORITHM:-sac}"
       --export-checkpoint "${EXPORT_CHECKPOINT:-best}"
-      --variant-steps "${VARIANT_STEPS:-500000}" --bc-steps "${BC_STEPS:-20000}")
+      --bc-steps "${BC_STEPS:-20000}")
 [ -n "${GAIL_STEPS:-}" ] && args+=(--gail-steps "$GAIL_STEPS")
+[ -n "${VARIANT_STEPS:-}" ] && args+=(--variant-steps "$VARIANT_STEPS")
 [ -n "${N_STEPS:-}" ] && args+=(--n-steps "$N_STEPS")
 [ -n "${RAY_ADDRESS:-}" ] && args+=(--address "$RAY_ADDRESS")
 exec "${IMPLANT_TRAIN:-.venv/bin/implant-train}" pipeline "${args[@]}"

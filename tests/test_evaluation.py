@@ -122,7 +122,7 @@ def test_a_sweep_over_training_seeds_reads_each_runs_bundles_and_the_tables_pool
     records = [json.loads(p.read_text()) for p in sorted((results / "cells").glob("*.json"))]
     assert len(records) == 10
     for r in records:
-        assert r["bundle"].startswith("models/hopper/seed1/" if r["training_seed"] else "models/hopper/")
+        assert r["bundle"].startswith("models/hopper/seed1/") == bool(r["training_seed"]), r["bundle"]
     gail = {r["training_seed"]: r["episode_return"] for r in records if r["method"] == "GAIL" and r["seed"] == 0}
     assert gail[0] != gail[1], "the two training runs' policies differ"
     assert main(["tables", "--results", str(results)]) == 0

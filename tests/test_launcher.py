@@ -248,10 +248,10 @@ def test_a_run_configuration_is_found_by_path_by_name_or_by_its_former_path(tmp_
     assert RunConfig.load(resolve_config_path("hopper_implant_motor")).perturbation.sigma == 0.1
 
 
-def _may_use_fifo() -> bool:
+def _may_use_fifo(priority: int = 5) -> bool:
     try:
         subprocess.run([sys.executable, "-c", ""], check=True,
-                       preexec_fn=lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5)))
+                       preexec_fn=lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority)))
         return True
     except (subprocess.SubprocessError, OSError):
         return False
@@ -297,7 +297,8 @@ def test_realtime_priority_by_default_is_50_where_permitted_and_normal_priority_
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     recorded = yaml.safe_load((out / "config.yaml").read_text())["realtime_priority"]
-    if _may_use_fifo():
+    assert read_recording(out / "run.mcap").run_metadata()["config"]["realtime_priority"] == recorded
+    if _may_use_fifo(50):
         assert recorded == 50 and "normal priority" not in result.stderr
     else:
         assert recorded == 0 and "the loop's nodes run at normal priority" in result.stderr

@@ -4,11 +4,12 @@ models/ with its card, jobs run on both nodes, a second call makes nothing again
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
 from implant_core.bundle import ModelBundle
-from implant_training.jobs import SHIPPED_GAIL_STEPS, Budgets, pipeline, run_jobs
+from implant_training.jobs import SHIPPED_GAIL_STEPS, SHIPPED_VARIANT_STEPS, Budgets, pipeline, run_jobs
 
 ray = pytest.importorskip("ray")
 from ray.cluster_utils import Cluster  # noqa: E402
@@ -49,6 +50,12 @@ def test_the_pipeline_orders_every_job_after_its_inputs():
     assert sorted(j.product for j in plain) == ["hopper/seed1/bc", "hopper/seed1/bc_dropout", "hopper/seed1/gail"]
     steps = {env: next(j for j in pipeline(env, [0], Budgets(), ("gail",))).commands[0] for env in SHIPPED_GAIL_STEPS}
     assert {env: int(c[c.index("--steps") + 1]) for env, c in steps.items()} == SHIPPED_GAIL_STEPS
+    # ... which are what the shipped bundles' cards say they were trained for
+    root = Path(__file__).resolve().parents[1] / "models"
+    for env, budgets in ((e, (SHIPPED_GAIL_STEPS[e], SHIPPED_VARIANT_STEPS[e])) for e in SHIPPED_GAIL_STEPS):
+        for agent, budget in (("gail", budgets[0]), ("gail_expert_noise", budgets[1])):
+            card = ModelBundle.load(root / env.lower() / agent).card
+            assert abs(card["steps"] - budget) < 0.01 * budget, (env, agent, card["steps"])
     with pytest.raises(ValueError, match="unknown stages"):
         pipeline("Hopper", [0], Budgets(), ("expert", "ppo"))
 

@@ -50,7 +50,8 @@ def _tables(args: argparse.Namespace) -> None:
         text = "".join(f"## {env}: mean over training runs ± 95 % interval [each run's mean; runs × evaluation "
                        f"seeds]\n\n{table}\n" for env, table in over_runs.items())
         (out / "training_seeds.md").write_text(text)
-    (out / "summary.md").write_text("".join(f"## {env}: over training runs\n\n{over_runs[env]}\n" if env in over_runs
+    (out / "summary.md").write_text("".join(f"## {env}: over training runs (mean ± 95 % t interval over runs)\n\n"
+                                            f"{over_runs[env]}\n" if env in over_runs
                                             else "" for env in envs)
                                     + "".join(f"## {env}\n\n" + compact_table(results, env) + "\n" for env in envs))
     perturbed_settings = [s for s in SETTINGS if s != "clean"]

@@ -113,7 +113,9 @@ def mean_interval(values: list[float]) -> tuple[float, float]:
     values = np.asarray(values, dtype=float)
     if len(values) < 2:
         return float(values.mean()), 0.0
-    t = _T975.get(len(values) - 1, 1.96)
+    df = len(values) - 1
+    z = 1.959964  # beyond the table, the Cornish-Fisher expansion of t in 1/df (within 0.001 from df 11 on)
+    t = _T975.get(df, z + (z ** 3 + z) / (4 * df) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * df ** 2))
     return float(values.mean()), float(t * values.std(ddof=1) / np.sqrt(len(values)))
 
 
@@ -166,26 +168,28 @@ def improvement_over_training_seeds(results: list[dict], environment: str | list
     over training seeds with its 95 % t interval. Methods not evaluated for every training seed are left out."""
     environments = [environment] if isinstance(environment, str) else list(environment)
     table = by_training_seed(results)
-    gains: dict[int, list[float]] = defaultdict(list)
+    per_setting: list[dict[int, float]] = []  # one {training seed: gain} per (environment, setting)
     for env in environments:
         for setting in settings:
             ours = table.get((env, setting, "IMPLANT"))
             if not ours or len(ours) < 2:
                 continue
-            seeds = set(ours)
             others = {m: runs for (e, s, m), runs in table.items()
-                      if e == env and s == setting and m not in ("IMPLANT", "Expert") and set(runs) >= seeds}
+                      if e == env and s == setting and m not in ("IMPLANT", "Expert") and set(runs) >= set(ours)}
             if not others:
                 continue
-            for k in seeds:
+            gains = {}
+            for k in ours:
                 best = max(np.mean(runs[k]) for runs in others.values())
-                gains[k].append((np.mean(ours[k]) - best) / abs(best))
-    if len(gains) < 2:
+                gains[k] = (np.mean(ours[k]) - best) / abs(best)
+            per_setting.append(gains)
+    seeds = set.intersection(*(set(g) for g in per_setting)) if per_setting else set()
+    if len(seeds) < 2:  # every seed's figure averages over the same settings
         return None
-    per_seed = {k: float(np.mean(v)) for k, v in sorted(gains.items())}
+    per_seed = {k: float(np.mean([g[k] for g in per_setting])) for k in sorted(seeds)}
     mean, half = mean_interval(list(per_seed.values()))
     return {"improvement": mean, "ci95": (mean - half, mean + half), "per_training_seed": per_seed,
-            "settings": len(next(iter(gains.values())))}
+            "settings": len(per_setting)}
 
 
 def _fmt(values: list[float] | None) -> str:

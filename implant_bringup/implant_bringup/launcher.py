@@ -69,12 +69,11 @@ class Launcher:
     def start_nodes(self) -> None:
         self.output.mkdir(parents=True, exist_ok=True)
         (self.output / "logs").mkdir(exist_ok=True)
+        self.check_realtime_priority()  # resolved before anything records the configuration (the bag's metadata)
         parameters = node_parameters(self.config)
         params_file = self.output / "params.yaml"
         params_file.write_text(yaml.safe_dump({NODE_NAMES[name]: {"ros__parameters": values}
                                                for name, values in parameters.items()}, sort_keys=False))
-        if not self.attach:
-            self.check_realtime_priority()  # resolved before the run records its configuration
         (self.output / "config.yaml").write_text(yaml.safe_dump(self.config.to_dict(), sort_keys=False))
         if self.attach:
             return
@@ -106,12 +105,16 @@ class Launcher:
     AUTOMATIC_PRIORITY = 50  # ros2_control's controller manager asks for the same
 
     def check_realtime_priority(self) -> None:
-        """Resolve ``realtime_priority`` -1 (automatic) to 50 or, where this user may not, to 0 (saying so).
+        """Resolve ``realtime_priority`` -1 (automatic) to 50 or, where this user may not, to 0 (saying so); 0 in
+        lockstep and for attached nodes, which this launcher does not start.
 
         :raises PermissionError: with what to do, when a priority asked for explicitly is not permitted.
         """
         priority = self.config.realtime_priority
-        if self.config.mode != "realtime" or not priority:
+        if self.attach and priority > 0:
+            print(f"implant-run: realtime_priority {priority} is not applied: attached nodes were started elsewhere "
+                  "and keep their own scheduling (start them under chrt -f)", file=sys.stderr)
+        if self.config.mode != "realtime" or not priority or self.attach:
             self.config.realtime_priority = 0
             return
         automatic = priority < 0

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 
 from implant_bringup.lifecycle_manager import BRINGUP_ORDER, LifecycleError, LifecycleManager
 
@@ -99,6 +100,7 @@ def expected_connections(config: RunConfig) -> dict[str, set[str]]:
         topics.PLANNER_ACTION: {"implant_perturbation"},
         topics.SIM_ACTION: {"implant_sim"},
         topics.STATE_PERTURBATION: {"implant_sim"},
+        topics.EPISODE_STEP: {MONITOR_NAME + TAP_SUFFIX},  # a terminal step the monitor never saw would hang a run
     }
     variant = ModelBundle.load(config.bundle).variant.value
     if variant != "plain":
@@ -119,6 +121,12 @@ class EpisodeResult:
     reason: str
 
 
+MONITOR_NAME = "implant_run_monitor"
+# Polled ten times a second; a lockstep policy run makes up to ~2600 steps a second: room for several seconds.
+STEPS_QOS = QoSProfile(depth=20000, reliability=LOOP_QOS.reliability, history=LOOP_QOS.history,
+                       durability=LOOP_QOS.durability)
+
+
 class RunMonitor(Node):
     """Starts the run once everything is connected, follows it, and collects the finished episodes.
 
@@ -127,7 +135,7 @@ class RunMonitor(Node):
     """
 
     def __init__(self, config: RunConfig, **kwargs) -> None:
-        super().__init__("implant_run_monitor", **kwargs)
+        super().__init__(MONITOR_NAME, **kwargs)
         self.config = config
         self.expected = expected_connections(config)
         self.first_episode: int | None = None
@@ -137,7 +145,7 @@ class RunMonitor(Node):
         self.planning_ms = 0.0  # the newest decision's planning time (the progress bar shows it)
         self.lock = threading.Lock()
         self.tap = Tap(self)
-        self.steps = self.tap.subscribe(EpisodeStep, topics.EPISODE_STEP, LOOP_QOS)
+        self.steps = self.tap.subscribe(EpisodeStep, topics.EPISODE_STEP, STEPS_QOS)
         self.planner_diagnostics = self.tap.subscribe(PlannerDiagnostics, topics.PLANNER_DIAGNOSTICS, LOOP_QOS)
         self.reset_client = self.create_client(ResetEpisode, topics.RESET_SERVICE)
         self.roles = [role for role in BRINGUP_ORDER if role != "recorder" or config.record]

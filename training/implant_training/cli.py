@@ -250,7 +250,8 @@ def build_parser() -> argparse.ArgumentParser:
     jobs.add_argument("--bc-steps", type=int, default=20_000)
     jobs.add_argument("--gail-steps", type=int, default=None,
                       help="GAIL steps (default: the shipped bundles': Hopper 2M, Walker2d 1.5M, HalfCheetah 1M)")
-    jobs.add_argument("--variant-steps", type=int, default=500_000)
+    jobs.add_argument("--variant-steps", type=int, default=None,
+                      help="steps of GAIL's variants (default: the shipped ones': Hopper 1M, the others 0.5M)")
     jobs.add_argument("--n-steps", type=int, default=None,
                       help="TRPO batch (default: the shipped bundles': 1024 for Hopper, 5000 otherwise)")
     jobs.add_argument("--threads", type=int, default=1, help="torch threads per job")

@@ -26,6 +26,7 @@ from pathlib import Path
 STAGES = ("expert", "demos", "bc", "gail", "variants")
 # What the shipped GAIL bundles were trained for (their cards): Hopper's reward model needs the longest.
 SHIPPED_GAIL_STEPS = {"Hopper": 2_000_000, "Walker2d": 1_500_000, "HalfCheetah": 1_000_000}
+SHIPPED_VARIANT_STEPS = {"Hopper": 1_000_000, "Walker2d": 500_000, "HalfCheetah": 500_000}
 GAIL_VARIANTS = [("gail_expert_noise", ["--expert-noise", "0.05"]), ("gail_state_nuisance", ["--nuisance", "state"]),
                  ("gail_action_nuisance", ["--nuisance", "action"])]
 
@@ -42,7 +43,7 @@ class Budgets:
     demo_episodes: int = 10
     bc_steps: int = 20_000
     gail_steps: int | None = None  # None: the shipped bundles' (SHIPPED_GAIL_STEPS)
-    variant_steps: int = 500_000
+    variant_steps: int | None = None  # None: the shipped variants' (SHIPPED_VARIANT_STEPS)
     n_steps: int | None = None  # TRPO batch (None: the shipped bundles', 1024 for Hopper, 5000 otherwise)
     threads: int = 1
 
@@ -100,7 +101,8 @@ def pipeline(env: str, seeds: list[int], budgets: Budgets, stages: tuple[str, ..
                                     inputs=[demos]))
         gail_steps = budgets.gail_steps or SHIPPED_GAIL_STEPS[env]
         gails = ([("gail", [], gail_steps)] if "gail" in stages else []) + \
-            ([(name, extra, budgets.variant_steps) for name, extra in GAIL_VARIANTS] if "variants" in stages else [])
+            ([(name, extra, budgets.variant_steps or SHIPPED_VARIANT_STEPS[env]) for name, extra in GAIL_VARIANTS]
+             if "variants" in stages else [])
         for name, extra, steps in gails:
             jobs.append(Job(f"{env} {name} seed {seed}",
                             [["gail", *common, "--steps", str(steps), *n_steps, "--threads", str(budgets.threads),

@@ -68,6 +68,8 @@ def test_training_jobs_run_on_a_two_node_ray_cluster_and_land_in_models(cluster,
     records = run_jobs(jobs, models, runs, progress=False, shown_roots=("models", "training_runs"))
     assert sorted(r["product"] for r in records) == sorted(j.product for j in jobs)
     assert len({r["node"] for r in records}) == 2, "the two seeds' jobs ran side by side, one on each node"
+    for product in ("hopper/expert", "hopper/gail", "hopper/seed1/gail"):  # with how they were trained
+        assert (models / product / "curves" / ("eval.png" if "expert" in product else "learning_curve.png")).exists()
     for product in ("hopper/expert", "hopper/bc", "hopper/gail", "hopper/seed1/bc", "hopper/seed1/gail"):
         bundle = ModelBundle.load(models / product)
         assert bundle.environment == "Hopper" and bundle.card["evaluation"]["episodes"] == 1, product

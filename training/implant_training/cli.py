@@ -39,6 +39,7 @@ def _export_expert(args: argparse.Namespace) -> None:
 
     from implant_training.expert import ALGORITHMS, CHECKPOINT, ExpertConfig, make_model
     from implant_training.export import bundle, evaluate_bundle, make_card, policy_from_sac_actor
+    from implant_training.plots import copy_curves
 
     run = Path(args.run)
     wanted = run / ("best_actor.pt" if args.checkpoint == "best" else CHECKPOINT)
@@ -72,6 +73,7 @@ def _export_expert(args: argparse.Namespace) -> None:
                             training_commit=saved.get("commit", "unknown"), checkpoint=args.checkpoint,
                             evaluation=evaluate_bundle(result, args.eval_episodes))
     result.save(args.out)
+    copy_curves(run, Path(args.out))
     print(f"{args.out}: {result.card['evaluation']['return_mean']} ± {result.card['evaluation']['return_std']}")
 
 
@@ -121,7 +123,7 @@ def _bc(args: argparse.Namespace) -> None:
 def _gail(args: argparse.Namespace) -> None:
     from implant_training.export import evaluate_bundle, make_card
     from implant_training.gail import GailConfig, train_gail
-    from implant_training.plots import plot_run
+    from implant_training.plots import copy_curves
 
     variant = NUISANCE_VARIANTS[args.nuisance]
     env_name, obs, actions = _load_training_set(args, variant)
@@ -140,7 +142,7 @@ def _gail(args: argparse.Namespace) -> None:
                             training_wall_time_s=round(trainer.stopwatch.elapsed),
                             evaluation=evaluate_bundle(result, args.eval_episodes))
     result.save(args.out)
-    plot_run(run)
+    copy_curves(run, Path(args.out))
     print(f"{args.out}: {result.card['evaluation']['return_mean']} ± {result.card['evaluation']['return_std']}")
 
 

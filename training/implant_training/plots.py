@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import shutil
 from pathlib import Path
 
 import matplotlib
@@ -45,3 +46,17 @@ def plot_run(run: Path) -> list[Path]:
         plt.close(fig)
         written.append(out)
     return written
+
+
+def copy_curves(run: Path, bundle: Path) -> list[Path]:
+    """Plot the run's curves and put them (CSV and PNG) in ``<bundle>/curves``, so the bundle carries how it was
+    trained wherever it goes (a Ray job sends the bundle folder back, not the run directory)."""
+    plot_run(run)
+    out = bundle / "curves"
+    copied = []
+    for name in CURVES:
+        for path in (run / name, (run / name).with_suffix(".png")):
+            if path.exists():
+                out.mkdir(parents=True, exist_ok=True)
+                copied.append(Path(shutil.copy2(path, out / path.name)))
+    return copied

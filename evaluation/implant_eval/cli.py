@@ -55,24 +55,24 @@ def _tables(args: argparse.Namespace) -> None:
                                             else "" for env in envs)
                                     + "".join(f"## {env}\n\n" + compact_table(results, env) + "\n" for env in envs))
     perturbed_settings = [s for s in SETTINGS if s != "clean"]
-    for env in envs:
-        clean = improvement(results, env, ["clean"])
-        perturbed = improvement(results, env, perturbed_settings)
-        summary[env] = {"clean": clean, "perturbed": perturbed}
-        runs = {"clean": improvement_over_training_seeds(results, env, ["clean"]),
-                "perturbed": improvement_over_training_seeds(results, env, perturbed_settings)}
+
+    def headline(environments) -> dict:
+        """The headline figures, over evaluation seeds and (where there are several) over training runs."""
+        figures = {"clean": improvement(results, environments, ["clean"]),
+                   "perturbed": improvement(results, environments, perturbed_settings)}
+        runs = {"clean": improvement_over_training_seeds(results, environments, ["clean"]),
+                "perturbed": improvement_over_training_seeds(results, environments, perturbed_settings)}
         if any(runs.values()):
-            summary[env]["over_training_seeds"] = runs
+            figures["over_training_seeds"] = runs
+        return figures
+
+    for env in envs:
+        summary[env] = headline(env)
         for name in (robustness_plot(results, env, out), horizon_plot(results, env, out)):
             if name:
                 print(f"wrote {name}")
     if len(envs) > 1:
-        summary["all"] = {"clean": improvement(results, envs, ["clean"]),
-                          "perturbed": improvement(results, envs, perturbed_settings)}
-        runs = {"clean": improvement_over_training_seeds(results, envs, ["clean"]),
-                "perturbed": improvement_over_training_seeds(results, envs, perturbed_settings)}
-        if any(runs.values()):
-            summary["all"]["over_training_seeds"] = runs
+        summary["all"] = headline(envs)
     (out / "improvement.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"wrote {path}")
     for env, s in summary.items():

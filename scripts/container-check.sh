@@ -7,7 +7,9 @@
 #
 # Environment: ENGINE (podman | docker; default: podman if installed), BASE (the base image), WHEELS (a folder of
 # wheels the build may use, mounted read-only: e.g. a CPU torch wheel, as PyPI's x86_64 torch is the CUDA build),
-# STEPS (episode length of both runs; default 1000, the main job's), WORK (scratch folder; default a new temp dir).
+# STEPS (episode length of both runs; default 1000, the main job's), WORK (scratch folder; default a new temp dir),
+# NEED_GB (free space asked of the engine's storage and temp folder before building; default 8).
+# Each build replaces the image its tag named before, so repeated checks do not fill the disk.
 # Where podman's default runtime and ulimits are refused (some sandboxes), the script switches to runc without
 # default ulimits by itself.
 set -euo pipefail
@@ -18,7 +20,7 @@ local_base=0
 for arg in "$@"; do
   case "$arg" in
     --local-base) local_base=1 ;;
-    -h|--help) sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "container-check: unknown option $arg" >&2; exit 2 ;;
   esac
 done
@@ -66,13 +68,32 @@ fi
 network=()
 [ "$ENGINE" = podman ] && network=(--network host)
 
+# A build needs room for its layers and, while it commits one, a second copy in the engine's temp folder.
+need_gb=${NEED_GB:-8}
+store=$("$ENGINE" info --format '{{.Store.GraphRoot}}' 2>/dev/null || echo /var/lib/docker)
+for dir in "$store" "${TMPDIR:-/var/tmp}"; do
+  [ -d "$dir" ] || continue
+  free_gb=$(df --output=avail -BG "$dir" | tail -1 | tr -dc 0-9)
+  if [ "$free_gb" -lt "$need_gb" ]; then
+    echo "container-check: $dir has ${free_gb} GB free, the two builds need about ${need_gb} GB" \
+      "(\`$ENGINE image prune\` removes old untagged builds)" >&2
+    exit 1
+  fi
+done
+
 declare -A size built
 for target in runtime full; do
   say "build $target (FROM $BASE)"
   start=$(date +%s)
+  previous=$("$ENGINE" image inspect --format '{{.Id}}' "localhost/implant:$target" 2>/dev/null || true)
   "$ENGINE" build "${network[@]}" "${mounts[@]}" "${build_args[@]}" -f docker/Dockerfile --target "$target" \
     -t "localhost/implant:$target" . >"$WORK/build-$target.log" 2>&1 || { tail -30 "$WORK/build-$target.log"; exit 1; }
   built[$target]=$(elapsed "$start")
+  # The tag moved to the new build: the old image is left untagged, so remove it rather than let runs pile up.
+  current=$("$ENGINE" image inspect --format '{{.Id}}' "localhost/implant:$target")
+  if [ -n "$previous" ] && [ "$previous" != "$current" ]; then
+    "$ENGINE" rmi "$previous" >/dev/null 2>&1 || true
+  fi
   size[$target]=$("$ENGINE" image inspect --format '{{.Size}}' "localhost/implant:$target")
   echo "built localhost/implant:$target in ${built[$target]} s: $(( size[$target] / 1000000 )) MB"
 done

@@ -1,16 +1,24 @@
-"""Lockstep steps per second through ROS (simulator node + a trivial client) versus implant_core directly.
+"""Lockstep steps through ROS (simulator node + a trivial client) versus implant_core directly, per executor.
 
-    .venv/bin/python bench/sim_step_overhead.py [--steps 2000] [--envs Hopper HalfCheetah Walker2d]
+    .venv/bin/python bench/sim_step_overhead.py [--steps 3000] [--repeats 5] [--envs Hopper HalfCheetah Walker2d]
+                                                [--processes 1 2]
 
-The client answers every joint_states message with a zero command tagged with its stamp, in the same executor
-as the simulator node (one process, messages over DDS on loopback). Per-step overhead = (ROS time - direct time)
-/ steps, measured in the same run. Target: at most 0.5 ms per step.
+The client answers every joint_states message with a zero command tagged with its stamp. ``--processes 1``: client
+and simulator in one executor in one process; ``2``: the client in a process of its own, as the planner is in
+``implant-run`` (each process spins its own executor of the same kind). Messages go over DDS on loopback.
+Per-step overhead = (ROS time - direct time) / steps, in ms, for three set-ups run interleaved ``--repeats`` times
+each (medians): rclpy's SingleThreadedExecutor with Linux's default timer slack (the nodes before), the same with
+the 1 µs timer slack the stack's node processes now ask for, and the stack's LeanExecutor with it (the nodes now).
+The last column, now / before, is the ratio of the first and last set-ups' overheads in each repeat (median): the
+figure that holds however busy the machine is.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
+import statistics
 import time
 
 import numpy as np
@@ -32,9 +40,18 @@ from implant_core.envs import ENV_NAMES, Simulation  # noqa: E402
 from implant_msgs.msg import ActionCommand  # noqa: E402
 from implant_ros import topics  # noqa: E402
 from implant_ros.conversions import make_action_command, ns_from_time  # noqa: E402
+from implant_ros.executor import LeanExecutor, tighten_timer_slack  # noqa: E402
 from implant_ros.managed import bring_up  # noqa: E402
 from implant_ros.qos import LOOP_QOS, STATE_QOS  # noqa: E402
 from implant_sim_node.sim_node import SimNode  # noqa: E402
+
+EXECUTORS = {"SingleThreadedExecutor": SingleThreadedExecutor, "LeanExecutor": LeanExecutor}
+DEFAULT_SLACK_NS = 50_000  # Linux's default timer slack
+# (column, executor, timer slack): rclpy's default, as the nodes ran before; the same with the stack's timer slack;
+# the stack's nodes now (implant_ros.runner, InProcessStack).
+CONFIGS = [("rclpy default", "SingleThreadedExecutor", DEFAULT_SLACK_NS),
+           ("rclpy, 1 us slack", "SingleThreadedExecutor", 1000),
+           ("Lean, 1 us slack", "LeanExecutor", 1000)]
 
 
 class ZeroClient(Node):
@@ -53,22 +70,55 @@ class ZeroClient(Node):
         self.pub.publish(make_action_command(self.zeros, ns_from_time(msg.header.stamp)))
 
 
-def through_ros(name: str, steps: int) -> float:
+def client_process(executor_name: str, nu: int, domain_id: int, slack_ns: int, stop) -> None:
+    """The zero client alone in a process, spinning its own executor until ``stop`` is set."""
+    tighten_timer_slack(slack_ns)
     context = Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, domain_id=domain_id)
+    client = ZeroClient(context, nu)
+    executor = EXECUTORS[executor_name](context=context)
+    executor.add_node(client)
+    while not stop.is_set():
+        executor.spin_once(timeout_sec=0.1)
+    executor.remove_node(client)
+    client.destroy_node()
+    executor.shutdown()
+    rclpy.shutdown(context=context)
+
+
+def through_ros(name: str, steps: int, executor_name: str = "SingleThreadedExecutor", processes: int = 1,
+                slack_ns: int = DEFAULT_SLACK_NS) -> float:
+    """Seconds for ``steps`` lockstep steps of ``name`` through the simulator node and a zero client."""
+    tighten_timer_slack(slack_ns)  # before init, as implant_ros.runner does: DDS's threads inherit it
+    context = Context()
+    domain_id = int(os.environ["ROS_DOMAIN_ID"])
+    rclpy.init(context=context, domain_id=domain_id)
     sim = bring_up(SimNode(context=context, parameter_overrides=[Parameter("environment", value=name),
                                                                  Parameter("max_episode_steps", value=steps + 10)]))
-    client = ZeroClient(context, sim.env.nu)
-    executor = SingleThreadedExecutor(context=context)
+    executor = EXECUTORS[executor_name](context=context)
     executor.add_node(sim)
-    executor.add_node(client)
-    while client.states == 0:
+    nodes, remote, stop = [sim], None, None
+    if processes == 1:
+        client = ZeroClient(context, sim.env.nu)
+        executor.add_node(client)
+        nodes.append(client)
+    else:
+        spawn = multiprocessing.get_context("spawn")
+        stop = spawn.Event()
+        remote = spawn.Process(target=client_process, args=(executor_name, sim.env.nu, domain_id, slack_ns, stop))
+        remote.start()
+    deadline = time.monotonic() + 60
+    while sim.counters["steps"] < 20 and time.monotonic() < deadline:  # discovery, then a few warm-up steps
         executor.spin_once(timeout_sec=0.01)
     start_steps, start = sim.counters["steps"], time.perf_counter()
     while sim.counters["steps"] - start_steps < steps:
-        executor.spin_once(timeout_sec=0.1)
+        executor.spin_once(timeout_sec=1.0)
     elapsed = time.perf_counter() - start
-    for node in (sim, client):
+    if remote is not None:
+        stop.set()
+        remote.join(timeout=30)
+    for node in nodes:
+        executor.remove_node(node)
         node.destroy_node()
     executor.shutdown()
     rclpy.shutdown(context=context)
@@ -89,15 +139,28 @@ def direct(name: str, steps: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--envs", nargs="+", default=list(ENV_NAMES))
+    parser.add_argument("--processes", type=int, nargs="+", default=[1, 2], choices=[1, 2])
     args = parser.parse_args()
-    print(f"{'env':<12}{'ROS steps/s':>13}{'direct steps/s':>16}{'overhead ms/step':>18}")
+    print(f"{'env':<12}{'processes':>10}{'direct':>9}" + "".join(f"{label:>19}" for label, _, _ in CONFIGS)
+          + f"{'now / before':>14}")
     for name in args.envs:
-        plain, ros = direct(name, args.steps), through_ros(name, args.steps)
-        print(f"{name:<12}{args.steps / ros:>13.0f}{args.steps / plain:>16.0f}"
-              f"{(ros - plain) / args.steps * 1e3:>18.3f}", flush=True)
-
+        for processes in args.processes:
+            overheads: dict[str, list[float]] = {label: [] for label, _, _ in CONFIGS}
+            ratios, plain_ms = [], []
+            for _ in range(args.repeats):
+                plain = direct(name, args.steps)
+                plain_ms.append(plain / args.steps * 1e3)
+                for label, executor_name, slack_ns in CONFIGS:  # interleaved, so that all see the same machine
+                    ros = through_ros(name, args.steps, executor_name, processes, slack_ns)
+                    overheads[label].append((ros - plain) / args.steps * 1e3)
+                ratios.append(overheads[CONFIGS[-1][0]][-1] / overheads[CONFIGS[0][0]][-1])
+            tighten_timer_slack(DEFAULT_SLACK_NS)
+            print(f"{name:<12}{processes:>10}{statistics.median(plain_ms):>9.3f}"
+                  + "".join(f"{statistics.median(o):>19.3f}" for o in overheads.values())
+                  + f"{statistics.median(ratios):>14.0%}", flush=True)
 
 if __name__ == "__main__":
     main()

@@ -37,6 +37,7 @@ from implant_core.bundle import ModelBundle
 from implant_msgs.msg import EpisodeStep, PlannerDiagnostics
 from implant_msgs.srv import ResetEpisode
 from implant_ros import topics
+from implant_ros.executor import LeanExecutor, tighten_timer_slack
 from implant_ros.managed import AUTOSTART, DIAGNOSTICS_PERIOD, ParameterSpec, check_parameters
 from implant_ros.qos import LOOP_QOS
 from implant_ros.tap import TAP_SUFFIX, Tap
@@ -215,7 +216,6 @@ class InProcessStack:
     def __enter__(self) -> InProcessStack:
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter import Parameter
 
         from implant_perturbation_node.perturbation_node import PerturbationNode
@@ -237,7 +237,7 @@ class InProcessStack:
             groups = [[*self.nodes.values(), self.monitor]] if self.config.mode == "lockstep" else \
                 [[node] for node in [*self.nodes.values(), self.monitor]]
             for group in groups:
-                executor = SingleThreadedExecutor(context=self.context)
+                executor = LeanExecutor(context=self.context)
                 for node in group:
                     executor.add_node(node)
                 self.executors.append(executor)
@@ -256,6 +256,7 @@ class InProcessStack:
         return self
 
     def _spin(self, executor) -> None:
+        tighten_timer_slack()  # this thread's waits only; the caller's threads keep theirs
         while not self._stop.is_set() and self.context.ok():
             executor.spin_once(timeout_sec=0.05)
 

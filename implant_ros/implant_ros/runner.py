@@ -1,4 +1,5 @@
-"""The ``main()`` every node shares: init, spin, shut down cleanly on Ctrl-C or external shutdown."""
+"""The ``main()`` every node shares: init, spin (a :class:`~implant_ros.executor.LeanExecutor`), shut down cleanly
+on Ctrl-C or external shutdown."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from implant_ros.executor import LeanExecutor, tighten_timer_slack
 from implant_ros.managed import ManagedNode, ParameterError, bring_up
 
 __all__ = ["ParameterError", "ensure_localhost_discovery", "run_node"]
@@ -43,13 +45,16 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     # rclpy's own handlers (SignalHandlerOptions.ALL, the default) take SIGTERM (docker stop, a supervisor) as they
     # take Ctrl-C: the context shuts down from C, spin raises, and the recorder finishes its file. A Python handler
     # calling rclpy.try_shutdown() instead can run while the main thread holds rclpy's locks, and hang.
+    tighten_timer_slack()  # before init: DDS's threads inherit it
     rclpy.init(args=args)
     node = None
+    executor = LeanExecutor()
     try:
         node = factory()
         if isinstance(node, ManagedNode) and node.get_parameter("autostart").value:
             bring_up(node)  # destroys the node and raises ParameterError when configure fails
-        rclpy.spin(node)
+        executor.add_node(node)
+        executor.spin()
     except ParameterError as error:
         print(f"error: {error}", file=sys.stderr)
         node = None
@@ -57,6 +62,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        executor.shutdown()  # lets go of the entities it waits on, so that destroying the node frees them
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

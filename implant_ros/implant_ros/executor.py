@@ -1,0 +1,286 @@
+"""A single-threaded executor for the control loop: one wait, then everything that is ready.
+
+rclpy's :class:`~rclpy.executors.SingleThreadedExecutor` runs one callback per wait, rebuilds the wait set from
+every entity of every node before each wait, and wraps each callback in a :class:`~rclpy.task.Task` whose
+bookkeeping wakes the next wait at once. A lockstep step is two messages (state out, command in), so that is paid
+several times a step, about half of the step's ROS overhead (``bench/sim_step_overhead.py``).
+
+:class:`LeanExecutor` keeps the same contract (add nodes, ``spin``, ``spin_once``, ``spin_until_future_complete``,
+``create_task``, ``shutdown``) and changes how the work is found: it waits once on every entity of its nodes,
+then runs all that is ready. Subscriptions with a plain-function callback are taken and called in place, under their
+callback group; timers, services, clients, guard conditions, waitables and coroutine callbacks go through rclpy's
+own handlers, so they behave as they do under ``SingleThreadedExecutor``. The list of entities to wait on is kept
+(their handles held) until a node or an entity comes or goes, instead of being gathered again for every wait; an
+entity destroyed meanwhile is released by the spinning thread at its next wait. One thread spins it.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import inspect
+import sys
+import threading
+import time
+from collections.abc import Callable
+from contextlib import ExitStack
+
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor, TimeoutObject
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.subscription import Subscription
+from rclpy.utilities import timeout_sec_to_nsec
+
+__all__ = ["LeanExecutor", "tighten_timer_slack"]
+
+InvalidHandle = _rclpy.InvalidHandle
+
+
+def tighten_timer_slack(slack_ns: int = 1000) -> bool:
+    """Have Linux end this thread's timed waits within ``slack_ns`` of their deadline; True where it could.
+
+    The default slack, 50 µs, is added to every timed wait a thread makes: DDS's and the executor's waits, each
+    timer tick. Threads started afterwards inherit it (call it before ``rclpy.init`` for DDS's own threads).
+    SCHED_FIFO threads have no slack at all. Elsewhere than Linux this does nothing.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, slack_ns, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+_PR_SET_TIMERSLACK = 29
+
+
+class _WaitPlan:
+    """What one wait covers: each entity with its node and handle pointer, the handles held while the plan is used.
+
+    Holding a handle defers its destruction (rclpy destroys a handle in use when it is released), so an entity
+    destroyed while the plan holds it stays valid for rcl until the plan is closed.
+    """
+
+    KINDS = ("subscription", "timer", "client", "service", "guard_condition")
+
+    def __init__(self, nodes: list, can_execute: Callable) -> None:
+        self.nodes = nodes
+        self.lists = [tuple(list(entities) for entities in _entity_lists(node)) for node in nodes]  # copies
+        self.held = ExitStack()
+        self.entries: dict[str, list] = {kind: [] for kind in self.KINDS}
+        self.waitables: list = []
+        extra = [0] * 6
+        for node, lists in zip(nodes, self.lists):
+            for kind, entities in zip(self.KINDS, lists):
+                for entity in entities:
+                    if not can_execute(entity):
+                        continue
+                    try:
+                        self.held.enter_context(entity.handle)
+                    except InvalidHandle:  # destroyed since it was listed
+                        continue
+                    self.entries[kind].append((entity, node, entity.handle.pointer))
+            for waitable in lists[5]:
+                if not can_execute(waitable):
+                    continue
+                try:
+                    self.held.enter_context(waitable)
+                except InvalidHandle:
+                    continue
+                counts = waitable.get_num_entities()
+                for i, count in enumerate((counts.num_subscriptions, counts.num_guard_conditions, counts.num_timers,
+                                           counts.num_clients, counts.num_services, counts.num_events)):
+                    extra[i] += count
+                self.waitables.append((waitable, node))
+        e = self.entries
+        self.size = (len(e["subscription"]) + extra[0], len(e["guard_condition"]) + 2 + extra[1],  # + 2: own guards
+                     len(e["timer"]) + extra[2], len(e["client"]) + extra[3], len(e["service"]) + extra[4], extra[5])
+
+    def matches(self, nodes: list) -> bool:
+        """Whether ``nodes`` and each one's entities are still those the plan was made from."""
+        if nodes != self.nodes:
+            return False
+        return all(_entity_lists(node) == lists for node, lists in zip(nodes, self.lists))  # tuple == tuple of lists
+
+    def close(self) -> None:
+        self.held.close()
+
+
+def _entity_lists(node) -> tuple:
+    # The node's own lists, not its generator properties: comparing them is what makes a kept plan cheap to check.
+    waitables = getattr(node, "_Node__waitables", None)
+    return (node._subscriptions, node._timers, node._clients, node._services, node._guards,
+            waitables if waitables is not None else list(node.waitables))
+
+
+class LeanExecutor(SingleThreadedExecutor):
+    """Runs every ready callback of its nodes after each wait, in the thread that spins it.
+
+    :param context: the context the executor waits in (default: the global one).
+    """
+
+    def __init__(self, *, context=None) -> None:
+        super().__init__(context=context)
+        self._plan: _WaitPlan | None = None
+        self._plan_lock = threading.RLock()  # the spinning thread holds it while it waits on the plan
+        self._wait_set = None
+        self._wait_set_size: tuple | None = None
+
+    def shutdown(self, timeout_sec: float | None = None) -> bool:
+        done = super().shutdown(timeout_sec)
+        with self._plan_lock:  # the spinning thread has left its wait: the guard woke it
+            self._close_plan()
+        return done
+
+    def _close_plan(self) -> None:
+        if self._plan is not None:
+            self._plan.close()
+            self._plan = None
+
+    def _spin_once_impl(self, timeout_sec: float | TimeoutObject | None = None,
+                        wait_condition: Callable[[], bool] = lambda: False) -> None:
+        # As rclpy's executors: wait until some callback ran, the timeout passed, or the condition holds.
+        if isinstance(timeout_sec, TimeoutObject):
+            timeout_sec = timeout_sec.timeout
+        timeout_nsec = timeout_sec_to_nsec(timeout_sec)
+        deadline = time.monotonic_ns() + timeout_nsec if timeout_nsec > 0 else None
+        while not self._is_shutdown and not wait_condition():
+            nodes = self.get_nodes()
+            if self._run_pending_tasks(nodes):
+                self._wait_and_run(nodes, 0)  # tasks came first; then what is ready already, without blocking
+                return
+            if deadline is not None:
+                timeout_nsec = max(0, deadline - time.monotonic_ns())
+            if self._wait_and_run(nodes, timeout_nsec) or timeout_nsec == 0:
+                return
+
+    def _run_pending_tasks(self, nodes) -> bool:
+        """Resume tasks in progress (``create_task`` coroutines, callbacks awaiting a future); True if any ran."""
+        if not self._tasks:
+            return False
+        with self._tasks_lock:
+            self._tasks = [entry for entry in self._tasks if not entry[0].done()]
+            tasks = list(self._tasks)
+        ran = False
+        for task, _entity, node in reversed(tasks):
+            if not task.executing() and not task.done() and (node is None or node in nodes):
+                self._run(task)
+                ran = True
+        return ran
+
+    def _run(self, task) -> None:
+        task()
+        if task.exception() is not None:
+            raise task.exception()
+
+    def _wait_and_run(self, nodes, timeout_nsec: int) -> bool:
+        """Wait up to ``timeout_nsec`` (-1: for ever), then run every ready callback; True if any ran."""
+        with self._plan_lock:
+            if self._is_shutdown:
+                return False
+            for node in nodes:
+                for gc in node._guards:
+                    if gc._executor_triggered:
+                        gc.trigger()  # triggered before but not handled: wake this wait for it again
+            if self._tasks:
+                # A callback in progress holds its entity and maybe its group: a plan of this moment, used once.
+                self._close_plan()
+                plan = _WaitPlan(nodes, self.can_execute)
+            else:
+                if self._plan is None or not self._plan.matches(nodes):
+                    self._close_plan()
+                    self._plan = _WaitPlan(nodes, lambda entity: True)
+                plan = self._plan
+            try:
+                work = self._wait(plan, timeout_nsec)
+            finally:
+                if plan is not self._plan:
+                    plan.close()
+        ran = False
+        for take, entity, node, kind in work:
+            if entity not in _entity_lists(node)[kind]:
+                continue  # destroyed by a callback that ran before it in this round
+            if take is None:
+                ran |= self._take_and_call(entity, node)
+            elif entity.callback_group.can_execute(entity):
+                self._run(self._make_handler(entity, node, take))
+                ran = True
+        return ran
+
+    def _wait(self, plan: _WaitPlan, timeout_nsec: int) -> list:
+        """Wait on ``plan``; the ready entities as (take function, or None for a subscription; entity; node; index of
+        its kind in :func:`_entity_lists`)."""
+        own_guards = (self._guard, self._sigint_gc)
+        with ExitStack() as in_use:
+            for gc in own_guards:
+                in_use.enter_context(gc.handle)
+            in_use.enter_context(self._context.handle)
+            if plan.size != self._wait_set_size:
+                self._wait_set = _rclpy.WaitSet(*plan.size, self._context.handle)
+                self._wait_set_size = plan.size
+            wait_set = self._wait_set
+            wait_set.clear_entities()
+            entries = plan.entries
+            for entity, _, _ in entries["subscription"]:
+                wait_set.add_subscription(entity.handle)
+            for entity, _, _ in entries["client"]:
+                wait_set.add_client(entity.handle)
+            for entity, _, _ in entries["service"]:
+                wait_set.add_service(entity.handle)
+            for entity, _, _ in entries["timer"]:
+                wait_set.add_timer(entity.handle)
+            for entity, _, _ in entries["guard_condition"]:
+                wait_set.add_guard_condition(entity.handle)
+            for gc in own_guards:
+                wait_set.add_guard_condition(gc.handle)
+            for waitable, _ in plan.waitables:
+                waitable.add_to_wait_set(wait_set)
+
+            wait_set.wait(timeout_nsec)
+            if self._is_shutdown:
+                return []
+            if not self._context.ok():
+                raise ExternalShutdownException()
+
+            # Read while every handle is held; in the order rclpy's executors run it.
+            ready = {kind: set(wait_set.get_ready_entities(kind)) for kind in _WaitPlan.KINDS}
+            for gc, _, pointer in entries["guard_condition"]:
+                if pointer in ready["guard_condition"]:
+                    gc._executor_triggered = True  # a guard condition is taken by the wait itself
+            work = [(self._take_waitable, w, node, 5) for w, node in plan.waitables if w.is_ready(wait_set)]
+            work += [(self._take_timer, t, node, 1) for t, node, pointer in entries["timer"]
+                     if pointer in ready["timer"] and t.handle.is_timer_ready()]
+            work += [(None, sub, node, 0) for sub, node, pointer in entries["subscription"]
+                     if pointer in ready["subscription"]]
+            work += [(self._take_guard_condition, gc, node, 4) for gc, node, _ in entries["guard_condition"]
+                     if gc._executor_triggered]
+            work += [(self._take_client, c, node, 2) for c, node, pointer in entries["client"]
+                     if pointer in ready["client"]]
+            work += [(self._take_service, srv, node, 3) for srv, node, pointer in entries["service"]
+                     if pointer in ready["service"]]
+        return work
+
+    def _take_and_call(self, subscription: Subscription, node) -> bool:
+        """Take one message and call the subscription's callback with it in place; True if it was called."""
+        if inspect.iscoroutinefunction(subscription.callback):
+            if not subscription.callback_group.can_execute(subscription):
+                return False
+            self._run(self._make_handler(subscription, node, self._take_subscription))
+            return True
+        group = subscription.callback_group
+        if not group.beginning_execution(subscription):
+            return False  # its group is busy in another executor's thread: ready again at the next wait
+        try:
+            with self._work_tracker:
+                try:
+                    with subscription.handle:
+                        taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+                except InvalidHandle:  # destroyed by a callback run before it in this round
+                    return False
+                if taken is None:
+                    return False
+                if subscription._callback_type is Subscription.CallbackType.MessageOnly:
+                    subscription.callback(taken[0])
+                else:
+                    subscription.callback(*taken)
+                return True
+        finally:
+            group.ending_execution(subscription)

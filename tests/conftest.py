@@ -44,10 +44,15 @@ def executor(ros_context) -> Iterator[object]:
     try:
         yield ex
     finally:
-        for node in list(ex.get_nodes()):
-            ex.remove_node(node)
-            node.destroy_node()
-        ex.shutdown()
+        close_executor(ex)
+
+
+def close_executor(executor) -> None:
+    """Remove and destroy every node of ``executor``, then shut it down."""
+    for node in list(executor.get_nodes()):
+        executor.remove_node(node)
+        node.destroy_node()
+    executor.shutdown()
 
 
 def spin_until(executor, condition: Callable[[], bool], timeout: float = 10.0) -> bool:

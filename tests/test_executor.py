@@ -14,6 +14,7 @@ from std_msgs.msg import Int64
 from std_srvs.srv import SetBool
 
 from implant_ros.executor import LeanExecutor
+from tests.conftest import close_executor
 
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -25,10 +26,7 @@ def lean(ros_context, request):
     try:
         yield executor
     finally:
-        for node in list(executor.get_nodes()):
-            executor.remove_node(node)
-            node.destroy_node()
-        executor.shutdown()
+        close_executor(executor)
 
 
 def negate(request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:

@@ -99,6 +99,8 @@ def parse_action_command(msg: ActionCommand, dim: int) -> tuple[int, int, np.nda
     if target < stamp:
         raise ValueError(f"target stamp {target} is before the state stamp {stamp}")
     first = check_action(msg.action, dim)
+    if not len(msg.plan):
+        return stamp, target, first[None]  # lockstep's command: no plan after it
     plan = np.asarray(msg.plan, dtype=np.float64)
     if plan.size % dim:
         raise ValueError(f"plan has {plan.size} values, not a multiple of {dim}")

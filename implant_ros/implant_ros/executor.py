@@ -3,7 +3,7 @@
 rclpy's :class:`~rclpy.executors.SingleThreadedExecutor` runs one callback per wait, rebuilds the wait set from
 every entity of every node before each wait, and wraps each callback in a :class:`~rclpy.task.Task` whose
 bookkeeping wakes the next wait at once. A lockstep step is two messages (state out, command in), so that is paid
-several times a step, about half of the step's ROS overhead (``bench/sim_step_overhead.py``).
+several times a step: about half of the step's ROS overhead in one process (``bench/sim_step_overhead.py``).
 
 :class:`LeanExecutor` keeps the same contract (add nodes, ``spin``, ``spin_once``, ``spin_until_future_complete``,
 ``create_task``, ``shutdown``) and changes how the work is found: it waits once on every entity of its nodes,
@@ -12,6 +12,9 @@ callback group; timers, services, clients, guard conditions, waitables and corou
 own handlers, so they behave as they do under ``SingleThreadedExecutor``. The list of entities to wait on is kept
 (their handles held) until a node or an entity comes or goes, instead of being gathered again for every wait; an
 entity destroyed meanwhile is released by the spinning thread at its next wait. One thread spins it.
+
+It builds on rclpy 7.1's (Jazzy's) executor internals: the nodes' entity lists, ``Executor._make_handler`` and the
+``_take_*`` functions. tests/test_executor.py runs each of its tests under both executors, so a change there shows.
 """
 
 from __future__ import annotations

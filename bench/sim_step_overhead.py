@@ -1,7 +1,7 @@
 """Lockstep steps through ROS (simulator node + a trivial client) versus implant_core directly, per executor.
 
     .venv/bin/python bench/sim_step_overhead.py [--steps 3000] [--repeats 5] [--envs Hopper HalfCheetah Walker2d]
-                                                [--processes 1 2]
+                                                [--processes 1 2] [--priority 0]
 
 The client answers every joint_states message with a zero command tagged with its stamp. ``--processes 1``: client
 and simulator in one executor in one process; ``2``: the client in a process of its own, as the planner is in
@@ -47,6 +47,7 @@ from implant_sim_node.sim_node import SimNode  # noqa: E402
 
 EXECUTORS = {"SingleThreadedExecutor": SingleThreadedExecutor, "LeanExecutor": LeanExecutor}
 DEFAULT_SLACK_NS = 50_000  # Linux's default timer slack
+STALL_S = 20.0  # a loop without a step for this long is reported, not waited on
 # (column, executor, timer slack): rclpy's default, as the nodes ran before; the same with the stack's timer slack;
 # the stack's nodes now (implant_ros.runner, InProcessStack).
 CONFIGS = [("rclpy default", "SingleThreadedExecutor", DEFAULT_SLACK_NS),
@@ -70,8 +71,17 @@ class ZeroClient(Node):
         self.pub.publish(make_action_command(self.zeros, ns_from_time(msg.header.stamp)))
 
 
-def client_process(executor_name: str, nu: int, domain_id: int, slack_ns: int, stop) -> None:
+def set_priority(priority: int) -> None:
+    """SCHED_FIFO at ``priority`` for this thread and the threads it starts (0: normal scheduling)."""
+    if priority:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    else:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def client_process(executor_name: str, nu: int, domain_id: int, slack_ns: int, priority: int, stop) -> None:
     """The zero client alone in a process, spinning its own executor until ``stop`` is set."""
+    set_priority(priority)
     tighten_timer_slack(slack_ns)
     context = Context()
     rclpy.init(context=context, domain_id=domain_id)
@@ -87,7 +97,7 @@ def client_process(executor_name: str, nu: int, domain_id: int, slack_ns: int, s
 
 
 def through_ros(name: str, steps: int, executor_name: str = "SingleThreadedExecutor", processes: int = 1,
-                slack_ns: int = DEFAULT_SLACK_NS) -> float:
+                slack_ns: int = DEFAULT_SLACK_NS, priority: int = 0) -> float:
     """Seconds for ``steps`` lockstep steps of ``name`` through the simulator node and a zero client."""
     tighten_timer_slack(slack_ns)  # before init, as implant_ros.runner does: DDS's threads inherit it
     context = Context()
@@ -105,14 +115,21 @@ def through_ros(name: str, steps: int, executor_name: str = "SingleThreadedExecu
     else:
         spawn = multiprocessing.get_context("spawn")
         stop = spawn.Event()
-        remote = spawn.Process(target=client_process, args=(executor_name, sim.env.nu, domain_id, slack_ns, stop))
+        remote = spawn.Process(target=client_process,
+                               args=(executor_name, sim.env.nu, domain_id, slack_ns, priority, stop))
         remote.start()
     deadline = time.monotonic() + 60
     while sim.counters["steps"] < 20 and time.monotonic() < deadline:  # discovery, then a few warm-up steps
         executor.spin_once(timeout_sec=0.01)
     start_steps, start = sim.counters["steps"], time.perf_counter()
+    last_steps, last_progress = start_steps, time.monotonic()
     while sim.counters["steps"] - start_steps < steps:
         executor.spin_once(timeout_sec=1.0)
+        if sim.counters["steps"] != last_steps:
+            last_steps, last_progress = sim.counters["steps"], time.monotonic()
+        elif time.monotonic() - last_progress > STALL_S:
+            raise RuntimeError(f"{name}, {executor_name}, {processes} process(es): no step for {STALL_S} s "
+                               f"after {last_steps - start_steps} steps")
     elapsed = time.perf_counter() - start
     if remote is not None:
         stop.set()
@@ -143,7 +160,11 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--envs", nargs="+", default=list(ENV_NAMES))
     parser.add_argument("--processes", type=int, nargs="+", default=[1, 2], choices=[1, 2])
+    parser.add_argument("--priority", type=int, default=0,
+                        help="run the loop under SCHED_FIFO at this priority, as implant-run's realtime_priority "
+                             "does (0: normal scheduling, the default; needs CAP_SYS_NICE or an rtprio limit)")
     args = parser.parse_args()
+    set_priority(args.priority)  # direct stepping, the simulator's process and the client's alike
     print(f"{'env':<12}{'processes':>10}{'direct':>9}" + "".join(f"{label:>19}" for label, _, _ in CONFIGS)
           + f"{'now / before':>14}")
     for name in args.envs:
@@ -154,7 +175,7 @@ def main() -> None:
                 plain = direct(name, args.steps)
                 plain_ms.append(plain / args.steps * 1e3)
                 for label, executor_name, slack_ns in CONFIGS:  # interleaved, so that all see the same machine
-                    ros = through_ros(name, args.steps, executor_name, processes, slack_ns)
+                    ros = through_ros(name, args.steps, executor_name, processes, slack_ns, args.priority)
                     overheads[label].append((ros - plain) / args.steps * 1e3)
                 ratios.append(overheads[CONFIGS[-1][0]][-1] / overheads[CONFIGS[0][0]][-1])
             tighten_timer_slack(DEFAULT_SLACK_NS)

@@ -168,3 +168,37 @@ def test_an_exception_in_a_callback_reaches_the_spinning_thread(ros_context, lea
     with pytest.raises(RuntimeError, match="callback failed on 7"):
         for _ in range(100):
             lean.spin_once(timeout_sec=0.05)
+
+
+def test_a_task_waiting_on_an_unanswered_call_does_not_make_the_executor_spin(ros_context, lean):
+    node = Node("lean_parked", context=ros_context)
+    lean.add_node(node)
+    client = node.create_client(SetBool, "nobody_serves_this", callback_group=ReentrantCallbackGroup())
+
+    async def parked() -> None:
+        await client.call_async(SetBool.Request(data=True))  # never answered
+
+    task = lean.create_task(parked)
+    calls, start = 0, time.monotonic()
+    while time.monotonic() - start < 1.0:
+        lean.spin_once(timeout_sec=0.1)
+        calls += 1
+    assert not task.done()
+    assert calls <= 40  # a busy loop would make thousands of calls; blocking waits make about 10 to 20
+
+
+def test_shutdown_from_a_callback_ends_the_round_cleanly(ros_context, lean):
+    node = Node("lean_stop", context=ros_context)
+    lean.add_node(node)
+    ticks = []
+    node.create_timer(0.001, lambda: ticks.append(1))  # ready in the same round as the message, most rounds
+    node.create_subscription(Int64, "stop", lambda msg: lean.shutdown(timeout_sec=0), RELIABLE)
+    pub = node.create_publisher(Int64, "stop", RELIABLE)
+    assert spin_until(lean, lambda: pub.get_subscription_count() == 1 and len(ticks) > 2)
+    time.sleep(0.01)
+    pub.publish(Int64(data=1))
+    deadline = time.monotonic() + 5.0
+    while not lean._is_shutdown and time.monotonic() < deadline:
+        lean.spin_once(timeout_sec=0.05)  # must not raise once the callback shut the executor down
+    assert lean._is_shutdown
+    lean.spin_once(timeout_sec=0.05)  # and a spin after shutdown returns quietly

@@ -47,7 +47,9 @@ def tighten_timer_slack(slack_ns: int = 1000) -> bool:
     if not sys.platform.startswith("linux"):
         return False
     try:
-        return ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, slack_ns, 0, 0, 0) == 0
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+        return prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), ctypes.c_ulong(0), ctypes.c_ulong(0),
+                     ctypes.c_ulong(0)) == 0
     except (OSError, AttributeError):
         return False
 
@@ -65,9 +67,17 @@ class _WaitPlan:
     KINDS = ("subscription", "timer", "client", "service", "guard_condition")
 
     def __init__(self, nodes: list, can_execute: Callable) -> None:
+        self.held = ExitStack()
+        try:
+            self._gather(nodes, can_execute)
+        except BaseException:
+            self.held.close()
+            raise
+
+    def _gather(self, nodes: list, can_execute: Callable) -> None:
         self.nodes = nodes
         self.lists = [tuple(list(entities) for entities in _entity_lists(node)) for node in nodes]  # copies
-        self.held = ExitStack()
+        self.complete = True  # every listed entity is in the wait
         self.entries: dict[str, list] = {kind: [] for kind in self.KINDS}
         self.waitables: list = []
         extra = [0] * 6
@@ -75,18 +85,22 @@ class _WaitPlan:
             for kind, entities in zip(self.KINDS, lists):
                 for entity in entities:
                     if not can_execute(entity):
+                        self.complete = False
                         continue
                     try:
                         self.held.enter_context(entity.handle)
                     except InvalidHandle:  # destroyed since it was listed
+                        self.complete = False
                         continue
                     self.entries[kind].append((entity, node, entity.handle.pointer))
             for waitable in lists[5]:
                 if not can_execute(waitable):
+                    self.complete = False
                     continue
                 try:
                     self.held.enter_context(waitable)
                 except InvalidHandle:
+                    self.complete = False
                     continue
                 counts = waitable.get_num_entities()
                 for i, count in enumerate((counts.num_subscriptions, counts.num_guard_conditions, counts.num_timers,
@@ -123,15 +137,27 @@ class LeanExecutor(SingleThreadedExecutor):
     def __init__(self, *, context=None) -> None:
         super().__init__(context=context)
         self._plan: _WaitPlan | None = None
-        self._plan_lock = threading.RLock()  # the spinning thread holds it while it waits on the plan
+        self._plan_lock = threading.RLock()  # the spinning thread holds it while it builds and waits on the plan
         self._wait_set = None
         self._wait_set_size: tuple | None = None
 
     def shutdown(self, timeout_sec: float | None = None) -> bool:
-        done = super().shutdown(timeout_sec)
-        with self._plan_lock:  # the spinning thread has left its wait: the guard woke it
+        with self._shutdown_lock:
+            if not self._is_shutdown:
+                self._is_shutdown = True
+                self._guard.trigger()  # wakes the spinning thread's wait
+        with self._plan_lock:  # taken once that wait is over; before rclpy destroys the guards it waits on
             self._close_plan()
-        return done
+        return super().shutdown(timeout_sec)
+
+    def remove_node(self, node) -> None:
+        super().remove_node(node)
+        # Let go of the node's handles now, unless the spinning thread is in its wait (it rebuilds the plan next).
+        if self._plan_lock.acquire(blocking=False):
+            try:
+                self._close_plan()
+            finally:
+                self._plan_lock.release()
 
     def _close_plan(self) -> None:
         if self._plan is not None:
@@ -148,7 +174,7 @@ class LeanExecutor(SingleThreadedExecutor):
         while not self._is_shutdown and not wait_condition():
             nodes = self.get_nodes()
             if self._run_pending_tasks(nodes):
-                self._wait_and_run(nodes, 0)  # tasks came first; then what is ready already, without blocking
+                self._wait_and_run(nodes, 0)  # a task finished; then what is ready already, without blocking
                 return
             if deadline is not None:
                 timeout_nsec = max(0, deadline - time.monotonic_ns())
@@ -156,18 +182,21 @@ class LeanExecutor(SingleThreadedExecutor):
                 return
 
     def _run_pending_tasks(self, nodes) -> bool:
-        """Resume tasks in progress (``create_task`` coroutines, callbacks awaiting a future); True if any ran."""
+        """Resume tasks in progress (``create_task`` coroutines, callbacks awaiting a future); True if one finished.
+
+        A task still waiting on its future afterwards does not count: the wait that follows blocks as usual, and the
+        future's completion wakes it."""
         if not self._tasks:
             return False
         with self._tasks_lock:
             self._tasks = [entry for entry in self._tasks if not entry[0].done()]
             tasks = list(self._tasks)
-        ran = False
+        finished = False
         for task, _entity, node in reversed(tasks):
             if not task.executing() and not task.done() and (node is None or node in nodes):
                 self._run(task)
-                ran = True
-        return ran
+                finished |= task.done()
+        return finished
 
     def _run(self, task) -> None:
         task()
@@ -183,14 +212,14 @@ class LeanExecutor(SingleThreadedExecutor):
                 for gc in node._guards:
                     if gc._executor_triggered:
                         gc.trigger()  # triggered before but not handled: wake this wait for it again
-            if self._tasks:
-                # A callback in progress holds its entity and maybe its group: a plan of this moment, used once.
+            if self._plan is None or not self._plan.matches(nodes):
                 self._close_plan()
                 plan = _WaitPlan(nodes, self.can_execute)
+                # Kept only when it left nothing out: an entity whose callback is in progress, whose group is
+                # busy, or whose handle was destroyed gets a plan of the moment, as rclpy gathers one every wait.
+                if plan.complete:
+                    self._plan = plan
             else:
-                if self._plan is None or not self._plan.matches(nodes):
-                    self._close_plan()
-                    self._plan = _WaitPlan(nodes, lambda entity: True)
                 plan = self._plan
             try:
                 work = self._wait(plan, timeout_nsec)
@@ -199,13 +228,21 @@ class LeanExecutor(SingleThreadedExecutor):
                     plan.close()
         ran = False
         for take, entity, node, kind in work:
+            if self._is_shutdown:
+                break
             if entity not in _entity_lists(node)[kind]:
                 continue  # destroyed by a callback that ran before it in this round
             if take is None:
-                ran |= self._take_and_call(entity, node)
+                called = self._take_and_call(entity, node)
             elif entity.callback_group.can_execute(entity):
                 self._run(self._make_handler(entity, node, take))
-                ran = True
+                called = True
+            else:
+                called = False
+            if not called:  # ready but not run (group busy, handle gone): the next wait must not spin on it
+                with self._plan_lock:
+                    self._close_plan()
+            ran |= called
         return ran
 
     def _wait(self, plan: _WaitPlan, timeout_nsec: int) -> list:

@@ -161,8 +161,9 @@ def main() -> None:
     parser.add_argument("--envs", nargs="+", default=list(ENV_NAMES))
     parser.add_argument("--processes", type=int, nargs="+", default=[1, 2], choices=[1, 2])
     parser.add_argument("--priority", type=int, default=0,
-                        help="run the loop under SCHED_FIFO at this priority, as implant-run's realtime_priority "
-                             "does (0: normal scheduling, the default; needs CAP_SYS_NICE or an rtprio limit)")
+                        help="run the loop under SCHED_FIFO at this priority, the scheduling implant-run's "
+                             "realtime_priority gives the loop in real-time mode (0: normal scheduling, the default; "
+                             "needs CAP_SYS_NICE or an rtprio limit)")
     args = parser.parse_args()
     set_priority(args.priority)  # direct stepping, the simulator's process and the client's alike
     print(f"{'env':<12}{'processes':>10}{'direct':>9}" + "".join(f"{label:>19}" for label, _, _ in CONFIGS)

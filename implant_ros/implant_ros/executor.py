@@ -64,7 +64,7 @@ class _WaitPlan:
     destroyed while the plan holds it stays valid for rcl until the plan is closed.
     """
 
-    KINDS = ("subscription", "timer", "client", "service", "guard_condition")
+    KINDS = ("subscription", "timer", "client", "service", "guard_condition")  # the order of _entity_lists
 
     def __init__(self, nodes: list, can_execute: Callable) -> None:
         self.held = ExitStack()
@@ -93,7 +93,7 @@ class _WaitPlan:
                         self.complete = False
                         continue
                     self.entries[kind].append((entity, node, entity.handle.pointer))
-            for waitable in lists[5]:
+            for waitable in lists[_WAITABLES]:
                 if not can_execute(waitable):
                     self.complete = False
                     continue
@@ -119,6 +119,10 @@ class _WaitPlan:
 
     def close(self) -> None:
         self.held.close()
+
+
+_WAITABLES = len(_WaitPlan.KINDS)  # index of the waitables in _entity_lists
+_RUN_ORDER = ("timer", "subscription", "guard_condition", "client", "service")  # after the waitables, as rclpy
 
 
 def _entity_lists(node) -> tuple:
@@ -247,7 +251,7 @@ class LeanExecutor(SingleThreadedExecutor):
 
     def _wait(self, plan: _WaitPlan, timeout_nsec: int) -> list:
         """Wait on ``plan``; the ready entities as (take function, or None for a subscription; entity; node; index of
-        its kind in :func:`_entity_lists`)."""
+        its list in :func:`_entity_lists`)."""
         own_guards = (self._guard, self._sigint_gc)
         with ExitStack() as in_use:
             for gc in own_guards:
@@ -259,16 +263,10 @@ class LeanExecutor(SingleThreadedExecutor):
             wait_set = self._wait_set
             wait_set.clear_entities()
             entries = plan.entries
-            for entity, _, _ in entries["subscription"]:
-                wait_set.add_subscription(entity.handle)
-            for entity, _, _ in entries["client"]:
-                wait_set.add_client(entity.handle)
-            for entity, _, _ in entries["service"]:
-                wait_set.add_service(entity.handle)
-            for entity, _, _ in entries["timer"]:
-                wait_set.add_timer(entity.handle)
-            for entity, _, _ in entries["guard_condition"]:
-                wait_set.add_guard_condition(entity.handle)
+            for kind in _WaitPlan.KINDS:
+                add = getattr(wait_set, f"add_{kind}")
+                for entity, _, _ in entries[kind]:
+                    add(entity.handle)
             for gc in own_guards:
                 wait_set.add_guard_condition(gc.handle)
             for waitable, _ in plan.waitables:
@@ -285,26 +283,27 @@ class LeanExecutor(SingleThreadedExecutor):
             for gc, _, pointer in entries["guard_condition"]:
                 if pointer in ready["guard_condition"]:
                     gc._executor_triggered = True  # a guard condition is taken by the wait itself
-            work = [(self._take_waitable, w, node, 5) for w, node in plan.waitables if w.is_ready(wait_set)]
-            work += [(self._take_timer, t, node, 1) for t, node, pointer in entries["timer"]
-                     if pointer in ready["timer"] and t.handle.is_timer_ready()]
-            work += [(None, sub, node, 0) for sub, node, pointer in entries["subscription"]
-                     if pointer in ready["subscription"]]
-            work += [(self._take_guard_condition, gc, node, 4) for gc, node, _ in entries["guard_condition"]
-                     if gc._executor_triggered]
-            work += [(self._take_client, c, node, 2) for c, node, pointer in entries["client"]
-                     if pointer in ready["client"]]
-            work += [(self._take_service, srv, node, 3) for srv, node, pointer in entries["service"]
-                     if pointer in ready["service"]]
+            work = [(self._take_waitable, w, node, _WAITABLES) for w, node in plan.waitables if w.is_ready(wait_set)]
+            for kind in _RUN_ORDER:
+                index = _WaitPlan.KINDS.index(kind)
+                for entity, node, pointer in entries[kind]:
+                    if kind == "guard_condition":
+                        is_ready = entity._executor_triggered
+                    else:
+                        is_ready = pointer in ready[kind] and (kind != "timer" or entity.handle.is_timer_ready())
+                    if is_ready:
+                        work.append((self._take_function(kind, entity), entity, node, index))
         return work
 
+    def _take_function(self, kind: str, entity):
+        """How rclpy's executor takes ``entity``; None for a subscription called in place (a plain callback)."""
+        if kind == "subscription":
+            return self._take_subscription if inspect.iscoroutinefunction(entity.callback) else None
+        return {"timer": self._take_timer, "guard_condition": self._take_guard_condition,
+                "client": self._take_client, "service": self._take_service}[kind]
+
     def _take_and_call(self, subscription: Subscription, node) -> bool:
-        """Take one message and call the subscription's callback with it in place; True if it was called."""
-        if inspect.iscoroutinefunction(subscription.callback):
-            if not subscription.callback_group.can_execute(subscription):
-                return False
-            self._run(self._make_handler(subscription, node, self._take_subscription))
-            return True
+        """Take one message and call the subscription's plain callback with it in place; True if it was called."""
         group = subscription.callback_group
         if not group.beginning_execution(subscription):
             return False  # its group is busy in another executor's thread: ready again at the next wait

@@ -199,8 +199,12 @@ def test_the_run_takes_the_environments_domain_id_unless_one_is_set(monkeypatch)
     monkeypatch.setenv("ROS_DOMAIN_ID", "37")
     assert run_domain_id(RunConfig()) == 37
     assert run_domain_id(RunConfig(domain_id=5)) == 5
+    from implant_ros.domain import VALID_IDS
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", "150")  # beyond the ports Fast DDS's defaults give: a reserved one instead
+    assert run_domain_id(RunConfig()) in VALID_IDS
     monkeypatch.delenv("ROS_DOMAIN_ID")
-    assert 1 <= run_domain_id(RunConfig()) <= 100
+    assert run_domain_id(RunConfig()) in VALID_IDS
 
 
 def test_attach_runs_twice_on_nodes_started_elsewhere_with_autostart_off(tmp_path, cheetah_bundle):

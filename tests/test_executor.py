@@ -7,6 +7,7 @@ import time
 
 import pytest
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -80,6 +81,41 @@ def test_timers_services_clients_and_guard_conditions_run(ros_context, lean):
 
     guard.trigger()
     assert spin_until(lean, lambda: guarded == [1])
+
+
+def test_services_and_qos_events_are_served_while_a_timer_keeps_the_executor_busy(ros_context, lean):
+    node = Node("lean_busy", context=ros_context)
+    lean.add_node(node)
+    ticks, matched = [], []
+    node.create_timer(0.0005, lambda: ticks.append(1))  # every wait ends within half a millisecond
+    node.create_service(SetBool, "busy_negate", negate)
+    node.create_publisher(Int64, "busy_numbers", RELIABLE,
+                          event_callbacks=PublisherEventCallbacks(matched=lambda s: matched.append(s.current_count)))
+    other = Node("lean_busy_client", context=ros_context)
+    helper = SingleThreadedExecutor(context=ros_context)
+    helper.add_node(other)
+    stop = threading.Event()
+    spinner = threading.Thread(target=lambda: [helper.spin_once(timeout_sec=0.02) for _ in iter(stop.is_set, True)],
+                               daemon=True)
+    spinner.start()
+    try:
+        client = other.create_client(SetBool, "busy_negate")
+        other.create_subscription(Int64, "busy_numbers", lambda msg: None, RELIABLE)
+        assert client.wait_for_service(timeout_sec=5.0)
+        assert spin_until(lean, lambda: len(ticks) >= 50)  # the loop is busy from here on
+        answers = []
+        for flag in (True, False, True):
+            future = client.call_async(SetBool.Request(data=flag))
+            assert spin_until(lean, future.done, timeout=5.0), f"no answer to request {len(answers)}"
+            answers.append(future.result().success)
+        assert answers == [False, True, False]
+        assert spin_until(lean, lambda: matched == [1], timeout=5.0)
+        before = len(ticks)
+        assert spin_until(lean, lambda: len(ticks) >= before + 20), "the timer ran on"
+    finally:
+        stop.set()
+        spinner.join(timeout=5.0)
+        close_executor(helper)
 
 
 def test_coroutine_callbacks_and_tasks_run_to_the_end(ros_context, lean):

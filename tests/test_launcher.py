@@ -67,20 +67,24 @@ def test_a_node_that_refuses_its_configure_stops_the_run_naming_it_and_its_reaso
     assert "Traceback" not in result.stderr
 
 
-def test_a_node_killed_mid_run_fails_the_launcher_naming_it(tmp_path, cheetah_bundle):
+@pytest.mark.parametrize("composition", ["none", "loop"])
+def test_a_node_killed_mid_run_fails_the_launcher_naming_it(tmp_path, cheetah_bundle, composition):
     out = tmp_path / "run"
     process = subprocess.Popen([RUN, "--env", "HalfCheetah", "--bundle", str(cheetah_bundle), "--steps", "100000",
                                 "--set", "budget=2", "--set", "horizon=20", "--set", f"domain_id={next_domain_id()}",
-                                "--output", str(out), "--no-progress"],
+                                "--set", f"composition={composition}", "--output", str(out), "--no-progress"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and _steps_recorded(out / "run.mcap") < 100:  # well into the run
         time.sleep(0.2)
     pids = yaml.safe_load((out / "pids.yaml").read_text())
-    os.kill(pids["planner"], signal.SIGKILL)
+    assert sorted(pids) == (["perturbation", "planner", "recorder", "sim"] if composition == "none"
+                            else ["loop", "recorder"])
+    os.kill(pids["planner" if composition == "none" else "loop"], signal.SIGKILL)
     stdout, stderr = process.communicate(timeout=120)
     assert process.returncode not in (0, None)
-    assert "node planner exited" in stderr
+    assert ("node planner exited" if composition == "none" else
+            "process loop (nodes sim, perturbation, planner) exited") in stderr
     for pid in pids.values():  # the others were stopped
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)

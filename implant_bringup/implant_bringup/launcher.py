@@ -1,11 +1,11 @@
 """``implant-run``: the whole stack as separate processes from one run configuration.
 
-Starts the simulator, perturbation, planner and recorder nodes as processes (unconfigured), brings them up in
-order as their lifecycle manager (configure all, activate all; the simulator last), runs the requested episodes,
-then brings them down (the recording finished) and prints the report. A node that refuses its configure stops the
-run, named with its reason. A node
-that crashes or exits stops the others, and the launcher exits non-zero showing that node's error. Ctrl-C stops
-everything cleanly and keeps the recording.
+Starts the simulator, perturbation, planner and recorder nodes as processes (unconfigured; with ``composition:
+loop``, the lockstep default, the first three share one), brings them up in order as their lifecycle manager
+(configure all, activate all; the simulator last), runs the requested episodes, then brings them down (the
+recording finished) and prints the report. A node that refuses its configure stops the run, named with its
+reason. A node that crashes or exits stops the others, and the launcher exits non-zero showing that node's error.
+Ctrl-C stops everything cleanly and keeps the recording.
 
     implant-run                                   # the README's main job (Hopper, IMPLANT, motor noise 0.1)
     implant-run --env Walker2d --method policy --perturbation none --episodes 3
@@ -35,9 +35,10 @@ MODULES = {"sim": "implant_sim_node.sim_node", "perturbation": "implant_perturba
 class NodeFailed(RuntimeError):
     """A node of the stack exited before the run was over."""
 
-    def __init__(self, name: str, code: int | None, log_tail: str) -> None:
+    def __init__(self, name: str, code: int | None, log_tail: str, roles: list[str] | None = None) -> None:
         self.name, self.code, self.log_tail = name, code, log_tail
-        super().__init__(f"node {name} exited with code {code} before the run finished:\n{log_tail}")
+        what = f"node {name}" if not roles or roles == [name] else f"process {name} (nodes {', '.join(roles)})"
+        super().__init__(f"{what} exited with code {code} before the run finished:\n{log_tail}")
 
 
 class Launcher:
@@ -55,6 +56,7 @@ class Launcher:
         self.progress = progress
         self.attach = attach
         self.processes: dict[str, subprocess.Popen] = {}
+        self.groups: dict[str, list[str]] = {}  # process name -> the roles of the nodes it runs
         self.logs: dict[str, Path] = {}
         self.lifecycle: LifecycleManager | None = None
         self._checked_at = 0.0
@@ -77,13 +79,30 @@ class Launcher:
         (self.output / "config.yaml").write_text(yaml.safe_dump(self.config.to_dict(), sort_keys=False))
         if self.attach:
             return
-        for name in parameters:
-            self.logs[name] = self.output / "logs" / f"{name}.log"
-            with self.logs[name].open("w") as log:
+        self.groups = self.process_groups(list(parameters))
+        for name, roles in self.groups.items():
+            log_path = self.output / "logs" / f"{name}.log"
+            for role in (name, *roles):
+                self.logs[role] = log_path
+            if roles == [name]:
+                command = [sys.executable, "-m", MODULES[name]]
+            else:  # one process for several nodes (composition)
+                command = [sys.executable, "-m", "implant_bringup.container", "--roles", *roles]
+                if self.config.mode == "realtime":
+                    command.append("--thread-per-node")
+            with log_path.open("w") as log:
                 self.processes[name] = subprocess.Popen(
-                    [sys.executable, "-m", MODULES[name], "--ros-args", "--params-file", str(params_file)],
+                    [*command, "--ros-args", "--params-file", str(params_file)],
                     stdout=log, stderr=subprocess.STDOUT, env=self.environment(), preexec_fn=self._priority(name))
         (self.output / "pids.yaml").write_text(yaml.safe_dump({n: p.pid for n, p in self.processes.items()}))
+
+    def process_groups(self, roles: list[str]) -> dict[str, list[str]]:
+        """The processes to start (name -> the roles of the nodes it runs): with ``composition: loop`` one named
+        ``loop`` for the simulator, perturbation and planner nodes, otherwise one per node."""
+        loop = [role for role in roles if role in self.LOOP_ROLES]
+        if self.config.composition != "loop" or len(loop) < 2:
+            return {role: [role] for role in roles}
+        return {"loop": loop, **{role: [role] for role in roles if role not in loop}}
 
     RECORDER_NICENESS = 10
 
@@ -98,7 +117,7 @@ class Launcher:
             return None
         if name == "recorder" and self.config.recorder_yields:
             return lambda: os.nice(self.RECORDER_NICENESS)
-        if name in self.LOOP_ROLES and self.config.realtime_priority:
+        if (name in self.LOOP_ROLES or name == "loop") and self.config.realtime_priority:
             return _fifo(self.config.realtime_priority)
         return None
 
@@ -143,7 +162,7 @@ class Launcher:
         for name, process in self.processes.items():
             code = process.poll()
             if code is not None:
-                raise NodeFailed(name, code, self.log_tail(name))
+                raise NodeFailed(name, code, self.log_tail(name), self.groups.get(name))
 
     def log_tail(self, name: str, lines: int = 25) -> str:
         try:
@@ -167,7 +186,8 @@ class Launcher:
     def configure_error(self, name: str) -> str:
         """What a node's log says about its failed configure (the reason the lifecycle manager reports)."""
         role = next((r for r, n in NODE_NAMES.items() if n == name), name)
-        lines = [line for line in self.log_tail(role, 200).splitlines() if "configure failed:" in line]
+        lines = [line for line in self.log_tail(role, 200).splitlines()
+                 if "configure failed:" in line and f"[{name}]" in line]  # a process may run several nodes
         return lines[-1].split("configure failed:", 1)[1].strip() if lines else f"see {self.logs.get(role)}"
 
     # ------------------------------------------------------------------ the run

@@ -60,6 +60,11 @@ class RunConfig:
         SCHED_FIFO at this priority, so that other work on the machine never makes them wait for a core (the
         recorder and the launcher batch, and stay at normal priority); needs CAP_SYS_NICE or ``ulimit -r``; 0: off;
         -1 (default): 50 where this user may, else normal priority, saying so (as ros2_control's node does).
+    :param composition: which nodes share a process in ``implant-run`` (as navigation2's ``use_composition``):
+        ``loop`` runs the simulator, perturbation and planner nodes in one process, so that a step's messages
+        cross no process boundary (the recorder keeps its own process, on the other core); ``none``, a process per
+        node; ``auto`` (default): ``loop`` in lockstep, ``none`` in real time, where a node of its own keeps the
+        simulator's timer clear of the planner's interpreter lock (bench/run_overhead.py measures both).
     :param markers: the robot (sim/robot_markers) and the planner's candidates (planner/candidates) as markers.
     :param output: run folder ('' = runs/<timestamp> in the working directory); the recording is <output>/run.mcap.
     :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = the environment's ROS_DOMAIN_ID, else a free one).
@@ -88,6 +93,7 @@ class RunConfig:
     record: bool = True
     recorder_yields: bool = False
     realtime_priority: int = -1
+    composition: str = "auto"
     markers: bool = True
     compression: str = "zstd"
     output: str = ""
@@ -123,6 +129,7 @@ class RunConfig:
             _check(self, name, bool)
         _check(self, "threads", int, low=-1, note="-1 = automatic, 0 = all cores")
         _check(self, "compression", str, choices=("zstd", "lz4", "none"))
+        _check(self, "composition", str, choices=("auto", "loop", "none"))
         _check(self, "output", str)
         _check(self, "domain_id", int, low=-1, high=101, note="-1 = the environment's, else from the process id")
         _check(self, "startup_timeout_s", float, low=0.0, strict=True)
@@ -150,6 +157,8 @@ class RunConfig:
         if config.threads < 0:  # real time leaves a core to the simulator and the other nodes
             cores = os.cpu_count() or 1
             config.threads = 2 if config.mode == "lockstep" else max(1, cores - 1)
+        if config.composition == "auto":
+            config.composition = "loop" if config.mode == "lockstep" else "none"
         p = config.perturbation
         config.perturbation = dataclasses.replace(
             p, sigma=float(p.sigma), threshold=spec.velocity_threshold if p.threshold is None else float(p.threshold))

@@ -11,7 +11,9 @@ then runs all that is ready. Subscriptions with a plain-function callback are ta
 callback group; timers, services, clients, guard conditions, waitables and coroutine callbacks go through rclpy's
 own handlers, so they behave as they do under ``SingleThreadedExecutor``. The list of entities to wait on is kept
 (their handles held) until a node or an entity comes or goes, instead of being gathered again for every wait; an
-entity destroyed meanwhile is released by the spinning thread at its next wait. One thread spins it.
+entity destroyed meanwhile is released by the spinning thread at its next wait. Services and QoS-event handlers
+(most of a node's entities, rarely ready) are left out of a busy loop's waits except once every 10 ms; an idle
+executor waits on everything. One thread spins it.
 
 It builds on rclpy 7.1's (Jazzy's) executor internals: the nodes' entity lists, ``Executor._make_handler`` and the
 ``_take_*`` functions. tests/test_executor.py runs each of its tests under both executors, so a change there shows.
@@ -27,6 +29,7 @@ import time
 from collections.abc import Callable
 from contextlib import ExitStack
 
+from rclpy.event_handler import EventHandler
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor, TimeoutObject
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.subscription import Subscription
@@ -80,6 +83,7 @@ class _WaitPlan:
         self.complete = True  # every listed entity is in the wait
         self.entries: dict[str, list] = {kind: [] for kind in self.KINDS}
         self.waitables: list = []
+        self.cold_waitables: list = []  # QoS event handlers: one event each
         extra = [0] * 6
         for node, lists in zip(nodes, self.lists):
             for kind, entities in zip(self.KINDS, lists):
@@ -102,14 +106,23 @@ class _WaitPlan:
                 except InvalidHandle:
                     self.complete = False
                     continue
+                if isinstance(waitable, EventHandler):
+                    self.cold_waitables.append((waitable, node))
+                    continue
                 counts = waitable.get_num_entities()
                 for i, count in enumerate((counts.num_subscriptions, counts.num_guard_conditions, counts.num_timers,
                                            counts.num_clients, counts.num_services, counts.num_events)):
                     extra[i] += count
                 self.waitables.append((waitable, node))
         e = self.entries
-        self.size = (len(e["subscription"]) + extra[0], len(e["guard_condition"]) + 2 + extra[1],  # + 2: own guards
-                     len(e["timer"]) + extra[2], len(e["client"]) + extra[3], len(e["service"]) + extra[4], extra[5])
+        # What the wait reads back: a ready pointer's entry and its place in its list (the order callbacks run in).
+        self.by_pointer = {kind: {pointer: (place, entity, node)
+                                  for place, (entity, node, pointer) in enumerate(e[kind])} for kind in self.KINDS}
+        self.handles = {kind: [entity.handle for entity, _, _ in e[kind]] for kind in self.KINDS}
+        hot = (len(e["subscription"]) + extra[0], len(e["guard_condition"]) + 2 + extra[1],  # + 2: own guards
+               len(e["timer"]) + extra[2], len(e["client"]) + extra[3], extra[4], extra[5])
+        # The wait set's sizes without and with the cold entities (services, QoS events).
+        self.sizes = {False: hot, True: (*hot[:4], hot[4] + len(e["service"]), hot[5] + len(self.cold_waitables))}
 
     def matches(self, nodes: list) -> bool:
         """Whether ``nodes`` and each one's entities are still those the plan was made from."""
@@ -123,6 +136,7 @@ class _WaitPlan:
 
 _WAITABLES = len(_WaitPlan.KINDS)  # index of the waitables in _entity_lists
 _RUN_ORDER = ("timer", "subscription", "guard_condition", "client", "service")  # after the waitables, as rclpy
+_HOT_KINDS = ("subscription", "timer", "client", "guard_condition")  # in every wait; services not always
 
 
 def _entity_lists(node) -> tuple:
@@ -142,8 +156,8 @@ class LeanExecutor(SingleThreadedExecutor):
         super().__init__(context=context)
         self._plan: _WaitPlan | None = None
         self._plan_lock = threading.RLock()  # the spinning thread holds it while it builds and waits on the plan
-        self._wait_set = None
-        self._wait_set_size: tuple | None = None
+        self._wait_sets: dict[tuple, object] = {}  # by size: one without the cold entities, one with
+        self._cold_due = 0  # monotonic ns of the next wait that includes services and QoS events
 
     def shutdown(self, timeout_sec: float | None = None) -> bool:
         with self._shutdown_lock:
@@ -225,8 +239,14 @@ class LeanExecutor(SingleThreadedExecutor):
                     self._plan = plan
             else:
                 plan = self._plan
+            now = time.monotonic_ns()
+            with_cold = now >= self._cold_due
+            if with_cold:
+                self._cold_due = now + self.COLD_PERIOD_NS
+            elif timeout_nsec < 0 or timeout_nsec > self._cold_due - now:
+                timeout_nsec = self._cold_due - now  # then a wait that includes them
             try:
-                work = self._wait(plan, timeout_nsec)
+                work = self._wait(plan, timeout_nsec, with_cold)
             finally:
                 if plan is not self._plan:
                     plan.close()
@@ -249,27 +269,37 @@ class LeanExecutor(SingleThreadedExecutor):
             ran |= called
         return ran
 
-    def _wait(self, plan: _WaitPlan, timeout_nsec: int) -> list:
-        """Wait on ``plan``; the ready entities as (take function, or None for a subscription; entity; node; index of
-        its list in :func:`_entity_lists`)."""
+    # Services and QoS events are rarely ready, and a node has a dozen of them (parameters, lifecycle; an event
+    # handler per publisher and subscription): adding and reading them cost more than the rest of a wait. So a
+    # busy loop leaves them out of its waits except once in this period; a wait that includes them is never
+    # shortened, so an idle executor still blocks on everything and answers a request at once.
+    COLD_PERIOD_NS = 10_000_000
+
+    def _wait(self, plan: _WaitPlan, timeout_nsec: int, with_cold: bool = True) -> list:
+        """Wait on ``plan`` (its services and QoS events only ``with_cold``); the ready entities as (take function,
+        or None for a subscription; entity; node; index of its list in :func:`_entity_lists`)."""
         own_guards = (self._guard, self._sigint_gc)
+        kinds = _WaitPlan.KINDS if with_cold else _HOT_KINDS
         with ExitStack() as in_use:
             for gc in own_guards:
                 in_use.enter_context(gc.handle)
             in_use.enter_context(self._context.handle)
-            if plan.size != self._wait_set_size:
-                self._wait_set = _rclpy.WaitSet(*plan.size, self._context.handle)
-                self._wait_set_size = plan.size
-            wait_set = self._wait_set
+            size = plan.sizes[with_cold]
+            wait_set = self._wait_sets.get(size)
+            if wait_set is None:
+                if len(self._wait_sets) >= 4:  # entities came and went: keep only what is in use
+                    self._wait_sets.clear()
+                wait_set = self._wait_sets[size] = _rclpy.WaitSet(*size, self._context.handle)
             wait_set.clear_entities()
             entries = plan.entries
-            for kind in _WaitPlan.KINDS:
+            for kind in kinds:
                 add = getattr(wait_set, f"add_{kind}")
-                for entity, _, _ in entries[kind]:
-                    add(entity.handle)
+                for handle in plan.handles[kind]:
+                    add(handle)
             for gc in own_guards:
                 wait_set.add_guard_condition(gc.handle)
-            for waitable, _ in plan.waitables:
+            waitables = plan.waitables + plan.cold_waitables if with_cold else plan.waitables
+            for waitable, _ in waitables:
                 waitable.add_to_wait_set(wait_set)
 
             wait_set.wait(timeout_nsec)
@@ -278,21 +308,28 @@ class LeanExecutor(SingleThreadedExecutor):
             if not self._context.ok():
                 raise ExternalShutdownException()
 
-            # Read while every handle is held; in the order rclpy's executors run it.
-            ready = {kind: set(wait_set.get_ready_entities(kind)) for kind in _WaitPlan.KINDS}
-            for gc, _, pointer in entries["guard_condition"]:
-                if pointer in ready["guard_condition"]:
-                    gc._executor_triggered = True  # a guard condition is taken by the wait itself
-            work = [(self._take_waitable, w, node, _WAITABLES) for w, node in plan.waitables if w.is_ready(wait_set)]
+            # Read while every handle is held; in the order rclpy's executors run it. Only the ready pointers are
+            # looked at (a node has a dozen services, rarely one ready).
+            for pointer in wait_set.get_ready_entities("guard_condition"):
+                found = plan.by_pointer["guard_condition"].get(pointer)
+                if found is not None:
+                    found[1]._executor_triggered = True  # a guard condition is taken by the wait itself
+            work = [(self._take_waitable, w, node, _WAITABLES) for w, node in waitables if w.is_ready(wait_set)]
             for kind in _RUN_ORDER:
+                if kind not in kinds:
+                    continue
                 index = _WaitPlan.KINDS.index(kind)
-                for entity, node, pointer in entries[kind]:
-                    if kind == "guard_condition":
-                        is_ready = entity._executor_triggered
-                    else:
-                        is_ready = pointer in ready[kind] and (kind != "timer" or entity.handle.is_timer_ready())
-                    if is_ready:
-                        work.append((self._take_function(kind, entity), entity, node, index))
+                if kind == "guard_condition":  # triggered now, or before and not handled yet
+                    ready = [(entity, node) for entity, node, _ in entries[kind] if entity._executor_triggered]
+                else:
+                    by_pointer = plan.by_pointer[kind]
+                    found = [by_pointer[p] for p in wait_set.get_ready_entities(kind) if p in by_pointer]
+                    if len(found) > 1:
+                        found.sort(key=lambda entry: entry[0])
+                    ready = [(entity, node) for _, entity, node in found
+                             if kind != "timer" or entity.handle.is_timer_ready()]
+                for entity, node in ready:
+                    work.append((self._take_function(kind, entity), entity, node, index))
         return work
 
     def _take_function(self, kind: str, entity):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -15,7 +16,7 @@ from rclpy.node import Node
 from implant_ros.executor import LeanExecutor, tighten_timer_slack
 from implant_ros.managed import ManagedNode, ParameterError, bring_up
 
-__all__ = ["ParameterError", "ensure_localhost_discovery", "run_node"]
+__all__ = ["ParameterError", "ensure_localhost_discovery", "run_node", "run_nodes"]
 
 
 def ensure_localhost_discovery() -> None:
@@ -41,29 +42,65 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         print(f"usage: {Path(argv[0]).name} [--ros-args -p NAME:=VALUE ... -r FROM:=TO ...]\n\n{doc.strip()}\n\n"
               "Parameters, topics and services: docs/ (simulator.md, planner.md, perturbations.md, recording.md).")
         return 0
+    return run_nodes([factory], args)
+
+
+def run_nodes(factories: list[Callable[[], Node]], args: list[str] | None = None,
+              thread_per_node: bool = False) -> int:
+    """Create a node from each factory in this one process and spin them until shutdown; the exit code.
+
+    Nodes in one process talk without a hop between processes (what a ROS 2 component container is for).
+    ``thread_per_node``: each node gets an executor and a thread of its own, so that one node's slow callback
+    never delays another's timer (real time); otherwise one executor runs them all, in turn (lockstep).
+    """
     ensure_localhost_discovery()
     # rclpy's own handlers (SignalHandlerOptions.ALL, the default) take SIGTERM (docker stop, a supervisor) as they
     # take Ctrl-C: the context shuts down from C, spin raises, and the recorder finishes its file. A Python handler
     # calling rclpy.try_shutdown() instead can run while the main thread holds rclpy's locks, and hang.
     tighten_timer_slack()  # before init: DDS's threads inherit it
     rclpy.init(args=args)
-    node = None
-    executor = LeanExecutor()
+    nodes: list[Node] = []
+    threads: list[threading.Thread] = []
+    failures: list[BaseException] = []  # raised in a node's own thread: ends the process as it would a lone node
+    executors = [LeanExecutor() for _ in (factories if thread_per_node else factories[:1])]
     try:
-        node = factory()
-        if isinstance(node, ManagedNode) and node.get_parameter("autostart").value:
-            bring_up(node)  # destroys the node and raises ParameterError when configure fails
-        executor.add_node(node)
-        executor.spin()
+        for factory in factories:
+            node = factory()
+            if isinstance(node, ManagedNode) and node.get_parameter("autostart").value:
+                bring_up(node)  # destroys the node and raises ParameterError when configure fails
+            nodes.append(node)
+        for i, node in enumerate(nodes):
+            executors[i if thread_per_node else 0].add_node(node)
+        for executor, node in zip(executors[1:], nodes[1:]):
+            threads.append(threading.Thread(target=_spin, args=(executor, failures), daemon=True,
+                                            name=f"spin-{node.get_name()}"))
+        for thread in threads:
+            thread.start()
+        executors[0].spin()
     except ParameterError as error:
         print(f"error: {error}", file=sys.stderr)
-        node = None
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        executor.shutdown()  # lets go of the entities it waits on, so that destroying the node frees them
-        if node is not None:
+        for executor in executors:
+            executor.shutdown()  # lets go of the entities it waits on, so that destroying the node frees them
+        for thread in threads:
+            thread.join(timeout=10)
+        for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
+    if failures:
+        raise failures[0]
     return 0
+
+
+def _spin(executor: LeanExecutor, failures: list[BaseException]) -> None:
+    tighten_timer_slack()  # this thread's own waits
+    try:
+        executor.spin()
+    except ExternalShutdownException:
+        pass
+    except BaseException as error:
+        failures.append(error)
+        rclpy.try_shutdown()  # the main thread's spin ends, and the process with this error

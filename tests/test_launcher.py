@@ -180,6 +180,7 @@ def test_entrypoint_starts_a_node_and_the_stack_outside_the_container(tmp_path, 
     ("threads=1.5", "threads"), ("seed=-1", "seed"), ("perturbation.kind=3", "perturbation.kind"),
     ("domain_id=500", "domain_id"), ("real_time_factor=.nan", "real_time_factor"),
     ("realtime_priority=100", "realtime_priority"), ("realtime_priority=-2", "realtime_priority"),
+    ("composition=all", "composition"), ("composition=false", "composition"),
 ])
 def test_every_run_setting_is_checked_before_anything_starts(item, named):
     with pytest.raises(ValueError, match=rf"^{re.escape(named)} must"):
@@ -195,6 +196,8 @@ def test_resolved_settings_are_what_the_run_records():
     assert metadata["gamma"] == 0.99 and metadata["config"]["threads"] == config.threads
     with pytest.raises(ValueError, match="^episodes must be >= 1"):
         RunConfig(episodes=0).resolved()
+    assert config.composition == "none" and RunConfig().resolved().composition == "loop"
+    assert RunConfig(mode="realtime", composition="loop").resolved().composition == "loop"
 
 
 def test_the_run_takes_the_environments_domain_id_unless_one_is_set(monkeypatch):
@@ -310,3 +313,35 @@ def test_realtime_priority_by_default_is_50_where_permitted_and_normal_priority_
         assert recorded == 50 and "normal priority" not in result.stderr
     else:
         assert recorded == 0 and "the loop's nodes run at normal priority" in result.stderr
+
+
+def test_composition_decides_the_processes_and_their_commands(tmp_path):
+    from implant_bringup.launcher import Launcher
+
+    roles = ["sim", "perturbation", "planner", "recorder"]
+    lockstep = Launcher(RunConfig(output=str(tmp_path)))
+    assert lockstep.process_groups(roles) == {"loop": ["sim", "perturbation", "planner"], "recorder": ["recorder"]}
+    assert lockstep.process_command("loop", roles[:3])[1:] == ["-m", "implant_bringup.container", "--roles",
+                                                               "sim", "perturbation", "planner"]
+    assert lockstep.process_command("recorder", ["recorder"])[1:] == ["-m", "implant_recording.recorder"]
+    apart = Launcher(RunConfig(composition="none", output=str(tmp_path)))
+    assert apart.process_groups(roles) == {role: [role] for role in roles}
+    realtime = Launcher(RunConfig(mode="realtime", output=str(tmp_path)))
+    assert realtime.process_groups(roles) == {role: [role] for role in roles}
+    shared = Launcher(RunConfig(mode="realtime", composition="loop", output=str(tmp_path)))
+    assert shared.process_command("loop", roles[:3])[-1] == "--thread-per-node"
+
+
+def test_realtime_with_composition_loop_gives_each_node_a_thread_and_keeps_the_rate(tmp_path, cheetah_bundle):
+    out = tmp_path / "run"
+    result = subprocess.run([RUN, "--mode", "realtime", "--env", "HalfCheetah", "--bundle", str(cheetah_bundle),
+                             "--steps", "60", "--set", "budget=2", "--set", "horizon=2", "--set", "composition=loop",
+                             "--set", "realtime_priority=0", "--set", f"domain_id={next_domain_id()}",
+                             "--output", str(out), "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert sorted(yaml.safe_load((out / "pids.yaml").read_text())) == ["loop", "recorder"]
+    report = yaml.safe_load((out / "report" / "report.json").read_text())
+    assert report["episodes"][0]["length"] == 60 and report["episodes"][0]["end"] == "time_limit"
+    timing = report["timing"]
+    assert timing["steps_with_a_planned_action"] >= 50, timing
+    assert timing["achieved_real_time_factor"] > 0.9, timing

@@ -84,17 +84,20 @@ class Launcher:
             log_path = self.output / "logs" / f"{name}.log"
             for role in (name, *roles):
                 self.logs[role] = log_path
-            if roles == [name]:
-                command = [sys.executable, "-m", MODULES[name]]
-            else:  # one process for several nodes (composition)
-                command = [sys.executable, "-m", "implant_bringup.container", "--roles", *roles]
-                if self.config.mode == "realtime":
-                    command.append("--thread-per-node")
             with log_path.open("w") as log:
                 self.processes[name] = subprocess.Popen(
-                    [*command, "--ros-args", "--params-file", str(params_file)],
+                    [*self.process_command(name, roles), "--ros-args", "--params-file", str(params_file)],
                     stdout=log, stderr=subprocess.STDOUT, env=self.environment(), preexec_fn=self._priority(name))
         (self.output / "pids.yaml").write_text(yaml.safe_dump({n: p.pid for n, p in self.processes.items()}))
+
+    def process_command(self, name: str, roles: list[str]) -> list[str]:
+        """The command line (before its ROS arguments) of the process ``name`` that runs the nodes ``roles``."""
+        if roles == [name]:
+            return [sys.executable, "-m", MODULES[name]]
+        command = [sys.executable, "-m", "implant_bringup.container", "--roles", *roles]
+        if self.config.mode == "realtime":
+            command.append("--thread-per-node")  # the simulator's timer never waits on another node's callback
+        return command
 
     def process_groups(self, roles: list[str]) -> dict[str, list[str]]:
         """The processes to start (name -> the roles of the nodes it runs): with ``composition: loop`` one named

@@ -24,12 +24,12 @@ from pathlib import Path
 
 import yaml
 
+from implant_bringup.container import ROLE_CLASSES
 from implant_bringup.lifecycle_manager import LifecycleError, LifecycleManager
 from implant_bringup.run_config import RunConfig, describe, run_domain_id
 from implant_bringup.stack import NODE_NAMES, node_parameters
 
-MODULES = {"sim": "implant_sim_node.sim_node", "perturbation": "implant_perturbation_node.perturbation_node",
-           "planner": "implant_planner_node.planner_node", "recorder": "implant_recording.recorder"}
+MODULES = {role: module for role, (module, _) in ROLE_CLASSES.items()}  # each node's own ``python -m``
 
 
 class NodeFailed(RuntimeError):

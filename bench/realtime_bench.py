@@ -47,13 +47,14 @@ def cpu_ticks() -> tuple[int, int]:
 
 def realtime_run(out: Path, env: str, method: str, kind: str, sigma: float, seed: int, domain_id: int,
                  extra: list[str] | None = None, record: bool = True, max_steal: float | None = None,
-                 tries: int = 3, label: str = "") -> dict:
+                 tries: int = 3, label: str = "", env_extra: dict[str, str] | None = None) -> dict:
     """One real-time episode through the nodes; the summary of its recording (without one: the return only), and
     the share of the machine's CPU time stolen by the hypervisor meanwhile. A run with more than ``max_steal``
-    (percent) is run again, up to ``tries`` times: the runs it replaces are kept under ``disturbed``."""
+    (percent) is run again, up to ``tries`` times: the runs it replaces are kept under ``disturbed``. ``env_extra``:
+    variables added to the environment of ``implant-run`` (and so of its node processes)."""
     disturbed = []
     for attempt in range(tries):
-        row = _realtime_run(out, env, method, kind, sigma, seed, domain_id, extra, record, label)
+        row = _realtime_run(out, env, method, kind, sigma, seed, domain_id, extra, record, label, env_extra)
         row["still_disturbed"] = max_steal is not None and row["steal_pct"] > max_steal
         if not row["still_disturbed"] or attempt == tries - 1:
             break
@@ -65,7 +66,7 @@ def realtime_run(out: Path, env: str, method: str, kind: str, sigma: float, seed
 
 
 def _realtime_run(out: Path, env: str, method: str, kind: str, sigma: float, seed: int, domain_id: int,
-                  extra: list[str] | None, record: bool, label: str) -> dict:
+                  extra: list[str] | None, record: bool, label: str, env_extra: dict[str, str] | None = None) -> dict:
     extra = list(extra or []) + ([] if record else ["record=false"])
     variant = "_".join(extra or []).replace("=", "") + label.replace(", ", "_").replace(" ", "-")
     folder = out / "runs" / f"{env}__{method}__{kind}_{sigma:g}__seed{seed}" / variant
@@ -76,7 +77,7 @@ def _realtime_run(out: Path, env: str, method: str, kind: str, sigma: float, see
         command += ["--set", item]
     started, (steal0, total0) = time.monotonic(), cpu_ticks()
     result = subprocess.run(command, capture_output=True, text=True, timeout=600,
-                            env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+                            env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", **(env_extra or {})))
     steal1, total1 = cpu_ticks()
     steal_pct = 100.0 * (steal1 - steal0) / max(1, total1 - total0)
     if result.returncode != 0:

@@ -148,4 +148,9 @@ def test_training_run_means_and_their_95_percent_interval():
     gain = improvement_over_training_seeds(results, "Hopper", ["clean"])
     assert gain["per_training_seed"] == pytest.approx({0: 0.2, 1: 0.21, 2: 0.19})
     assert gain["improvement"] == pytest.approx(0.2) and gain["ci95"][0] < 0.2 < gain["ci95"][1]
+    # A setting whose sweep has two of the three runs so far stays out, instead of narrowing every figure to two.
+    partial = [{**_record("Hopper", method, "motor 0.2", 0, value), "training_seed": run}
+               for run in (0, 1) for method, value in (("IMPLANT", 900.0), ("GAIL", 1000.0))]
+    gain = improvement_over_training_seeds(results + partial, "Hopper", ["clean", "motor 0.2"])
+    assert gain["per_training_seed"] == pytest.approx({0: 0.2, 1: 0.21, 2: 0.19}) and gain["settings"] == 1
     assert aggregate(results)[("Hopper", "clean", "IMPLANT", None)] == [1195.0, 1205.0], "training seed 0 alone"

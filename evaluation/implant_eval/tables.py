@@ -165,14 +165,17 @@ def improvement_over_training_seeds(results: list[dict], environment: str | list
                                     settings: list[str]) -> dict | None:
     """The headline figure per training run: for each training seed, IMPLANT's mean relative improvement over the
     best other imitation method of the same training seed (averaged over the environments' settings); the mean
-    over training seeds with its 95 % t interval. Methods not evaluated for every training seed are left out."""
+    over training seeds with its 95 % t interval. Methods not evaluated for every training seed are left out, and
+    so are settings whose IMPLANT lacks a training run that another setting has (a sweep still under way): they
+    would otherwise narrow every setting's figure to the runs they share."""
     environments = [environment] if isinstance(environment, str) else list(environment)
     table = by_training_seed(results)
+    runs_seen = {k for env in environments for setting in settings for k in table.get((env, setting, "IMPLANT"), {})}
     per_setting: list[dict[int, float]] = []  # one {training seed: gain} per (environment, setting)
     for env in environments:
         for setting in settings:
             ours = table.get((env, setting, "IMPLANT"))
-            if not ours or len(ours) < 2:
+            if not ours or len(ours) < 2 or set(ours) != runs_seen:
                 continue
             others = {m: runs for (e, s, m), runs in table.items()
                       if e == env and s == setting and m not in ("IMPLANT", "Expert") and set(runs) >= set(ours)}

@@ -33,6 +33,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from realtime_bench import ROOT, realtime_run  # noqa: E402
 
+from implant_core.envs import ENV_SPECS  # noqa: E402
 from implant_ros.domain import reserve_domain_id  # noqa: E402
 
 PREVIOUS = "b225287"
@@ -63,7 +64,8 @@ def arm_environment(arm: str, workdir: Path) -> dict[str, str]:
 
 
 def fisher_exact(a_falls: int, a_runs: int, b_falls: int, b_runs: int) -> float:
-    """Two-sided Fisher's exact test of a 2x2 table (falls, runs) of two arms: the p-value."""
+    """Two-sided Fisher's exact test of a 2x2 table (falls, runs) of two arms: the p-value (as scipy's
+    ``fisher_exact``; scipy is not among the stack's dependencies)."""
     falls, total = a_falls + b_falls, a_runs + b_runs
 
     def probability(k: int) -> float:
@@ -113,7 +115,7 @@ def run_arms(args, out: Path, rows: list[dict]) -> None:
                     (out / "runs.json").write_text(json.dumps(rows, indent=1))
 
 
-EPISODE_STEPS = 1000
+EPISODE_STEPS = ENV_SPECS["Hopper"].max_episode_steps
 
 
 def summary(rows: list[dict], arms: list[str], seeds: list[int], rounds: int, out: Path) -> str:

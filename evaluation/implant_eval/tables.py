@@ -175,7 +175,7 @@ def improvement_over_training_seeds(results: list[dict], environment: str | list
     for env in environments:
         for setting in settings:
             ours = table.get((env, setting, "IMPLANT"))
-            if not ours or len(ours) < 2 or set(ours) != runs_seen:
+            if not ours or set(ours) != runs_seen:
                 continue
             others = {m: runs for (e, s, m), runs in table.items()
                       if e == env and s == setting and m not in ("IMPLANT", "Expert") and set(runs) >= set(ours)}
@@ -186,10 +186,9 @@ def improvement_over_training_seeds(results: list[dict], environment: str | list
                 best = max(np.mean(runs[k]) for runs in others.values())
                 gains[k] = (np.mean(ours[k]) - best) / abs(best)
             per_setting.append(gains)
-    seeds = set.intersection(*(set(g) for g in per_setting)) if per_setting else set()
-    if len(seeds) < 2:  # every seed's figure averages over the same settings
+    if len(runs_seen) < 2 or not per_setting:
         return None
-    per_seed = {k: float(np.mean([g[k] for g in per_setting])) for k in sorted(seeds)}
+    per_seed = {k: float(np.mean([g[k] for g in per_setting])) for k in sorted(runs_seen)}
     mean, half = mean_interval(list(per_seed.values()))
     return {"improvement": mean, "ci95": (mean - half, mean + half), "per_training_seed": per_seed,
             "settings": len(per_setting)}

@@ -154,3 +154,44 @@ def test_training_run_means_and_their_95_percent_interval():
     gain = improvement_over_training_seeds(results + partial, "Hopper", ["clean", "motor 0.2"])
     assert gain["per_training_seed"] == pytest.approx({0: 0.2, 1: 0.21, 2: 0.19}) and gain["settings"] == 1
     assert aggregate(results)[("Hopper", "clean", "IMPLANT", None)] == [1195.0, 1205.0], "training seed 0 alone"
+
+
+def _expert(models, environment, steps, card_return, curve):
+    bundle = ModelBundle.random(environment, seed=1, kind="expert")
+    bundle.card = {"algorithm": "TQC (sb3-contrib)", "steps": steps, "training_wall_time_s": 600,
+                   "evaluation": {"return_mean": card_return}}
+    folder = bundle.save(models / environment.lower() / "expert")
+    (folder / "curves").mkdir()
+    (folder / "curves" / "eval.csv").write_text(
+        "step,return_mean,return_std,wall_time_s\n" + "".join(f"{s},{r},0,1\n" for s, r in curve))
+
+
+def _fresh(environment, returns):
+    return [{"environment": environment, "method": "Expert", "setting": "clean", "seed": 7000 + i,
+             "training_seed": 0, "episode_return": value} for i, value in enumerate(returns)]
+
+
+def test_experts_report_says_which_expert_meets_the_papers_target(tmp_path):
+    from implant_eval.experts import expert_status, write_experts
+
+    models = tmp_path / "models"
+    _expert(models, "Hopper", 300_000, 3450, [(10_000, 20), (300_000, 3450)])
+    _expert(models, "Walker2d", 200_000, 4400, [(10_000, 30), (200_000, 4400)])
+    # Hopper: 0.95 × 3570 = 3391.5 is reached by the mean, and no episode is under half of it.
+    # Walker2d: the mean (4425) is above 0.95 × 4585 = 4355.75, but one episode (2100) is under half of it.
+    fresh = _fresh("Hopper", [3400, 3420, 3440]) + _fresh("Walker2d", [5200, 5200, 5200, 2100]) + [
+        {**_fresh("Hopper", [10.0])[0], "method": "GAIL"}]
+    rows = {r["environment"]: r for r in expert_status(models, fresh)}
+    assert rows["Hopper"]["fresh_mean"] == pytest.approx(3420.0)
+    assert rows["Hopper"]["fraction_of_paper"] == pytest.approx(3420 / 3570)
+    assert rows["Hopper"]["meets_target"] is True
+    assert rows["Walker2d"]["fresh_mean"] == pytest.approx(4425.0)
+    assert rows["Walker2d"]["fresh_mean"] > rows["Walker2d"]["target"]
+    assert rows["Walker2d"]["meets_target"] is False
+    path = write_experts(models, fresh, tmp_path / "out")
+    text = path.read_text()
+    assert ("| Hopper | TQC (sb3-contrib) | 300k | 10 min | 3450 | 3420 (3400; seeds 7000–7002) | 3570 | 3392 | 96 % "
+            "| yes |") in text
+    assert "| Walker2d |" in text and text.count("| no |") == 1
+    assert (tmp_path / "out" / "experts.png").stat().st_size > 10_000
+    assert json.loads((tmp_path / "out" / "experts.json").read_text())[0]["environment"] == "Hopper"

@@ -4,6 +4,7 @@
     implant-eval ablation --env Hopper --horizons 0 10 50 100 --budget 10 --results results/hopper
     implant-eval tables --results results/hopper
     implant-eval tables --results results/hopper results/walker2d results/halfcheetah --out results  # all envs
+    implant-eval experts --models models --fresh results/fresh --out results/experts  # experts vs the paper's
 
 An interrupted sweep resumes: cells that already have a result are not run again.
 """
@@ -117,9 +118,20 @@ def main(argv: list[str] | None = None) -> int:
     tables.add_argument("--results", nargs="+", required=True, help="one or more results folders")
     tables.add_argument("--out", default=None, help="where tables and plots go (default: the one results folder)")
     tables.add_argument("--title", default="IMPLANT on this stack")
+    experts = sub.add_parser("experts", help="the shipped experts' learning curves and fresh-seed returns against "
+                                             "the paper's (table and plot)")
+    experts.add_argument("--models", default="models", help="models folder (<env>/expert inside)")
+    experts.add_argument("--fresh", required=True, help="results folder of a sweep over fresh seeds with Expert")
+    experts.add_argument("--out", required=True, help="where experts.md, experts.json and experts.png go")
     args = parser.parse_args(argv)
     if args.command == "tables":
         _tables(args)
+        return 0
+    if args.command == "experts":
+        from implant_eval.experts import write_experts
+
+        path = write_experts(Path(args.models), _load(Path(args.fresh)), Path(args.out))
+        print(path.read_text(), end="")
         return 0
     if args.command == "sweep":
         cells = grid(args.envs, args.methods, args.settings, args.seeds, max_steps=args.max_steps,

@@ -56,13 +56,15 @@ def _tables(args: argparse.Namespace) -> None:
                                             else "" for env in envs)
                                     + "".join(f"## {env}\n\n" + compact_table(results, env) + "\n" for env in envs))
     perturbed_settings = [s for s in SETTINGS if s != "clean"]
+    # The dynamics perturbations without the causal-confusion ones, whose low baselines make large ratios.
+    parts = {"clean": ["clean"], "perturbed": perturbed_settings,
+             "motor_and_transition": [s for s in perturbed_settings if s.startswith(("motor", "transition"))]}
 
     def headline(environments) -> dict:
         """The headline figures, over evaluation seeds and (where there are several) over training runs."""
-        figures = {"clean": improvement(results, environments, ["clean"]),
-                   "perturbed": improvement(results, environments, perturbed_settings)}
-        runs = {"clean": improvement_over_training_seeds(results, environments, ["clean"]),
-                "perturbed": improvement_over_training_seeds(results, environments, perturbed_settings)}
+        figures = {part: improvement(results, environments, settings) for part, settings in parts.items()}
+        runs = {part: improvement_over_training_seeds(results, environments, settings)
+                for part, settings in parts.items()}
         if any(runs.values()):
             figures["over_training_seeds"] = runs
         return figures

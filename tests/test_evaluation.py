@@ -128,7 +128,9 @@ def test_a_sweep_over_training_seeds_reads_each_runs_bundles_and_the_tables_pool
     assert main(["tables", "--results", str(results)]) == 0
     assert "over training runs" in (results / "summary.md").read_text()
     assert "2 runs × 2" in (results / "training_seeds.md").read_text()
-    assert "over_training_seeds" in json.loads((results / "improvement.json").read_text())["Hopper"]
+    headline = json.loads((results / "improvement.json").read_text())["Hopper"]
+    assert headline["over_training_seeds"]["clean"]["settings"] == 1
+    assert set(headline) == {"clean", "perturbed", "motor_and_transition", "over_training_seeds"}
     # The per-evaluation-seed view keeps to the shipped bundles (training seed 0).
     assert "(n=2)" in (results / "results.md").read_text()
 
@@ -158,40 +160,60 @@ def test_training_run_means_and_their_95_percent_interval():
 
 def _expert(models, environment, steps, card_return, curve):
     bundle = ModelBundle.random(environment, seed=1, kind="expert")
-    bundle.card = {"algorithm": "TQC (sb3-contrib)", "steps": steps, "training_wall_time_s": 600,
-                   "evaluation": {"return_mean": card_return}}
+    bundle.card = {"algorithm": "TQC (sb3-contrib)", "steps": steps, "training_wall_time_s": 9999,
+                   "evaluation": {"return_mean": card_return, "seeds": "100..109"}}
     folder = bundle.save(models / environment.lower() / "expert")
     (folder / "curves").mkdir()
     (folder / "curves" / "eval.csv").write_text(
-        "step,return_mean,return_std,wall_time_s\n" + "".join(f"{s},{r},0,1\n" for s, r in curve))
+        "step,return_mean,return_std,wall_time_s\n" + "".join(f"{s},{r},0,{w}\n" for s, r, w in curve))
 
 
-def _fresh(environment, returns):
-    return [{"environment": environment, "method": "Expert", "setting": "clean", "seed": 7000 + i,
+def _fresh(environment, returns, method="Expert"):
+    return [{"environment": environment, "method": method, "setting": "clean", "seed": 7000 + i,
              "training_seed": 0, "episode_return": value} for i, value in enumerate(returns)]
 
 
 def test_experts_report_says_which_expert_meets_the_papers_target(tmp_path):
-    from implant_eval.experts import expert_status, write_experts
+    from implant_eval.cli import main
+    from implant_eval.experts import expert_status
 
     models = tmp_path / "models"
-    _expert(models, "Hopper", 300_000, 3450, [(10_000, 20), (300_000, 3450)])
-    _expert(models, "Walker2d", 200_000, 4400, [(10_000, 30), (200_000, 4400)])
+    # A resumed run logs a step twice: the later line counts.
+    _expert(models, "Walker2d", 200_000, 4500, [(10_000, 30, 60), (200_000, 4400, 1200), (200_000, 4500, 1260),
+                                                (250_000, 4000, 1500)])
+    _expert(models, "Hopper", 300_000, 3450, [(10_000, 20, 60), (300_000, 3450, 1800)])
+    _expert(models, "HalfCheetah", 100_000, 5000, [(100_000, 5000, 600)])
     # Hopper: 0.95 × 3570 = 3391.5 is reached by the mean, and no episode is under half of it.
-    # Walker2d: the mean (4425) is above 0.95 × 4585 = 4355.75, but one episode (2100) is under half of it.
-    fresh = _fresh("Hopper", [3400, 3420, 3440]) + _fresh("Walker2d", [5200, 5200, 5200, 2100]) + [
-        {**_fresh("Hopper", [10.0])[0], "method": "GAIL"}]
-    rows = {r["environment"]: r for r in expert_status(models, fresh)}
-    assert rows["Hopper"]["fresh_mean"] == pytest.approx(3420.0)
-    assert rows["Hopper"]["fraction_of_paper"] == pytest.approx(3420 / 3570)
-    assert rows["Hopper"]["meets_target"] is True
-    assert rows["Walker2d"]["fresh_mean"] == pytest.approx(4425.0)
-    assert rows["Walker2d"]["fresh_mean"] > rows["Walker2d"]["target"]
-    assert rows["Walker2d"]["meets_target"] is False
-    path = write_experts(models, fresh, tmp_path / "out")
-    text = path.read_text()
-    assert ("| Hopper | TQC (sb3-contrib) | 300k | 10 min | 3450 | 3420 (3400; seeds 7000–7002) | 3570 | 3392 | 96 % "
-            "| yes |") in text
-    assert "| Walker2d |" in text and text.count("| no |") == 1
-    assert (tmp_path / "out" / "experts.png").stat().st_size > 10_000
-    assert json.loads((tmp_path / "out" / "experts.json").read_text())[0]["environment"] == "Hopper"
+    # Walker2d: the mean (4525) is above 0.95 × 4585 = 4355.75 and its lowest episode (2200) is above half the
+    # target, but under half the mean (2262.5). HalfCheetah: below the target; a GAIL cell is not the expert's.
+    fresh = (_fresh("Hopper", [3400, 3420, 3440]) + _fresh("Walker2d", [5300, 5300, 5300, 2200])
+             + _fresh("HalfCheetah", [5000, 5100]) + _fresh("Hopper", [10.0], method="GAIL"))
+    rows = expert_status(models, fresh)
+    assert [r["environment"] for r in rows] == ["Hopper", "HalfCheetah", "Walker2d"]
+    hopper, halfcheetah, walker = rows
+    assert hopper["fresh_mean"] == pytest.approx(3420.0)
+    assert hopper["fraction_of_paper"] == pytest.approx(3420 / 3570)
+    assert hopper["meets_target"] is True
+    assert walker["fresh_mean"] == pytest.approx(4525.0)
+    assert walker["fresh_mean"] > walker["target"]
+    assert walker["fresh_min"] > 0.5 * walker["target"]
+    assert walker["meets_target"] is False
+    assert walker["curve"][1] == (200_000, 4500.0, 1260.0) and walker["wall_time_to_checkpoint_s"] == 1260.0
+    assert halfcheetah["meets_target"] is False and halfcheetah["fresh_mean"] == pytest.approx(5050.0)
+
+    results, out = tmp_path / "fresh", tmp_path / "out"
+    (results / "cells").mkdir(parents=True)
+    for i, cell in enumerate(fresh):
+        (results / "cells" / f"{i}.json").write_text(json.dumps(cell))
+    assert main(["experts", "--models", str(models), "--fresh", str(results), "--out", str(out)]) == 0
+    text = (out / "experts.md").read_text()
+    assert ("| Hopper | TQC (sb3-contrib) | 300k (of 300k) | 30 min | 3450 (100..109) | 3420 (3400; 7000–7002) | "
+            "3570 | 3392 | 96 % | yes |") in text
+    assert "| Walker2d | TQC (sb3-contrib) | 200k (of 250k) | 21 min |" in text
+    assert text.count("| no |") == 2
+    assert [r["environment"] for r in json.loads((out / "experts.json").read_text())] == [
+        "Hopper", "HalfCheetah", "Walker2d"]
+    assert (out / "experts.png").exists()
+    # A results folder without Expert cells is an error, not a table of "not evaluated".
+    with pytest.raises(SystemExit, match="no clean Expert cells"):
+        main(["experts", "--models", str(models), "--fresh", str(tmp_path / "empty"), "--out", str(out)])

@@ -122,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     tables.add_argument("--title", default="IMPLANT on this stack")
     experts = sub.add_parser("experts", help="the shipped experts' learning curves and fresh-seed returns against "
                                              "the paper's (table and plot)")
-    experts.add_argument("--models", default="models", help="models folder (<env>/expert inside)")
+    experts.add_argument("--models", default=None,
+                         help="models folder, <env>/expert inside (default: $IMPLANT_MODELS, else ./models)")
     experts.add_argument("--fresh", required=True, help="results folder of a sweep over fresh seeds with Expert")
     experts.add_argument("--out", required=True, help="where experts.md, experts.json and experts.png go")
     args = parser.parse_args(argv)
@@ -130,9 +131,14 @@ def main(argv: list[str] | None = None) -> int:
         _tables(args)
         return 0
     if args.command == "experts":
+        from implant_core.bundle import default_models_directory
         from implant_eval.experts import write_experts
 
-        path = write_experts(Path(args.models), _load(Path(args.fresh)), Path(args.out))
+        models = Path(args.models) if args.models else default_models_directory()
+        try:
+            path = write_experts(models, _load(Path(args.fresh)), Path(args.out))
+        except ValueError as error:
+            raise SystemExit(f"implant-eval experts: {error}") from None
         print(path.read_text(), end="")
         return 0
     if args.command == "sweep":

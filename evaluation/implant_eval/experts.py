@@ -3,7 +3,7 @@
 
 The measure is the one the target is stated in: the mean over fresh evaluation seeds (``implant-eval sweep
 --methods Expert --seeds 7000 ... --results results/fresh``), and no episode under half of that mean. The card's
-own evaluation (seeds 100–109, run at export) is shown beside it but does not decide.
+own evaluation (run at export) is shown beside it but does not decide.
 """
 
 from __future__ import annotations
@@ -14,65 +14,80 @@ from pathlib import Path
 
 import numpy as np
 
+from implant_core.envs import ENV_NAMES
 from implant_eval.tables import paper_value
 
 TARGET_FRACTION = 0.95
 
 
+def _curve(path: Path) -> list[tuple[int, float, float]]:
+    """(step, evaluation return, wall time) sorted by step; a resumed run can log a step twice: the last wins."""
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        points = {int(float(r["step"])): (float(r["return_mean"]), float(r.get("wall_time_s") or "nan"))
+                  for r in csv.DictReader(f)}
+    return [(step, *points[step]) for step in sorted(points)]
+
+
 def expert_status(models: Path, fresh_results: list[dict]) -> list[dict]:
-    """One row per environment that has ``<models>/<env>/expert``: card, learning curve, fresh-seed returns."""
+    """One row per environment that has ``<models>/<env>/expert`` (in ENV_NAMES' order): card, learning curve,
+    fresh-seed returns of the shipped checkpoint (training run 0's, the only expert)."""
     rows = []
-    for bundle in sorted(models.glob("*/expert/bundle.json")):
+    for bundle in models.glob("*/expert/bundle.json"):
         meta = json.loads(bundle.read_text())
-        environment, card = meta["environment"], meta.get("card", {})
+        environment, card = meta["environment"], meta.get("card") or {}
+        evaluation = card.get("evaluation") or {}
         paper = paper_value("clean", environment, "Expert")
-        curve_path = bundle.parent / "curves" / "eval.csv"
-        curve = []
-        if curve_path.exists():
-            with curve_path.open(newline="") as f:
-                curve = [(int(float(r["step"])), float(r["return_mean"])) for r in csv.DictReader(f)]
+        curve = _curve(bundle.parent / "curves" / "eval.csv")
         fresh = sorted((r["seed"], r["episode_return"]) for r in fresh_results
                        if r["environment"] == environment and r["method"] == "Expert" and r["setting"] == "clean"
                        and r.get("training_seed", 0) == 0)
         returns = [value for _, value in fresh]
-        row = {"environment": environment, "algorithm": card.get("algorithm", "?"), "steps": card.get("steps"),
-               "wall_time_s": card.get("training_wall_time_s"),
-               "card_return": card.get("evaluation", {}).get("return_mean"),
+        steps = card.get("steps")
+        # The wall time to the shipped checkpoint, from its run's log (a card's is the whole run's).
+        wall = next((w for s, _, w in curve if s == steps and np.isfinite(w)), None)
+        row = {"environment": environment, "algorithm": card.get("algorithm", "?"), "steps": steps,
+               "run_steps": curve[-1][0] if curve else None, "wall_time_to_checkpoint_s": wall,
+               "card_return": evaluation.get("return_mean"), "card_seeds": evaluation.get("seeds"),
                "fresh_seeds": [seed for seed, _ in fresh], "fresh_returns": returns,
                "paper": paper[0] if paper else None, "curve": curve}
+        if paper:
+            row["target"] = TARGET_FRACTION * paper[0]
         if returns:
             row["fresh_mean"], row["fresh_min"] = float(np.mean(returns)), float(np.min(returns))
         if paper and returns:
-            row["target"] = TARGET_FRACTION * paper[0]
             row["fraction_of_paper"] = row["fresh_mean"] / paper[0]
             row["meets_target"] = bool(row["fresh_mean"] >= row["target"]
                                        and row["fresh_min"] >= 0.5 * row["fresh_mean"])
         rows.append(row)
-    return rows
+    order = {name: i for i, name in enumerate(ENV_NAMES)}
+    return sorted(rows, key=lambda r: (order.get(r["environment"], len(order)), r["environment"]))
 
 
 def _seeds(seeds: list[int]) -> str:
-    if seeds and seeds == list(range(seeds[0], seeds[-1] + 1)):
+    if len(seeds) > 1 and seeds == list(range(seeds[0], seeds[-1] + 1)):
         return f"{seeds[0]}–{seeds[-1]}"
     return " ".join(map(str, seeds))
 
 
 def experts_table(rows: list[dict]) -> str:
-    lines = ["| env | expert | steps | training wall time | card (seeds 100–109) | fresh seeds: mean (lowest) | "
-             "paper | target (0.95 ×) | of the paper's | target met |",
+    lines = ["| env | expert | checkpoint (of the run) | wall time to it | card's evaluation (seeds) | "
+             "fresh seeds: mean (lowest episode; seeds) | paper | target (0.95 ×) | of the paper's | target met |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        wall = f"{r['wall_time_s'] / 60:.0f} min" if r.get("wall_time_s") else "?"
-        fresh = (f"{r['fresh_mean']:.0f} ({r['fresh_min']:.0f}; seeds {_seeds(r['fresh_seeds'])})"
-                 if "fresh_mean" in r else "not evaluated")
-        card = f"{r['card_return']:.0f}" if r.get("card_return") is not None else "?"
         steps = f"{r['steps'] / 1000:.0f}k" if r.get("steps") else "?"
+        if r.get("run_steps"):
+            steps += f" (of {r['run_steps'] / 1000:.0f}k)"
+        wall = f"{r['wall_time_to_checkpoint_s'] / 60:.0f} min" if r.get("wall_time_to_checkpoint_s") else "?"
+        card = (f"{r['card_return']:.0f} ({r.get('card_seeds') or '?'})" if r.get("card_return") is not None
+                else "?")
+        fresh = (f"{r['fresh_mean']:.0f} ({r['fresh_min']:.0f}; {_seeds(r['fresh_seeds'])})"
+                 if "fresh_mean" in r else "not evaluated")
         paper = f"{r['paper']:.0f}" if r.get("paper") is not None else "?"
-        if "target" in r:
-            target, fraction = f"{r['target']:.0f}", f"{100 * r['fraction_of_paper']:.0f} %"
-            met = "yes" if r["meets_target"] else "no"
-        else:
-            target, fraction, met = "?", "?", "?"
+        target = f"{r['target']:.0f}" if "target" in r else "?"
+        fraction = f"{100 * r['fraction_of_paper']:.0f} %" if "fraction_of_paper" in r else "?"
+        met = {True: "yes", False: "no"}.get(r.get("meets_target"), "?")
         lines.append(f"| {r['environment']} | {r['algorithm']} | {steps} | {wall} | {card} | {fresh} | {paper} | "
                      f"{target} | {fraction} | {met} |")
     return "\n".join(lines) + "\n"
@@ -91,21 +106,23 @@ def experts_plot(rows: list[dict], out: Path) -> Path | None:
 
     fig, axes = plt.subplots(1, len(rows), figsize=(4.6 * len(rows), 3.6), squeeze=False)
     for ax, r in zip(axes[0], rows):
-        steps, returns = zip(*r["curve"])
-        ax.plot(np.array(steps) / 1000, returns, label=f"{r['algorithm']} (evaluation during training)")
+        steps, returns, _ = zip(*r["curve"])
+        ax.plot(np.array(steps) / 1000, returns, label="evaluation during training")
         if r.get("paper") is not None:
             ax.axhline(r["paper"], color="k", linestyle="--", linewidth=1, label="paper's expert")
-            ax.axhline(TARGET_FRACTION * r["paper"], color="tab:red", linestyle=":", linewidth=1.2,
-                       label="target (0.95 × paper)")
+            ax.axhline(r["target"], color="tab:red", linestyle=":", linewidth=1.2, label="target (0.95 × paper)")
         if "fresh_mean" in r and r.get("steps"):
             ax.plot([r["steps"] / 1000], [r["fresh_mean"]], marker="*", markersize=13, color="tab:green",
                     linestyle="none", label="shipped checkpoint, fresh seeds")
-        ax.set_title(r["environment"])
+        ax.set_title(f"{r['environment']}: {r['algorithm']}", fontsize=10)
         ax.set_xlabel("environment steps (thousands)")
         ax.set_ylabel("return")
         ax.grid(alpha=0.3)
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
+    labels: dict[str, object] = {}
+    for ax in axes[0]:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            labels.setdefault(label, handle)
+    fig.legend(list(labels.values()), list(labels), loc="lower center", ncol=len(labels), fontsize=8)
     fig.tight_layout(rect=(0, 0.09, 1, 1))
     out.mkdir(parents=True, exist_ok=True)
     path = out / "experts.png"
@@ -115,8 +132,16 @@ def experts_plot(rows: list[dict], out: Path) -> Path | None:
 
 
 def write_experts(models: Path, fresh_results: list[dict], out: Path) -> Path:
-    """``experts.md``, ``experts.json`` and ``experts.png`` in ``out``; returns the Markdown's path."""
+    """``experts.md``, ``experts.json`` and ``experts.png`` in ``out``; returns the Markdown's path.
+
+    :raises ValueError: no expert bundle under ``models``, or no clean Expert cell in ``fresh_results`` (a wrong
+        folder would otherwise give a table of "not evaluated")."""
     rows = expert_status(models, fresh_results)
+    if not rows:
+        raise ValueError(f"no expert bundle (<env>/expert/bundle.json) under {models}")
+    if not any("fresh_mean" in r for r in rows):
+        raise ValueError("no clean Expert cells among the fresh results: run implant-eval sweep --methods Expert "
+                         "--settings clean --seeds <fresh seeds> --results <that folder> first")
     out.mkdir(parents=True, exist_ok=True)
     plot = experts_plot(rows, out)
     text = ("# The shipped experts against the paper's\n\n" + experts_table(rows)

@@ -51,9 +51,11 @@ def test_launcher_runs_records_and_reports(tmp_path, cheetah_bundle):
     assert int(statuses["implant_recorder"]["messages_written"]) > 0
     assert statuses["implant_recorder"]["messages_dropped"] == "0"
     returns = [float(x) for x in re.findall(r"episode \d+: return (-?[\d.]+) over 150 steps", result.stdout)]
-    assert len(returns) >= 2
+    assert len(returns) == 2
     report = yaml.safe_load((out / "report" / "report.json").read_text())
-    assert [round(e["return"], 1) for e in report["episodes"]][:2] == returns[:2]
+    # The run ends on its last episode's last step: no step of a third episode in the recording.
+    assert [round(e["return"], 1) for e in report["episodes"]] == returns
+    assert [e["end"] for e in report["episodes"]] == ["time_limit", "time_limit"]
     assert report["run"]["environment"] == "HalfCheetah" and report["run"]["perturbation_kind"] == "transition"
     assert (out / "report" / "returns.png").exists() and (out / "metadata.yaml").exists()
 
@@ -108,11 +110,17 @@ def test_in_process_stack_runs_an_episode(tmp_path):
                        max_episode_steps=50, output=str(tmp_path / "run"))
     with InProcessStack(config, domain_id=next_domain_id()) as stack:
         results = stack.run_episodes(2)
+        again = stack.run_episodes(1)
+        simulated_steps = stack.nodes["sim"].counters["steps"]
     assert len(results) == 2 and all(0 < r.length <= 50 for r in results)
-    assert results[0].seed == 0
+    assert results[0].seed == 0 and len(again) == 1 and again[0].seed == 0
     recording = read_recording(tmp_path / "run" / "run.mcap")
     steps = [m for _, m in recording.decoded("/sim/episode_step") if m.episode == results[0].episode]
     assert steps[-1].episode_return == results[0].episode_return
+    # The simulator holds after each call's last episode: it steps no episode nobody asked for.
+    stepped = {m.episode for _, m in recording.decoded("/sim/episode_step") if m.reason != "reset"}
+    assert stepped == {r.episode for r in results + again}
+    assert simulated_steps == sum(r.length for r in results + again)
 
 
 def test_bad_run_configuration_is_a_clear_error(tmp_path):

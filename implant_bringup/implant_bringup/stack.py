@@ -56,7 +56,8 @@ def node_parameters(config: RunConfig) -> dict[str, dict]:
     parameters = {
         "sim": {"environment": config.environment, "seed": config.seed, "mode": config.mode,
                 "real_time_factor": config.real_time_factor, "max_episode_steps": config.max_episode_steps,
-                "auto_reset": True, "expect_state_perturbation": config.mode == "lockstep",
+                "auto_reset": True, "episodes": config.episodes,
+                "expect_state_perturbation": config.mode == "lockstep",
                 "publish_markers": config.markers, "autostart": False},
         "perturbation": {"environment": config.environment, "kind": p.kind, "sigma": float(p.sigma),
                          "threshold": float(p.threshold), "mode": p.mode, "seed": p.seed, "enabled": p.enabled,
@@ -270,8 +271,12 @@ class InProcessStack:
     def run_episodes(self, episodes: int | None = None, timeout: float = 3600.0) -> list[EpisodeResult]:
         """Start from a fresh seeded episode and run ``episodes`` (default: the config's)."""
         self.wait_connected()
+        from rclpy.parameter import Parameter
+
         self.config.episodes = episodes or self.config.episodes
         self.monitor.config = self.config
+        # The simulator holds after the last of them, so the run (and its recording) ends on that episode.
+        self.nodes["sim"].set_parameters([Parameter("episodes", value=self.config.episodes)])
         response = _wait_for(self.monitor.reset_client.call_async(
             ResetEpisode.Request(use_seed=True, seed=self.config.seed)), 30.0, "service sim/reset")
         with self.monitor.lock:

@@ -8,6 +8,7 @@ implant_sim:
     real_time_factor: 1.0  # realtime mode: sim seconds per wall second (>= 0.001, <= 1000)
     max_episode_steps: 1000  # steps after which an episode is truncated (>= 1)
     auto_reset: true  # start the next episode when one ends
+    episodes: 0  # episodes to run from the last reset request: once that many have ended the simulator holds instead of starting another, so a run ends on its last episode's last step (0: no limit) (>= 0)
     command_joints: [""]  # actuator names in command order ([''] = model order)
     expect_state_perturbation: false  # lockstep: also wait for each step's state perturbation
     resend_after: 1.0  # lockstep: seconds without a command after which the waiting state is published again (a message lost to a late discovery match costs this much, never the run) (>= 0.05)

@@ -26,8 +26,8 @@ def report(recording: Recording) -> dict[str, Any]:
     for raw, msg in recording.decoded_relative(topics.EPISODE_STEP):
         if not (msg.reason == "reset" and msg.step == 0):
             timing.step(raw.log_time, _stamp(msg), msg.episode, msg.action_age, msg.action_lag)
-        # "incomplete" until the episode's last step says how it ended: the recording may stop during one (a
-        # lockstep run records the first step of the auto-reset episode before the pause; Ctrl-C stops any).
+        # "incomplete" until the episode's last step says how it ended: the recording may stop during one (Ctrl-C;
+        # a simulator without an episodes limit steps into the next auto-reset episode before it is paused).
         e = episodes.setdefault(msg.episode, {"episode": msg.episode, "seed": msg.seed, "return": 0.0,
                                               "length": 0, "end": "incomplete"})
         if msg.reason == "reset" and msg.step == 0:

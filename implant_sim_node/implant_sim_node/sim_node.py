@@ -92,6 +92,9 @@ PARAMETERS = [
     ParameterSpec("real_time_factor", 1.0, "realtime mode: sim seconds per wall second", low=1e-3, high=1e3),
     ParameterSpec("max_episode_steps", 1000, "steps after which an episode is truncated", low=1, reconfigure=False),
     ParameterSpec("auto_reset", True, "start the next episode when one ends", reconfigure=False),
+    ParameterSpec("episodes", 0, "episodes to run from the last reset request: once that many have ended the "
+                  "simulator holds instead of starting another, so a run ends on its last episode's last step "
+                  "(0: no limit)", low=0, reconfigure=False),
     ParameterSpec("command_joints", [""], "actuator names in command order ([''] = model order)"),
     ParameterSpec("expect_state_perturbation", False, "lockstep: also wait for each step's state perturbation",
                   reconfigure=False),
@@ -124,7 +127,7 @@ class SimNode(ManagedNode):
 
     # ---------------------------------------------------------------- lifecycle
     def configure(self, values: dict) -> None:
-        for name in ("environment", "seed", "mode", "real_time_factor", "max_episode_steps", "auto_reset",
+        for name in ("environment", "seed", "mode", "real_time_factor", "max_episode_steps", "auto_reset", "episodes",
                      "command_joints", "expect_state_perturbation", "start_on_command", "resend_after",
                      "publish_markers"):
             setattr(self, name, values[name])
@@ -139,6 +142,7 @@ class SimNode(ManagedNode):
         self.episode = -1
         self.episode_seed = self.seed
         self.episode_over = False
+        self.episodes_ended = 0  # since the last reset request (the "episodes" limit counts these)
         self.paused = False
         self.held = HeldAction(np.zeros(self.env.nu))
         self.scheduled: list[HeldAction] = []  # commands planned for later steps, waiting for them
@@ -311,7 +315,8 @@ class SimNode(ManagedNode):
             self.counters["unstable_episodes"] += 1
             self.get_logger().warning(f"episode {self.episode} ended: {result.info['reason']}")
         if result.terminated or result.truncated:
-            if self.auto_reset:
+            self.episodes_ended += 1
+            if self.auto_reset and (not self.episodes or self.episodes_ended < self.episodes):
                 self.tick += 1  # the reset state gets a stamp of its own
                 self.start_episode(None)
                 return
@@ -480,6 +485,7 @@ class SimNode(ManagedNode):
             response.success, response.message = False, f"seed must be >= 0, got {request.seed}"
             return response
         self.tick += 2  # a period is skipped, as at an auto-reset: no node takes the new state for a successor
+        self.episodes_ended = 0
         self.start_episode(int(request.seed) if request.use_seed else None)
         response.success = True
         response.message = f"episode {self.episode} started"

@@ -1,8 +1,8 @@
 # IMPLANT stack images, built with the README's setup script (scripts/setup.sh) as a non-root user.
 #
-#   docker build -f docker/Dockerfile --target runtime -t implant:runtime .   # the nodes, implant-run, implant-bag
-#   docker build -f docker/Dockerfile --target full -t implant:full .         # + training, evaluation, tests
-#   docker run --rm -v "$PWD/runs:/home/implant/runs" implant:runtime stack   # the main job, recorded on the host
+#   docker build -f docker/Dockerfile --target runtime -t localhost/implant:runtime .   # the nodes, implant-run, implant-bag
+#   docker build -f docker/Dockerfile --target full -t localhost/implant:full .         # + training, evaluation, tests
+#   docker run --rm -v "$PWD/runs:/home/implant/runs" localhost/implant:runtime stack   # the main job, recorded on the host
 #
 # BASE: any Debian-family image with Python 3.11-3.13 (python:3.11-bookworm by default; a plain Debian root from
 # debootstrap works too: scripts/container-check.sh builds one where no registry is reachable). PIP_FIND_LINKS:

@@ -58,7 +58,7 @@ def _tables(args: argparse.Namespace) -> None:
     perturbed_settings = [s for s in SETTINGS if s != "clean"]
     # The dynamics perturbations without the causal-confusion ones, whose low baselines make large ratios.
     parts = {"clean": ["clean"], "perturbed": perturbed_settings,
-             "motor_and_transition": [s for s in perturbed_settings if s.startswith(("motor", "transition"))]}
+             "motor_and_transition": [s for s, p in SETTINGS.items() if p.kind in ("motor", "transition")]}
 
     def headline(environments) -> dict:
         """The headline figures, over evaluation seeds and (where there are several) over training runs."""

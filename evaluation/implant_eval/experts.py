@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from implant_core.envs import ENV_NAMES
-from implant_eval.tables import paper_value
+from implant_eval.tables import figure_legend, paper_value
 
 TARGET_FRACTION = 0.95
 
@@ -118,11 +118,7 @@ def experts_plot(rows: list[dict], out: Path) -> Path | None:
         ax.set_xlabel("environment steps (thousands)")
         ax.set_ylabel("return")
         ax.grid(alpha=0.3)
-    labels: dict[str, object] = {}
-    for ax in axes[0]:
-        for handle, label in zip(*ax.get_legend_handles_labels()):
-            labels.setdefault(label, handle)
-    fig.legend(list(labels.values()), list(labels), loc="lower center", ncol=len(labels), fontsize=8)
+    figure_legend(fig, axes[0])
     fig.tight_layout(rect=(0, 0.09, 1, 1))
     out.mkdir(parents=True, exist_ok=True)
     path = out / "experts.png"

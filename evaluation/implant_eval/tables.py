@@ -308,6 +308,17 @@ def improvement(results: list[dict], environment: str | list[str], settings: lis
     return {"improvement": point, "ci95": (float(low), float(high)), "settings": len(per_setting)}
 
 
+def figure_legend(fig, axes) -> bool:
+    """One legend below the figure for every label of its panels (each once); False when there is none."""
+    labels: dict[str, object] = {}
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            labels.setdefault(label, handle)
+    if labels:
+        fig.legend(list(labels.values()), list(labels), loc="lower center", ncol=len(labels), fontsize=8)
+    return bool(labels)
+
+
 def robustness_plot(results: list[dict], environment: str, out: Path) -> Path | None:
     """Figure 1: return normalised by the expert's clean return, against motor and transition sigma."""
     import matplotlib
@@ -339,14 +350,9 @@ def robustness_plot(results: list[dict], environment: str, out: Path) -> Path | 
         ax.set_ylabel("return / expert return")
         ax.set_title(f"{environment}: {kind} noise")
         ax.grid(alpha=0.3)
-    labels: dict[str, object] = {}
-    for ax in axes:
-        for handle, label in zip(*ax.get_legend_handles_labels()):
-            labels.setdefault(label, handle)
-    if not labels:  # no method has a noise level besides clean: nothing to draw
+    if not figure_legend(fig, axes):  # no method has a noise level besides clean: nothing to draw
         plt.close(fig)
         return None
-    fig.legend(list(labels.values()), list(labels), loc="lower center", ncol=len(labels), fontsize=8)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     path = out / f"robustness_{environment}.png"
     fig.savefig(path, dpi=110)

@@ -270,9 +270,9 @@ class InProcessStack:
 
     def run_episodes(self, episodes: int | None = None, timeout: float = 3600.0) -> list[EpisodeResult]:
         """Start from a fresh seeded episode and run ``episodes`` (default: the config's)."""
-        self.wait_connected()
         from rclpy.parameter import Parameter
 
+        self.wait_connected()
         self.config.episodes = episodes or self.config.episodes
         self.monitor.config = self.config
         # The simulator holds after the last of them, so the run (and its recording) ends on that episode.

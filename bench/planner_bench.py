@@ -1,6 +1,12 @@
 """Planner speed: one decision versus the physical floor and a naive implementation, per environment and B.
 
     .venv/bin/python bench/planner_bench.py [--horizon 50] [--budgets 2 20 100] [--repeats 5]
+    .venv/bin/python bench/planner_bench.py --before REV [--envs Hopper] [--budgets 20] [--repeats 30]
+
+``--before REV`` times the planner of an earlier commit against this checkout's, with portable and with native
+numerics (implant_core.networks), in the same process, decision by decision in alternation (the earlier
+implant_core is read with ``git archive`` into a temporary package), from the same state and bundle files, and
+prints the medians and their ratios to the earlier one instead of the table below.
 
 floor = B * H * frame_skip * t(mj_step) / cores, with t(mj_step) measured in this run on one core, in C calls
 of H environment steps from states along the bundle's trajectory; naive = implant_core.planner_reference (one
@@ -16,8 +22,14 @@ the floor of the full B*H steps). Ratios are what to compare: absolute times dri
 from __future__ import annotations
 
 import argparse
+import importlib
+import io
 import os
 import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
 import time
 from pathlib import Path
 
@@ -56,7 +68,8 @@ def mj_step_seconds(env: Environment, qpos: np.ndarray, qvel: np.ndarray, bundle
     return total / (3 * len(starts) * nstep)
 
 
-MODELS = Path(__file__).resolve().parents[1] / "models"
+REPO = Path(__file__).resolve().parents[1]
+MODELS = REPO / "models"
 
 
 def bundle_and_state(name: str) -> tuple[ModelBundle, str, np.ndarray, np.ndarray]:
@@ -82,6 +95,64 @@ def median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def import_core_at(rev: str, into: Path):
+    """implant_core as it was at ``rev``, importable beside this checkout's as ``implant_core_before``."""
+    archive = subprocess.run(["git", "-C", str(REPO), "archive", rev, "implant_core/implant_core"],
+                             capture_output=True, check=True).stdout
+    package = into / "implant_core_before"
+    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        for member in tar.getmembers():
+            if member.isfile():
+                target = package / Path(member.name).relative_to("implant_core/implant_core")
+                target.parent.mkdir(parents=True, exist_ok=True)
+                data = tar.extractfile(member).read()
+                if target.suffix == ".py":
+                    data = data.replace(b"implant_core.", b"implant_core_before.").replace(
+                        b"from implant_core import", b"from implant_core_before import")
+                target.write_bytes(data)
+    sys.path.insert(0, str(into))
+    return importlib.import_module("implant_core_before.bundle"), importlib.import_module("implant_core_before.planner")
+
+
+def compare_with(rev: str, args: argparse.Namespace) -> None:
+    """Decision time of ``rev``'s planner against this checkout's, alternated decision by decision."""
+    with tempfile.TemporaryDirectory() as tmp:
+        before_bundle, before_planner = import_core_at(rev, Path(tmp))
+        print(f"decision time, {rev} ('before') against this checkout's numerics, alternated; "
+              f"cores={args.threads} horizon={args.horizon} repeats={args.repeats} (ms)")
+        print(f"{'env':<12}{'B':>5}{'before':>9}{'portable':>10}{'native':>9}{'portable/before':>17}"
+              f"{'native/before':>15}")
+        for name in args.envs:
+            bundle, _, qpos, qvel = bundle_and_state(name)
+            path = shipped_bundle_path(MODELS, name, "gail")
+            if not (path / "bundle.json").exists():
+                print(f"{name:<12} (no shipped GAIL bundle: skipped)")
+                continue
+            for budget in args.budgets:
+                def config(module, **extra):
+                    return module.PlannerConfig(budget=budget, horizon=args.horizon, threads=args.threads,
+                                                gamma=0.99, **extra)
+
+                planners = {
+                    "before": before_planner.Planner(before_bundle.ModelBundle.load(path), config(before_planner)),
+                    "portable": Planner(ModelBundle.load(path), config(sys.modules[Planner.__module__])),
+                    "native": Planner(ModelBundle.load(path), config(sys.modules[Planner.__module__],
+                                                                     numerics="native")),
+                }
+                times: dict[str, list[float]] = {key: [] for key in planners}
+                for planner in planners.values():
+                    planner.decide(qpos, qvel)  # warm-up
+                for repeat in range(args.repeats):
+                    keys = list(planners)
+                    for key in keys[repeat % 3:] + keys[:repeat % 3]:  # the order rotates
+                        start = time.perf_counter()
+                        planners[key].decide(qpos, qvel)
+                        times[key].append(time.perf_counter() - start)
+                before, portable, native = (statistics.median(times[key]) for key in planners)
+                print(f"{name:<12}{budget:>5}{before * 1e3:>9.2f}{portable * 1e3:>10.2f}{native * 1e3:>9.2f}"
+                      f"{portable / before:>17.3f}{native / before:>15.3f}", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=list(ENV_NAMES))
@@ -89,7 +160,11 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=50)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--before", metavar="REV", help="compare decision times with this git revision's planner")
     args = parser.parse_args()
+    if args.before:
+        compare_with(args.before, args)
+        return
     cores = args.threads
     print(f"cores={cores} horizon={args.horizon}  (times in ms; ratio = time / floor)")
     print(f"{'env':<12}{'bundle':<8}{'B':>5}{'alive':>7}{'floor':>9}{'naive':>9}{'ours':>9}{'naive/floor':>13}"

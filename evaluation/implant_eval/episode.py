@@ -31,15 +31,17 @@ class EpisodeOutcome:
 
 def run_episode(bundle: ModelBundle, method: str, perturbation: PerturbationConfig, seed: int,
                 budget: int | None = None, horizon: int | None = None, max_steps: int = 1000,
-                threads: int = 1) -> EpisodeOutcome:
+                threads: int = 1, numerics: str = "portable") -> EpisodeOutcome:
     """Run one episode of ``method`` with ``bundle`` under ``perturbation``; ``seed`` seeds the initial state and
-    the planner, ``perturbation.seed`` the injected noise."""
+    the planner, ``perturbation.seed`` the injected noise; ``numerics`` is the planner's
+    (:data:`implant_core.networks.NUMERICS`)."""
     start = time.perf_counter()
     env = Environment.named(bundle.environment)
     spec = env.spec
     planner = Planner(bundle, PlannerConfig(
         method=method, budget=budget or spec.default_budget,
-        horizon=spec.default_horizon if horizon is None else horizon, seed=seed, threads=threads))
+        horizon=spec.default_horizon if horizon is None else horizon, seed=seed, threads=threads,
+        numerics=numerics))
     perturber = Perturber(env, perturbation)
     sim = Simulation(env, max_episode_steps=max_steps)
     sim.reset(seed)

@@ -79,6 +79,7 @@ class Cell:
 def run_cell(cell: Cell, models: Path, threads: int = 1) -> dict:
     """Run one cell and return its result record."""
     from implant_core.bundle import ModelBundle
+    from implant_core.numerics import platform
 
     planner_method, _ = METHODS[cell.method]
     path = cell.bundle_path(models)
@@ -88,7 +89,8 @@ def run_cell(cell: Cell, models: Path, threads: int = 1) -> dict:
     outcome = run_episode(bundle, planner_method, perturbation, cell.seed, cell.budget, cell.horizon,
                           cell.max_steps, threads)
     return {**asdict(cell), "cell_id": cell.cell_id, "bundle": str(path.relative_to(models.parent))
-            if path.is_relative_to(models.parent) else str(path), **outcome.to_dict()}
+            if path.is_relative_to(models.parent) else str(path), **outcome.to_dict(),
+            "numerics": bundle.numerics, "platform": platform()}
 
 
 def grid(environments: list[str], methods: list[str], settings: list[str], seeds: list[int],

@@ -19,6 +19,8 @@ import yaml
 from implant_bringup.paths import models_directory
 from implant_core.bundle import code_commit, shipped_bundle_path
 from implant_core.envs import ENV_NAMES, ENV_SPECS
+from implant_core.networks import NUMERICS, resolve_numerics
+from implant_core.numerics import platform
 from implant_core.perturbations import PerturbationConfig
 from implant_core.planner import METHODS, ROLLOUT_POLICIES
 
@@ -65,6 +67,9 @@ class RunConfig:
         cross no process boundary (the recorder keeps its own process, on the other core); ``none``, a process per
         node; ``auto`` (default): ``loop`` in lockstep, ``none`` in real time, where a node of its own keeps the
         simulator's timer clear of the planner's interpreter lock (bench/run_overhead.py measures both).
+    :param numerics: how the planner evaluates its networks: ``portable`` (the same bits on every machine),
+        ``native`` (faster, last bits machine-dependent) or ``auto`` (default): portable in lockstep, native in real
+        time (implant_core.networks).
     :param markers: the robot (sim/robot_markers) and the planner's candidates (planner/candidates) as markers.
     :param output: run folder ('' = runs/<timestamp> in the working directory); the recording is <output>/run.mcap.
     :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = the environment's ROS_DOMAIN_ID, else a free one).
@@ -94,6 +99,7 @@ class RunConfig:
     recorder_yields: bool = False
     realtime_priority: int = -1
     composition: str = "auto"
+    numerics: str = "auto"
     markers: bool = True
     compression: str = "zstd"
     output: str = ""
@@ -130,6 +136,7 @@ class RunConfig:
         _check(self, "threads", int, low=-1, note="-1 = automatic, 0 = all cores")
         _check(self, "compression", str, choices=("zstd", "lz4", "none"))
         _check(self, "composition", str, choices=("auto", "loop", "none"))
+        _check(self, "numerics", str, choices=("auto", *NUMERICS))
         _check(self, "output", str)
         _check(self, "domain_id", int, low=-1, high=101, note="-1 = the environment's, else from the process id")
         _check(self, "startup_timeout_s", float, low=0.0, strict=True)
@@ -159,6 +166,7 @@ class RunConfig:
             config.threads = 2 if config.mode == "lockstep" else max(1, cores - 1)
         if config.composition == "auto":
             config.composition = "loop" if config.mode == "lockstep" else "none"
+        config.numerics = resolve_numerics(config.numerics, config.mode == "realtime")
         p = config.perturbation
         config.perturbation = dataclasses.replace(
             p, sigma=float(p.sigma), threshold=spec.velocity_threshold if p.threshold is None else float(p.threshold))
@@ -264,7 +272,7 @@ def run_metadata(config: RunConfig) -> dict[str, Any]:
             "perturbation_kind": p.kind, "perturbation_sigma": p.sigma, "perturbation_mode": p.mode,
             "seeds": {"episode": config.seed, "planner": config.seed, "perturbation": p.seed},
             "bundle": config.bundle, "bundle_kind": manifest.get("kind", ""), "bundle_card": manifest.get("card", {}),
-            "commit": code_commit(), "config": config.to_dict()}
+            "numerics": config.numerics, "platform": platform(), "commit": code_commit(), "config": config.to_dict()}
 
 
 def describe(config: RunConfig) -> str:

@@ -69,7 +69,7 @@ def node_parameters(config: RunConfig) -> dict[str, dict]:
                     "real_time_factor": float(config.real_time_factor), "warm_start": config.warm_start,
                     "latency_compensation": config.latency_compensation,
                     "adaptive_horizon": config.adaptive_horizon, "preempt": config.preempt,
-                    "publish_candidates": config.markers, "autostart": False},
+                    "numerics": config.numerics, "publish_candidates": config.markers, "autostart": False},
     }
     if config.record:
         parameters["recorder"] = {"output": str(Path(config.output) / "run.mcap"), "compression": config.compression,

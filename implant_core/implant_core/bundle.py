@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from safetensors.numpy import load_file, save_file
 
+from implant_core import numerics
 from implant_core.envs import ENV_NAMES, Environment
 from implant_core.networks import MLP, GaussianPolicy, ObservationNormalizer
 from implant_core.observations import ObservationModel, ObservationVariant
@@ -97,7 +98,7 @@ class ModelBundle:
         if self.reward is None:
             raise BundleError(f"the {self.kind} bundle has no learned reward")
         logits = self.reward(np.concatenate((self.normalizer(obs), np.asarray(action, np.float32)), axis=-1))
-        return np.logaddexp(0.0, logits[..., 0])  # softplus, stable for large logits
+        return numerics.softplus(logits[..., 0])
 
     def state_value(self, obs: np.ndarray) -> np.ndarray:
         """V(s) for raw observations (batched)."""
@@ -107,6 +108,20 @@ class ModelBundle:
 
     def mean_action(self, obs: np.ndarray) -> np.ndarray:
         return self.policy.mean_action(self.normalizer(obs))
+
+    def networks(self) -> list[MLP]:
+        """Every network of the bundle."""
+        nets = [self.policy.mean_net, self.policy.log_std_net, self.reward, self.value]
+        return [net for net in nets if net is not None]
+
+    def use_numerics(self, numerics: str) -> None:
+        """Evaluate every network with ``numerics`` (:data:`implant_core.networks.NUMERICS`)."""
+        for net in self.networks():
+            net.use_numerics(numerics)
+
+    @property
+    def numerics(self) -> str:
+        return self.policy.mean_net.numerics
 
     def sample_action(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return self.policy.sample(self.normalizer(obs), rng)

@@ -201,7 +201,8 @@ class Environment:
 
     def observation(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """The policy's observation of a full state: qpos without root x, then (clipped) qvel."""
-        velocity = qvel if self.spec.qvel_clip is None else np.clip(qvel, -self.spec.qvel_clip, self.spec.qvel_clip)
+        clip = self.spec.qvel_clip
+        velocity = qvel if clip is None else np.minimum(np.maximum(qvel, -clip), clip)
         return np.concatenate((qpos[..., 1:], velocity), axis=-1)
 
     def is_healthy(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
@@ -255,7 +256,7 @@ class Environment:
 
     def clip_action(self, action: np.ndarray) -> np.ndarray:
         """Clip an action to the actuators' control range."""
-        return np.clip(action, self.action_low, self.action_high)
+        return np.minimum(np.maximum(action, self.action_low), self.action_high)  # np.clip, without its wrapper
 
     def forward_velocity(self, qvel: np.ndarray) -> np.ndarray:
         """Root forward velocity of a state (what the state-nuisance flag thresholds)."""

@@ -1,9 +1,15 @@
-"""Inference-time networks in numpy float32: the policy, the learned reward and the value function.
+"""Inference-time networks in numpy: the policy, the learned reward and the value function.
 
-Training builds these in torch (``implant_training``); a model bundle stores their weights, and the planner and
-the nodes evaluate them here without torch. Small MLPs are several times faster in numpy float32 than in torch
-at planning batch sizes (16 us vs 99 us at batch 1, 56 us vs 141 us at batch 20, measured on this project's
-2-core machine), and every call here is batched over the planner's B rollouts.
+Training builds these in torch (``implant_training``); a model bundle stores their float32 weights, and the
+planner and the nodes evaluate them here without torch, batched over the planner's B rollouts, in one of two
+:data:`NUMERICS`:
+
+- ``portable`` (the default): the same bits on every machine (:mod:`implant_core.numerics`: exact integer GEMMs
+  in float64 and a fixed tanh), so an episode repeats to the last bit wherever it is rerun;
+- ``native``: one float32 GEMM per layer and numpy's tanh, whose last bits depend on the CPU's BLAS kernel and
+  SIMD paths; 1.03-1.25x faster decisions (docs/results.md), for real time, where results depend on timing anyway.
+
+Outputs are float64 either way.
 """
 
 from __future__ import annotations
@@ -13,10 +19,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-ACTIVATIONS = {
-    "tanh": np.tanh,
-    "relu": lambda x: np.maximum(x, 0.0, out=x),
-}
+from implant_core import numerics
+
+ACTIVATIONS = ("tanh", "relu")
+NUMERICS = ("portable", "native")
+
+
+def resolve_numerics(choice: str, realtime: bool) -> str:
+    """``auto`` (what runs and the planner node default to): ``portable`` in lockstep, where a run is a function of
+    its seeds and so repeats everywhere, ``native`` in real time, where it depends on timing and speed counts."""
+    if choice == "auto":
+        return "native" if realtime else "portable"
+    if choice not in NUMERICS:
+        raise ValueError(f"numerics must be one of {['auto', *NUMERICS]}, got {choice!r}")
+    return choice
 
 
 @dataclass
@@ -26,45 +42,72 @@ class MLP:
     :param weights: per layer, a (out, in) matrix as torch's ``nn.Linear`` stores it.
     :param biases: per layer, an (out,) vector.
     :param activation: ``tanh`` or ``relu`` between layers.
+    :param numerics: one of :data:`NUMERICS` (see the module docstring).
     """
 
     weights: list[np.ndarray]
     biases: list[np.ndarray]
     activation: str = "tanh"
+    numerics: str = "portable"
 
     def __post_init__(self) -> None:
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"unknown activation {self.activation!r}")
+        if self.numerics not in NUMERICS:
+            raise ValueError(f"numerics must be one of {list(NUMERICS)}, got {self.numerics!r}")
         if len(self.weights) != len(self.biases) or not self.weights:
             raise ValueError("an MLP needs as many bias vectors as weight matrices, and at least one layer")
-        # Stored transposed, contiguous float32: x @ W.T as one GEMM per layer.
-        self._weights_t = [np.ascontiguousarray(w.T, dtype=np.float32) for w in self.weights]
-        self._biases = [np.asarray(b, dtype=np.float32) for b in self.biases]
-        for i, (w, b) in enumerate(zip(self._weights_t, self._biases)):
+        # What the network computes is the float32 weights as training stored them.
+        weights_t = [np.asarray(w, dtype=np.float32).astype(np.float64).T for w in self.weights]
+        biases = [np.asarray(b, dtype=np.float32).astype(np.float64) for b in self.biases]
+        for i, (w, b) in enumerate(zip(weights_t, biases)):
             if w.shape[1] != b.shape[0]:
                 raise ValueError(f"layer {i}: weight {w.shape[::-1]} does not match bias {b.shape}")
-            if i and self._weights_t[i - 1].shape[1] != w.shape[0]:
+            if i and weights_t[i - 1].shape[1] != w.shape[0]:
                 raise ValueError(f"layer {i} takes {w.shape[0]} inputs, layer {i - 1} gives "
-                                 f"{self._weights_t[i - 1].shape[1]}")
+                                 f"{weights_t[i - 1].shape[1]}")
+        self._native = [(np.ascontiguousarray(w, dtype=np.float32), b.astype(np.float32))
+                        for w, b in zip(weights_t, biases)]
+        if self.activation == "tanh":
+            # Hidden layers give z = -2 y log2 e, whose logistic grid the next layer takes (numerics.logistic_grid).
+            scales = [-2.0 * numerics.LOG2E] * (len(weights_t) - 1) + [1.0]
+            self._layers = [numerics.ExactLinear(w, b, scale, logistic_inputs=i > 0)
+                            for i, (w, b, scale) in enumerate(zip(weights_t, biases, scales))]
+        else:
+            self._layers = [numerics.ExactLinear(w, b) for w, b in zip(weights_t, biases)]
 
     @property
     def input_dim(self) -> int:
-        return self._weights_t[0].shape[0]
+        return self._layers[0].shape[0]
 
     @property
     def output_dim(self) -> int:
-        return self._weights_t[-1].shape[1]
+        return self._layers[-1].shape[1]
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
+        """The network's output for ``x`` (..., input_dim), float64; each row independent of the others."""
+        if self.numerics == "native":
+            return self._native_forward(x)
+        layers = self._layers
+        if self.activation == "tanh":
+            h = layers[0](x)
+            for layer in layers[1:]:
+                h = layer.from_grid(numerics.logistic_grid(h, layer.bits))
+            return h
+        h = x
+        for layer in layers[:-1]:
+            h = np.maximum(layer(h), 0.0)
+        return layers[-1](h)
+
+    def _native_forward(self, x: np.ndarray) -> np.ndarray:
         h = np.asarray(x, dtype=np.float32)
-        act = ACTIVATIONS[self.activation]
-        last = len(self._weights_t) - 1
-        for i, (w, b) in enumerate(zip(self._weights_t, self._biases)):
+        activation = np.tanh if self.activation == "tanh" else lambda v: np.maximum(v, 0.0, out=v)
+        for i, (w, b) in enumerate(self._native):
             h = h @ w
             h += b
-            if i < last:
-                h = act(h)
-        return h
+            if i < len(self._native) - 1:
+                h = activation(h)
+        return h.astype(np.float64)
 
     def tensors(self, prefix: str) -> dict[str, np.ndarray]:
         """The weights under ``prefix`` (``prefix.0.weight``, ``prefix.0.bias``, ...), for a bundle."""
@@ -73,6 +116,12 @@ class MLP:
             out[f"{prefix}.{i}.weight"] = np.asarray(w, dtype=np.float32)
             out[f"{prefix}.{i}.bias"] = np.asarray(b, dtype=np.float32)
         return out
+
+    def use_numerics(self, numerics: str) -> None:
+        """Switch between the :data:`NUMERICS` (both are built at construction)."""
+        if numerics not in NUMERICS:
+            raise ValueError(f"numerics must be one of {list(NUMERICS)}, got {numerics!r}")
+        self.numerics = numerics
 
     @classmethod
     def from_tensors(cls, tensors: Mapping[str, np.ndarray], prefix: str, activation: str) -> MLP:
@@ -105,7 +154,8 @@ class ObservationNormalizer:
         self._scale = (1.0 / np.sqrt(self.var + self.eps)).astype(np.float32)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return np.clip((np.asarray(obs, dtype=np.float32) - self.mean) * self._scale, -self.clip, self.clip)
+        scaled = (np.asarray(obs, dtype=np.float32) - self.mean) * self._scale
+        return np.minimum(np.maximum(scaled, -self.clip, out=scaled), self.clip, out=scaled)
 
     @classmethod
     def identity(cls, dim: int) -> ObservationNormalizer:
@@ -147,14 +197,14 @@ class GaussianPolicy:
 
     def _finish(self, pre: np.ndarray) -> np.ndarray:
         if self.squash == "tanh":
-            return self.action_low + (np.tanh(pre) + 1.0) * 0.5 * (self.action_high - self.action_low)
+            return self.action_low + (numerics.tanh(pre) + 1.0) * 0.5 * (self.action_high - self.action_low)
         return pre
 
     def _std(self, obs: np.ndarray) -> np.ndarray:
         if self.log_std is not None:
-            return np.exp(self.log_std)
+            return numerics.exp(self.log_std)
         assert self.log_std_net is not None
-        return np.exp(np.clip(self.log_std_net(obs), -20.0, 2.0))
+        return numerics.exp(np.clip(self.log_std_net(obs), -20.0, 2.0))
 
     def mean_action(self, obs: np.ndarray) -> np.ndarray:
         """The deterministic action (the Gaussian's mean, squashed for SAC)."""

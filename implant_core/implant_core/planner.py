@@ -40,8 +40,10 @@ import mujoco.batch
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from implant_core import numerics
 from implant_core.bundle import BundleError, ModelBundle
 from implant_core.envs import Environment
+from implant_core.networks import NUMERICS
 from implant_core.observations import ObservationModel
 from implant_core.seeding import PLANNER_STREAM, state_rng
 
@@ -65,6 +67,8 @@ class PlannerConfig:
     :param seed: seed of the candidate and rollout sampling.
     :param threads: MuJoCo batch threads (0: all cores).
     :param deadline_fallback: what a decision past its deadline returns: ``policy_mean`` or ``best_so_far``.
+    :param numerics: ``portable`` (the same bits on every machine) or ``native`` (faster, machine-dependent last
+        bits): how the bundle's networks are evaluated (:mod:`implant_core.networks`).
     """
 
     method: str = "implant"
@@ -76,6 +80,7 @@ class PlannerConfig:
     seed: int = 0
     threads: int = 2
     deadline_fallback: str = "best_so_far"
+    numerics: str = "portable"
 
     def validate(self) -> None:
         """:raises ValueError: naming the first bad field."""
@@ -95,6 +100,8 @@ class PlannerConfig:
             raise ValueError(f"threads must be >= 0, got {self.threads}")
         if self.deadline_fallback not in FALLBACKS:
             raise ValueError(f"deadline_fallback must be one of {FALLBACKS}, got {self.deadline_fallback!r}")
+        if self.numerics not in NUMERICS:
+            raise ValueError(f"numerics must be one of {NUMERICS}, got {self.numerics!r}")
 
     @property
     def plans(self) -> bool:
@@ -160,6 +167,7 @@ class Planner:
         self.config = config or PlannerConfig()
         self.config.validate()
         self.bundle = bundle
+        bundle.use_numerics(self.config.numerics)
         self.env = Environment.named(bundle.environment)
         self.obs_model = ObservationModel(self.env, bundle.variant)
         self.gamma = bundle.gamma if self.config.gamma is None else self.config.gamma
@@ -294,8 +302,9 @@ class Planner:
         obs = np.concatenate(step_obs)
         rewards = self.bundle.learned_reward(obs, np.concatenate(step_actions)).astype(np.float64)
         rewards = rewards.reshape(len(step_obs), budget) * np.stack(step_alive)
-        discounts = gamma ** np.arange(len(step_obs))
-        return discounts @ rewards + gamma ** len(step_obs) * np.where(final_alive, values, 0.0)
+        discounts = numerics.powers(gamma, len(step_obs) + 1)
+        # Summed over steps in order (a GEMV's order depends on the BLAS kernel).
+        return (discounts[:-1, None] * rewards).sum(axis=0) + discounts[-1] * np.where(final_alive, values, 0.0)
 
     def _late(self, candidates, obs0, step_obs, step_actions, step_alive, obs, alive, reached: int) -> Decision:
         if self.config.deadline_fallback == "best_so_far":

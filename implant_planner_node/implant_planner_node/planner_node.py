@@ -27,6 +27,7 @@ from visualization_msgs.msg import MarkerArray
 
 from implant_core.bundle import BundleError, ModelBundle
 from implant_core.envs import ENV_NAMES, Environment, Simulation
+from implant_core.networks import NUMERICS, resolve_numerics
 from implant_core.observations import ObservationVariant
 from implant_core.planner import FALLBACKS, METHODS, ROLLOUT_POLICIES, Decision, Planner, PlannerConfig
 from implant_core.realtime import RealtimeAgent, RealtimeConfig, RealtimeDecision
@@ -54,6 +55,9 @@ PARAMETERS = [
     ParameterSpec("mixture_prob", 0.5, "policy-sample probability of the mixture rollout policy", low=0.0, high=1.0),
     ParameterSpec("seed", 0, "seed of the candidate and rollout sampling", low=0),
     ParameterSpec("threads", 2, "MuJoCo batch threads (0 = all cores)", low=0),
+    ParameterSpec("numerics", "auto", "how the networks are evaluated: portable (the same bits on every machine), "
+                  "native (faster, machine-dependent last bits), auto = portable in lockstep, native in realtime",
+                  choices=("auto", *NUMERICS)),
     ParameterSpec("deadline_ms", 0.0, "planning deadline in ms (0 = none in lockstep; deadline_fraction of the "
                   "period in real time)", low=0.0),
     ParameterSpec("deadline_fallback", "best_so_far", "what a late decision returns", choices=FALLBACKS),
@@ -105,7 +109,8 @@ class PlannerNode(ManagedNode):
                 horizon=p["horizon"] if p["horizon"] >= 0 else env.spec.default_horizon,
                 gamma=None if p["gamma"] < 0 else p["gamma"], rollout_policy=p["rollout_policy"],
                 mixture_prob=p["mixture_prob"], seed=p["seed"], threads=p["threads"],
-                deadline_fallback=p["deadline_fallback"])
+                deadline_fallback=p["deadline_fallback"],
+                numerics=resolve_numerics(p["numerics"], p["mode"] == "realtime"))
             self.planner = Planner(self.bundle, config)
         except BundleError as error:
             raise ParameterError(f"parameter 'bundle': {error}") from None

@@ -1,8 +1,9 @@
 """Writes lockstep_returns.json: returns of short lockstep episodes with the shipped bundles, to the last bit.
 
 The file pins the paper's algorithm: a refactoring of the nodes, the run configuration or the perturbed step must
-leave every one of these returns identical (tests/test_lockstep_returns.py). Regenerate only on a deliberate
-change of behaviour, and say why in the commit:
+leave every one of these returns identical (tests/test_lockstep_returns.py), on any x86-64 machine with AVX2 and
+FMA (portable numerics; the file records the platform that made it, and tests/test_numerics.py reruns the cases
+under other BLAS kernels). Regenerate only on a deliberate change of behaviour, and say why in the commit:
 
     .venv/bin/python tests/data/lockstep_returns.py
 """
@@ -31,6 +32,7 @@ def main() -> None:
     from implant_eval.episode import run_episode
 
     from implant_core.bundle import ModelBundle
+    from implant_core.numerics import platform
     from implant_core.perturbations import PerturbationConfig
 
     records = []
@@ -46,6 +48,7 @@ def main() -> None:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
                             text=True).stdout.strip()
     (HERE / "lockstep_returns.json").write_text(json.dumps({"commit": commit, "budget": 5, "horizon": 5,
+                                                            "numerics": "portable", "platform": platform(),
                                                             "cases": records}, indent=1) + "\n")
 
 

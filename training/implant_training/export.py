@@ -61,12 +61,14 @@ def bundle(env: Environment, kind: str, policy: GaussianPolicy, normalizer: Obse
 def evaluate_bundle(model: ModelBundle, episodes: int = 10, seed: int = 100, nuisance_mode: str = "train",
                     max_steps: int | None = None) -> dict[str, Any]:
     """True return of the bundle's mean action over seeded episodes (for the card)."""
+    from implant_core.numerics import platform
     from implant_training.common import evaluate_policy_fn
 
     mean, std, returns = evaluate_policy_fn(lambda o: model.mean_action(o), model.environment, episodes, seed,
                                             model.variant.value, nuisance_mode, max_steps)
     return {"return_mean": round(mean, 1), "return_std": round(std, 1), "episodes": episodes,
-            "seeds": f"{seed}..{seed + episodes - 1}", "returns": [round(r, 1) for r in returns]}
+            "seeds": f"{seed}..{seed + episodes - 1}", "returns": [round(r, 1) for r in returns],
+            "numerics": model.numerics, "platform": platform()}
 
 
 def torch_float32(x: np.ndarray) -> torch.Tensor:

@@ -104,13 +104,17 @@ def test_render_draws_one_frame_per_recorded_step_in_the_range(recorded_run, tmp
     assert f"rendered {states} frames" in result.stdout
     assert _gif_frames(tmp_path / "all.gif") == states
     env = Environment.named("Hopper")
-    in_range = len(frames_of(recording, env, start_s=0.08, end_s=0.24))
-    assert in_range == round(0.16 / env.dt) + 1, "both bounds are steps (10 and 30): both drawn"
-    assert render(recording, tmp_path / "part.gif", start_s=0.08, end_s=0.24, progress=False) == in_range
+    # A range inside the recorded episode, whatever its length: both bounds are steps, and both are drawn.
+    assert states >= 8
+    last = min(30, states - 2)
+    start_s, end_s = (last // 3) * env.dt, last * env.dt
+    in_range = len(frames_of(recording, env, start_s=start_s, end_s=end_s))
+    assert in_range == last - last // 3 + 1
+    assert render(recording, tmp_path / "part.gif", start_s=start_s, end_s=end_s, progress=False) == in_range
     assert _gif_frames(tmp_path / "part.gif") == in_range
     import imageio_ffmpeg
 
-    assert render(recording, tmp_path / "part.mp4", start_s=0.08, end_s=0.24, progress=False) == in_range
+    assert render(recording, tmp_path / "part.mp4", start_s=start_s, end_s=end_s, progress=False) == in_range
     assert imageio_ffmpeg.count_frames_and_secs(str(tmp_path / "part.mp4"))[0] == in_range
 
 

@@ -40,6 +40,7 @@ implant_planner:
     mixture_prob: 0.5  # policy-sample probability of the mixture rollout policy (>= 0, <= 1)
     seed: 0  # seed of the candidate and rollout sampling (>= 0)
     threads: 2  # MuJoCo batch threads (0 = all cores) (>= 0)
+    numerics: "auto"  # how the networks are evaluated: portable (the same bits on every machine), native (faster, machine-dependent last bits), auto = portable in lockstep, native in realtime (one of auto, portable, native)
     deadline_ms: 0.0  # planning deadline in ms (0 = none in lockstep; deadline_fraction of the period in real time) (>= 0)
     deadline_fallback: "best_so_far"  # what a late decision returns (one of policy_mean, best_so_far)
     mode: "lockstep"  # lockstep (one full plan per state) or realtime (anytime, on a thread of its own) (one of lockstep, realtime)

@@ -52,13 +52,14 @@ _SQRT_HALF = 0.7071067811865476
 
 
 def exp2(z: np.ndarray) -> np.ndarray:
-    """2**z for float64 ``z`` (clipped to [-1000, 1000]), from a fixed polynomial: a new array."""
-    z = np.maximum(z, -1000.0, dtype=np.float64)
-    return _exp2_in_place(np.minimum(z, 1000.0, out=z))
+    """2**z for float64 ``z`` clipped to [-1022, 1023] (the normal doubles), from a fixed polynomial: a new
+    array."""
+    z = np.maximum(z, -1022.0, dtype=np.float64)
+    return _exp2_in_place(np.minimum(z, 1023.0, out=z))
 
 
 def _exp2_in_place(z: np.ndarray) -> np.ndarray:
-    """2**z for |z| <= 1022, overwriting z."""
+    """2**z for -1022 <= z <= 1023, overwriting z."""
     shifted = z + _ROUNDING_SHIFT  # k + 1023 in the low bits, k = z's nearest integer (half to even, as rint)
     z -= shifted - _ROUNDING_SHIFT  # exact: f = z - k in [-1/2, 1/2]
     p = z * _EXP2_COEFFICIENTS[-1]
@@ -120,10 +121,19 @@ def log(x: np.ndarray) -> np.ndarray:
     return exponent * _LN2 + 2.0 * s * series
 
 
+def log1p(x: np.ndarray) -> np.ndarray:
+    """log(1 + x) for float64 x > -1, accurate for tiny x too: log(w) x / (w - 1) with w = 1 + x rounded
+    (Goldberg's correction), x itself where w rounds to 1."""
+    x = np.asarray(x, dtype=np.float64)
+    w = 1.0 + x
+    ratio = np.divide(x, w - 1.0, out=np.ones_like(x), where=w != 1.0)
+    return np.where(w == 1.0, x, log(w) * ratio)
+
+
 def softplus(x: np.ndarray) -> np.ndarray:
     """log(1 + e**x), stable for large |x|, float64 (what GAIL's reward -log(1 - D) is of the logit)."""
     x = np.asarray(x, dtype=np.float64)
-    return np.maximum(x, 0.0) + log(1.0 + exp(-np.abs(x)))
+    return np.maximum(x, 0.0) + log1p(exp(-np.abs(x)))
 
 
 def powers(base: float, count: int) -> np.ndarray:

@@ -13,14 +13,40 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
-from implant_eval.sweep import METHODS, SETTINGS, grid, run_sweep
+from implant_core.envs import ENV_NAMES
+from implant_eval.sweep import METHODS, SETTINGS, available, grid, run_sweep
 
 
 def _load(results: Path) -> list[dict]:
-    return [json.loads(p.read_text()) for p in sorted((results / "cells").glob("*.json"))]
+    """The cell records of a results folder.
+
+    :raises ValueError: for a folder that does not exist or holds no cells."""
+    if not results.is_dir():
+        raise ValueError(f"no results folder {results}")
+    cells = sorted((results / "cells").glob("*.json"))
+    if not cells:
+        raise ValueError(f"{results} holds no cells (cells/*.json): run implant-eval sweep --results {results} first")
+    return [json.loads(p.read_text()) for p in cells]
+
+
+# implant-run's and the bench's names for methods, accepted here as aliases (names are matched case-insensitively).
+METHOD_ALIASES = {"policy": "GAIL", "reward_only": "GAIL-Reward-Only", "bc_dropout": "BC-Dropout",
+                  "gail_expert_noise": "GAIL-Expert-Noise"}
+
+
+def canonical(names: list[str], known, what: str, aliases: dict[str, str] | None = None) -> list[str]:
+    """Each name as the sweep spells it (``implant`` -> ``IMPLANT``, ``hopper`` -> ``Hopper``).
+
+    :raises ValueError: naming the unknown ones and every accepted name."""
+    by_key = {name.lower(): name for name in known} | {k.lower(): v for k, v in (aliases or {}).items()}
+    unknown = [name for name in names if name.lower() not in by_key]
+    if unknown:
+        raise ValueError(f"unknown {what} {', '.join(map(repr, unknown))}; {what}: {', '.join(known)}")
+    return [by_key[name.lower()] for name in names]
 
 
 def _tables(args: argparse.Namespace) -> None:
@@ -37,7 +63,7 @@ def _tables(args: argparse.Namespace) -> None:
     folders = [Path(f) for f in args.results]
     results = [r for folder in folders for r in _load(folder)]
     if args.out is None and len(folders) > 1:
-        raise SystemExit("implant-eval tables: several --results folders need --out")
+        raise ValueError("several --results folders need --out")
     out = Path(args.out) if args.out else folders[0]
     out.mkdir(parents=True, exist_ok=True)
     path = write_tables(results, out, args.title)
@@ -97,14 +123,19 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="implant-eval", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    sweep = sub.add_parser("sweep", help="method x environment x setting x seed")
+    defaults = argparse.ArgumentDefaultsHelpFormatter
+    names = (f"environments: {', '.join(ENV_NAMES)}; methods: {', '.join(METHODS)} (also implant-run's: implant, "
+             f"policy = GAIL, reward_only, expert); settings: {', '.join(map(repr, SETTINGS))}; any case")
+    sweep = sub.add_parser("sweep", help="method x environment x setting x seed", epilog=names,
+                           formatter_class=defaults)
     sweep.add_argument("--envs", nargs="+", default=["Hopper"])
     sweep.add_argument("--methods", nargs="+", default=list(METHODS))
     sweep.add_argument("--settings", nargs="+", default=list(SETTINGS))
     sweep.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4], help="evaluation seeds")
     sweep.add_argument("--training-seeds", nargs="+", type=int, default=[0],
                        help="training runs whose bundles to evaluate (0: models/<env>/..., k: models/<env>/seed<k>/)")
-    ablation = sub.add_parser("ablation", help="IMPLANT's horizon ablation (Figure 3)")
+    ablation = sub.add_parser("ablation", help="IMPLANT's horizon ablation (Figure 3)", epilog=names,
+                              formatter_class=defaults)
     ablation.add_argument("--env", default="Hopper")
     ablation.add_argument("--horizons", nargs="+", type=int, default=[0, 10, 50, 100])
     ablation.add_argument("--budget", type=int, default=10)
@@ -112,45 +143,63 @@ def main(argv: list[str] | None = None) -> int:
     ablation.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     for p in (sweep, ablation):
         p.add_argument("--results", required=True, help="results folder (cells/ inside; resumable)")
-        p.add_argument("--models", default=None, help="models folder (default: $IMPLANT_MODELS, else ./models)")
+        p.add_argument("--models", default=None, help="models folder (default: $IMPLANT_MODELS, else ./models "
+                       "where there is one, else the checkout's shipped models)")
         p.add_argument("--max-steps", type=int, default=1000)
         p.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray)")
         p.add_argument("--num-cpus", type=int, default=None, help="local Ray workers (default: all cores)")
-    tables = sub.add_parser("tables", help="Markdown/CSV tables, improvement figures and plots")
+    tables = sub.add_parser("tables", help="Markdown/CSV tables, improvement figures and plots",
+                            formatter_class=defaults)
     tables.add_argument("--results", nargs="+", required=True, help="one or more results folders")
     tables.add_argument("--out", default=None, help="where tables and plots go (default: the one results folder)")
     tables.add_argument("--title", default="IMPLANT on this stack")
     experts = sub.add_parser("experts", help="the shipped experts' learning curves and fresh-seed returns against "
                                              "the paper's (table and plot)")
     experts.add_argument("--models", default=None,
-                         help="models folder, <env>/expert inside (default: $IMPLANT_MODELS, else ./models)")
+                         help="models folder, <env>/expert inside (default: $IMPLANT_MODELS, else ./models where "
+                         "there is one, else the checkout's)")
     experts.add_argument("--fresh", required=True, help="results folder of a sweep over fresh seeds with Expert")
     experts.add_argument("--out", required=True, help="where experts.md, experts.json and experts.png go")
     args = parser.parse_args(argv)
+    try:
+        return _run(args)
+    except ValueError as error:
+        print(f"implant-eval {args.command}: error: {error}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    from implant_core.bundle import shipped_models_directory
+
     if args.command == "tables":
         _tables(args)
         return 0
+    models = Path(args.models) if args.models else shipped_models_directory()
     if args.command == "experts":
-        from implant_core.bundle import default_models_directory
         from implant_eval.experts import write_experts
 
-        models = Path(args.models) if args.models else default_models_directory()
-        try:
-            path = write_experts(models, _load(Path(args.fresh)), Path(args.out))
-        except ValueError as error:
-            raise SystemExit(f"implant-eval experts: {error}") from None
+        path = write_experts(models, _load(Path(args.fresh)), Path(args.out))
         print(path.read_text(), end="")
         return 0
+    settings = canonical(args.settings, list(SETTINGS), "settings")
     if args.command == "sweep":
-        cells = grid(args.envs, args.methods, args.settings, args.seeds, max_steps=args.max_steps,
-                     training_seeds=args.training_seeds)
+        cells = grid(canonical(args.envs, ENV_NAMES, "environments"),
+                     canonical(args.methods, list(METHODS), "methods", METHOD_ALIASES), settings, args.seeds,
+                     max_steps=args.max_steps, training_seeds=args.training_seeds)
     else:
-        cells = grid([args.env], ["IMPLANT"], args.settings, args.seeds, budget=args.budget,
-                     horizons=args.horizons, max_steps=args.max_steps)
+        cells = grid(canonical([args.env], ENV_NAMES, "environments"), ["IMPLANT"], settings, args.seeds,
+                     budget=args.budget, horizons=args.horizons, max_steps=args.max_steps)
+    missing = [cell for cell in cells if not available(cell, models)]
+    if len(missing) == len(cells):
+        raise ValueError(f"no bundle for any of the {len(cells)} cells in {models} (the first: "
+                         f"{missing[0].bundle_path(models)}); --models names the folder")
     start = time.monotonic()
-    results = run_sweep(cells, Path(args.results), Path(args.models) if args.models else None, args.address,
-                        args.num_cpus)
+    results = run_sweep(cells, Path(args.results), models, args.address, args.num_cpus)
     print(f"{len(results)} of {len(cells)} cells have results ({time.monotonic() - start:.0f} s)")
+    if len(results) < len(cells):
+        print(f"implant-eval {args.command}: {len(cells) - len(results)} cells have no bundle in {models} "
+              f"(listed above)", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -61,6 +62,21 @@ class Launcher:
         self.lifecycle: LifecycleManager | None = None
         self._checked_at = 0.0
         self._attached = False  # attach: every node's services were seen (from then on, one gone is a failure)
+
+    def claim_output(self, overwrite: bool = False) -> None:
+        """Refuse an output folder that holds a recording, unless ``overwrite`` (then its run files go first), so
+        that no run, not even one refused at configure, writes over another.
+
+        :raises ValueError: naming the folder and what to do."""
+        recording = self.output / "run.mcap"
+        if not recording.exists() or not self.config.record:
+            return
+        if not overwrite:
+            raise ValueError(f"{self.output} holds a recording (run.mcap): choose another --output, or pass "
+                             f"--overwrite to replace it")
+        for name in ("run.mcap", "metadata.yaml", "params.yaml", "config.yaml", "pids.yaml"):
+            (self.output / name).unlink(missing_ok=True)
+        shutil.rmtree(self.output / "report", ignore_errors=True)
 
     # ------------------------------------------------------------------ processes
     def environment(self) -> dict[str, str]:
@@ -295,7 +311,8 @@ class Launcher:
             current = finished + (monitor.step if not monitor.done else 0)
             bar.update(max(0, current - done_steps))
             done_steps = max(done_steps, current)
-            bar.set_postfix(episode=len(monitor.results) + 1, ret=f"{monitor.episode_return:.1f}",
+            bar.set_postfix(episode=min(len(monitor.results) + 1, self.config.episodes),
+                            ret=f"{monitor.episode_return:.1f}",
                             plan_ms=f"{monitor.planning_ms:.1f}", refresh=False)
         bar.close()
         lifecycle.deactivate([NODE_NAMES["sim"]])
@@ -336,6 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--mode", help="lockstep | realtime")
     parser.add_argument("--seed", type=int)
     parser.add_argument("--output", help="run folder (default runs/<timestamp>)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the recording an --output folder holds (refused otherwise)")
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument("--attach", action="store_true",
                         help="the nodes run already, unconfigured (e.g. compose services started with "
@@ -365,17 +384,18 @@ def resolve_config_path(name: str | None) -> str | None:
     for candidate in (config_directory() / base, config_directory() / f"{base}.yaml"):
         if candidate.is_file():
             return str(candidate)
-    return name
+    names = ", ".join(sorted(p.stem for p in config_directory().glob("*.yaml")))
+    raise ValueError(f"no run configuration {name!r}: not a file, and not one of {config_directory()} ({names})")
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        config = config_from_args(args)
+        launcher = Launcher(config_from_args(args), progress=not args.no_progress, attach=args.attach)
+        launcher.claim_output(overwrite=args.overwrite)
     except (ValueError, OSError) as error:
-        print(f"implant-run: {error}", file=sys.stderr)
+        print(f"implant-run: error: {error}", file=sys.stderr)
         return 2
-    launcher = Launcher(config, progress=not args.no_progress, attach=args.attach)
     try:
         report = launcher.run()
     except (NodeFailed, LifecycleError, PermissionError) as error:

@@ -8,6 +8,7 @@ process) both use it, with their own way of waiting for a service's answer.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from typing import Any
@@ -60,7 +61,10 @@ class LifecycleManager:
             if not missing:
                 return
             if time.monotonic() > deadline:
-                raise TimeoutError(f"the lifecycle services of {missing} did not come up in {timeout_s:.0f} s")
+                domain = os.environ.get("ROS_DOMAIN_ID", "0")
+                raise TimeoutError(f"the lifecycle services of {missing} did not come up in {timeout_s:.0f} s "
+                                   f"(looked in ROS_DOMAIN_ID {domain}: nodes started in another domain are not "
+                                   f"seen; set ROS_DOMAIN_ID or domain_id to theirs)")
             poll()
 
     def state(self, name: str) -> str:

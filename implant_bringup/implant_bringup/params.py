@@ -3,11 +3,13 @@
 The file is for ``ros2 run ... --ros-args --params-file`` users who start the nodes without the launcher (copy
 it, change what you need); a test keeps it equal to the specs. Regenerate after changing a spec::
 
-    python -m implant_bringup.params
+    python -m implant_bringup.params              # the checkout's implant_bringup/params/defaults.yaml
+    python -m implant_bringup.params --out FILE   # anywhere else ('-': print it)
 """
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from implant_bringup.stack import NODE_NAMES, node_specs
@@ -36,10 +38,19 @@ def defaults_yaml() -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    PATH.parent.mkdir(parents=True, exist_ok=True)
-    PATH.write_text(defaults_yaml())
-    print(f"wrote {PATH}")
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m implant_bringup.params", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default=str(PATH), help="the file to write, '-' for standard output "
+                        "(default: %(default)s)")
+    args = parser.parse_args(argv)
+    if args.out == "-":
+        print(defaults_yaml(), end="")
+        return
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(defaults_yaml())
+    print(f"wrote {out}")
 
 
 if __name__ == "__main__":

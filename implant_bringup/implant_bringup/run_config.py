@@ -17,7 +17,7 @@ from typing import Any
 import yaml
 
 from implant_bringup.paths import models_directory
-from implant_core.bundle import code_commit, shipped_bundle_path
+from implant_core.bundle import BundleError, ModelBundle, code_commit, shipped_bundle_path
 from implant_core.envs import ENV_NAMES, ENV_SPECS
 from implant_core.networks import NUMERICS, resolve_numerics
 from implant_core.numerics import platform
@@ -156,6 +156,7 @@ class RunConfig:
         config = dataclasses.replace(self)
         spec = ENV_SPECS[config.environment]
         config.bundle = config.bundle or default_bundle(config.environment, config.method, config.models)
+        check_bundle(config.bundle)
         if config.gamma < 0:  # what the planner will use, so that the run's metadata says it
             manifest = Path(config.bundle) / "bundle.json"
             config.gamma = float(json.loads(manifest.read_text()).get("gamma", 0.99)) if manifest.is_file() else -1.0
@@ -196,7 +197,15 @@ class RunConfig:
         """Defaults, then the YAML file, then ``key=value`` overrides (``perturbation.sigma=0.2``)."""
         data: dict[str, Any] = cls().to_dict()
         if path is not None:
-            loaded = yaml.safe_load(Path(path).read_text()) or {}
+            try:
+                loaded = yaml.safe_load(Path(path).read_text()) or {}
+            except yaml.YAMLError as error:
+                mark = getattr(error, "problem_mark", None)
+                where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
+                problem = getattr(error, "problem", None) or "not valid YAML"
+                raise ValueError(f"{path}: not valid YAML{where}: {problem}") from None
+            except UnicodeDecodeError:
+                raise ValueError(f"{path}: not a text file") from None
             if not isinstance(loaded, dict):
                 raise ValueError(f"{path}: a run configuration is a mapping")
             _merge(data, loaded)
@@ -214,13 +223,30 @@ class RunConfig:
         return config
 
 
+def check_bundle(bundle: str) -> None:
+    """That the bundle a run names is there and loads, before anything starts (whether it suits the environment
+    and method is the planner node's to say, at its configure).
+
+    :raises ValueError: one line saying what is wrong."""
+    try:
+        ModelBundle.load(bundle)
+    except BundleError as error:
+        raise ValueError(f"bundle: {error}") from None
+
+
 def run_domain_id(config: RunConfig) -> int:
     """The ROS_DOMAIN_ID a run uses: the configured one, else the environment's (as every ROS 2 tool does), else
-    one that no other process on this machine holds (implant_ros.domain)."""
+    one that no other process on this machine holds (implant_ros.domain).
+
+    :raises ValueError: for an environment's ROS_DOMAIN_ID outside 0-101 (the ids whose DDS ports do not collide
+        with Linux's ephemeral ports), instead of silently running elsewhere."""
     if config.domain_id >= 0:
         return config.domain_id
-    value = os.environ.get("ROS_DOMAIN_ID", "")
-    if value.isdigit() and 0 <= int(value) <= 101:
+    value = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if value:
+        if not (value.isdigit() and 0 <= int(value) <= 101):
+            raise ValueError(f"ROS_DOMAIN_ID={value} (from the environment) must be an integer in 0-101; unset it "
+                             f"to let the run pick a free one, or set domain_id")
         return int(value)
     from implant_ros.domain import reserve_domain_id
 
@@ -276,6 +302,8 @@ def run_metadata(config: RunConfig) -> dict[str, Any]:
 
 
 def describe(config: RunConfig) -> str:
+    """The run's header line; B and H only for the methods that plan (the others act from the policy alone)."""
     perturbation = config.perturbation.label
-    return (f"{config.environment} / {config.method} (B={config.budget}, H={config.horizon}) / {perturbation} / "
-            f"{config.mode}, {config.episodes} episode(s) of at most {config.max_episode_steps} steps")
+    planning = f" (B={config.budget}, H={config.horizon})" if config.method in ("implant", "reward_only") else ""
+    return (f"{config.environment} / {config.method}{planning} / {perturbation} / {config.mode}, "
+            f"{config.episodes} episode(s) of at most {config.max_episode_steps} steps")

@@ -60,6 +60,17 @@ def default_models_directory() -> Path:
     return Path(os.environ.get("IMPLANT_MODELS") or "models").resolve()
 
 
+def shipped_models_directory() -> Path:
+    """Where evaluation reads bundles by default, from any working directory: ``$IMPLANT_MODELS``, else
+    ``models/`` in the working directory where there is one, else the checkout's ``models/`` (the shipped ones,
+    as ``implant-run`` finds them)."""
+    if os.environ.get("IMPLANT_MODELS"):
+        return Path(os.environ["IMPLANT_MODELS"]).resolve()
+    here = Path("models").resolve()
+    checkout = Path(__file__).resolve().parents[2] / "models"
+    return here if here.is_dir() or not checkout.is_dir() else checkout
+
+
 def shipped_bundle_path(models: str | Path, environment: str, agent: str) -> Path:
     """Where ``models/`` keeps an agent of an environment: ``models/<environment in lower case>/<agent>``."""
     return Path(models) / environment.lower() / agent
@@ -164,6 +175,7 @@ class ModelBundle:
                 networks[name] = {"activation": net.activation}
         tensors["obs_norm.mean"], tensors["obs_norm.var"] = self.normalizer.mean, self.normalizer.var
         save_file({k: np.ascontiguousarray(v, dtype=np.float32) for k, v in tensors.items()}, folder / WEIGHTS)
+        os.chmod(folder / WEIGHTS, 0o644)  # safetensors writes 0600: readable by others, as the JSON beside it
         manifest = {
             "format_version": FORMAT_VERSION,
             "environment": self.environment,

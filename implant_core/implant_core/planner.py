@@ -171,6 +171,9 @@ class Planner:
         self.env = Environment.named(bundle.environment)
         self.obs_model = ObservationModel(self.env, bundle.variant)
         self.gamma = bundle.gamma if self.config.gamma is None else self.config.gamma
+        if self.config.method == "expert" and bundle.kind != "expert":
+            raise BundleError(f"method expert runs an expert bundle, not a {bundle.kind} one (method policy runs "
+                              f"its policy)")
         if self.config.plans and (bundle.reward is None or bundle.value is None):
             raise BundleError(f"method {self.config.method} needs a bundle with a learned reward and value "
                               f"function; the {bundle.kind} bundle has neither")

@@ -187,6 +187,7 @@ def _videos(recording: Recording, result: dict[str, Any], out_dir: Path) -> dict
         except RenderError:
             continue
         written[name] = path
+        result.setdefault("video_lengths", {})[name] = episode["length"]
     return written
 
 
@@ -212,10 +213,13 @@ def _markdown(result: dict[str, Any], out_dir: Path) -> str:
              f"{run.get('environment', '?')} / {run.get('method', '?')} / {run.get('perturbation_kind', '?')} "
              f"{run.get('perturbation_sigma', '')} / {run.get('mode', '?')}", "",
              "| episode | seed | return | length | end |", "|---|---|---|---|---|"]
-    lines += [f"| {e['episode']} | {e['seed']} | {e['return']:.1f} | {e['length']} | {e['end']} |"
-              for e in result["episodes"]]
+    # An episode after an automatic reset continues the previous one's generator: it has no seed of its own (-1).
+    lines += [f"| {e['episode']} | {e['seed'] if e['seed'] >= 0 else 'continued'} | {e['return']:.1f} | "
+              f"{e['length']} | {e['end']} |" for e in result["episodes"]]
     for name, path in result.get("videos", {}).items():
-        lines += ["", f"## {name} ({VIDEO_STEPS} last steps)", "", f"![{name}]({Path(path).name})"]
+        length = result.get("video_lengths", {}).get(name, VIDEO_STEPS + 1)
+        what = f"{VIDEO_STEPS} last steps" if length > VIDEO_STEPS else f"all {length} steps"
+        lines += ["", f"## {name} ({what})", "", f"![{name}]({Path(path).name})"]
     for path in result.get("plots", []):
         lines += ["", f"![{Path(path).stem}]({Path(path).name})"]
     return "\n".join(lines) + "\n"

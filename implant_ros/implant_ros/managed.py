@@ -70,7 +70,7 @@ class ParameterSpec:
                 from_value=float(self.low), to_value=float(self.high if self.high is not None else 1e300), step=0.0)]
         elif isinstance(self.default, int) and not isinstance(self.default, bool) and self.low is not None:
             descriptor.integer_range = [IntegerRange(
-                from_value=int(self.low), to_value=int(self.high if self.high is not None else 2**62), step=0)]
+                from_value=int(self.low), to_value=int(self.high if self.high is not None else 2**63 - 1), step=0)]
         return descriptor
 
     def check(self, value: Any) -> str | None:
@@ -137,6 +137,29 @@ class ManagedNode(LifecycleNode):
                 self.destroy_node()
                 raise ParameterError(f"parameter '{spec.name}': {error}") from None
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._guard_change_state()
+
+    def _guard_change_state(self) -> None:
+        """Refuse a ChangeState request by a transition id the current state does not have, instead of letting
+        rclpy's state machine raise in the service callback (which ends the process); by label rclpy refuses."""
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        for service in self.services:
+            if service.srv_name.endswith("/change_state"):
+                handle = service.callback
+
+                def guarded(request, response, handle=handle):
+                    try:
+                        return handle(request, response)
+                    except _rclpy.RCLError as error:
+                        self.get_logger().warning(f"refused ChangeState (transition id {request.transition.id}, "
+                                                  f"label {request.transition.label!r}) in state "
+                                                  f"{self._state_machine.current_state[1]}: "
+                                                  f"{str(error).splitlines()[0]}")
+                        response.success = False
+                        return response
+
+                service.callback = guarded
 
     # ------------------------------------------------------------------ parameters
     def parameter_values(self) -> dict[str, Any]:

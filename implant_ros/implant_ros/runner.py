@@ -57,6 +57,10 @@ def run_nodes(factories: list[Callable[[], Node]], args: list[str] | None = None
     # rclpy's own handlers (SignalHandlerOptions.ALL, the default) take SIGTERM (docker stop, a supervisor) as they
     # take Ctrl-C: the context shuts down from C, spin raises, and the recorder finishes its file. A Python handler
     # calling rclpy.try_shutdown() instead can run while the main thread holds rclpy's locks, and hang.
+    missing = _missing_params_files(sys.argv if args is None else args)
+    if missing:
+        print(f"error: --params-file {missing[0]}: no such file", file=sys.stderr)
+        return 2
     tighten_timer_slack()  # before init: DDS's threads inherit it
     rclpy.init(args=args)
     nodes: list[Node] = []
@@ -93,6 +97,12 @@ def run_nodes(factories: list[Callable[[], Node]], args: list[str] | None = None
     if failures:
         raise failures[0]
     return 0
+
+
+def _missing_params_files(argv: list[str]) -> list[str]:
+    """The ``--params-file`` arguments of ``--ros-args`` that name no file (rcl's own error is a traceback)."""
+    return [argv[i + 1] for i, arg in enumerate(argv[:-1])
+            if arg == "--params-file" and not Path(argv[i + 1]).is_file()]
 
 
 def _spin(executor: LeanExecutor, failures: list[BaseException]) -> None:

@@ -90,8 +90,11 @@ def _demos(args: argparse.Namespace) -> None:
 def _load_training_set(args: argparse.Namespace, variant: str):
     from implant_training.demos import Demonstrations
 
-    demos = Demonstrations.load(Path(args.demos))
-    obs, actions = demos.training_set(variant, args.trajectories, args.every, seed=args.seed)
+    try:
+        demos = Demonstrations.load(Path(args.demos))
+        obs, actions = demos.training_set(variant, args.trajectories, args.every, seed=args.seed)
+    except (ValueError, OSError) as error:
+        raise UsageError(str(error)) from None
     return demos.environment, obs, actions
 
 
@@ -262,9 +265,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     plot = sub.add_parser("plot", help="write PNG learning curves for a run directory")
     plot.add_argument("run")
-    plot.set_defaults(func=lambda a: print(__import__("implant_training.plots", fromlist=["plot_run"])
-                                           .plot_run(Path(a.run))))
+    plot.set_defaults(func=_plot)
     return parser
+
+
+class UsageError(Exception):
+    """A user's mistake (a wrong file, a name, a number): one line and exit 2, no traceback."""
+
+
+def _plot(args: argparse.Namespace) -> None:
+    from implant_training.plots import CURVES, plot_run
+
+    run = Path(args.run)
+    if not run.is_dir():
+        raise UsageError(f"no run directory {run}")
+    written = plot_run(run)
+    if not written:
+        raise UsageError(f"{run} holds none of the learning-curve files ({', '.join(CURVES)})")
+    print("\n".join(map(str, written)))
 
 
 def main(argv: list[str] | None = None, shown_as: list[str] | None = None) -> None:
@@ -272,7 +290,11 @@ def main(argv: list[str] | None = None, shown_as: list[str] | None = None) -> No
     paths typed relative stay relative; the pipeline shows its jobs with the paths the user gave it)."""
     args = build_parser().parse_args(argv)
     args.invocation = " ".join(["implant-train", *(shown_as or (sys.argv[1:] if argv is None else argv))])
-    args.func(args)
+    try:
+        args.func(args)
+    except UsageError as error:
+        print(f"implant-train {args.command}: error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ perturbation node and the planner compute.
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,9 +42,18 @@ class Demonstrations:
 
     @classmethod
     def load(cls, path: Path, environment: str | None = None) -> Demonstrations:
-        with np.load(path, allow_pickle=False) as f:
-            demos = cls(str(f["environment"]), *(f[k] for k in ("qpos", "qvel", "observations", "actions",
-                                                                 "rewards", "episode_starts", "episode_returns")))
+        arrays = ("qpos", "qvel", "observations", "actions", "rewards", "episode_starts", "episode_returns")
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                missing = [key for key in ("environment", *arrays) if key not in f.files]
+                if not missing:
+                    demos = cls(str(f["environment"]), *(f[k] for k in arrays))
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile):
+            missing = None
+        if missing is None or missing:
+            reason = "not a NumPy .npz archive" if missing is None else f"no {', '.join(map(repr, missing))} arrays"
+            raise ValueError(f"{path} is not a demonstrations file (implant-train demos writes them): "
+                             f"{reason}")
         if environment is not None and demos.environment != environment:
             raise ValueError(f"{path} holds {demos.environment} demonstrations, not {environment}")
         return demos
@@ -64,7 +74,8 @@ class Demonstrations:
         """Subsampled (observation, action) pairs of the first ``trajectories`` trajectories."""
         slices = self.episode_slices()
         if len(slices) < trajectories:
-            raise ValueError(f"{len(slices)} trajectories stored, {trajectories} requested")
+            raise ValueError(f"{trajectories} trajectories requested (--trajectories), and the demonstrations hold "
+                             f"{len(slices)}")
         model = ObservationModel(Environment(self.environment), variant)
         nuisance = model.nuisance(self.qvel, self.previous_actions(), "train")
         observations = model.observe(self.qpos, self.qvel, nuisance)

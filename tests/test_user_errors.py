@@ -1,0 +1,223 @@
+"""A user's mistakes get one clear line and a non-zero exit, never a traceback, and never cost an earlier run.
+
+Each case is what a newcomer hit following the README and docs (a typo in a bundle path, a broken YAML file, a
+demonstrations file that is not one, a method name in another tool's spelling, ...)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from implant_eval.cli import METHOD_ALIASES, canonical
+from implant_eval.sweep import METHODS
+
+from implant_bringup.run_config import RunConfig, describe
+from implant_core.bundle import BundleError, ModelBundle
+from implant_core.planner import Planner, PlannerConfig
+from tests.conftest import next_domain_id
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+def run(*command: str, cwd: Path | None = None, env: dict | None = None, timeout: int = 120):
+    result = subprocess.run([str(BIN / command[0]), *command[1:]], capture_output=True, text=True, cwd=cwd,
+                            env={**os.environ, **(env or {})}, timeout=timeout)
+    assert "Traceback" not in result.stderr, result.stderr[-3000:]
+    return result
+
+
+def one_error_line(result, prefix: str) -> str:
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert lines and lines[-1].startswith(prefix), result.stderr
+    return lines[-1]
+
+
+@pytest.mark.parametrize("bundle", ["/tmp/no_such_bundle_here", "models/hopper/gal"])
+def test_a_bundle_that_is_not_there_is_one_line(tmp_path, bundle):
+    result = run("implant-run", "--bundle", bundle, "--output", str(tmp_path / "run"), cwd=REPO)
+    assert result.returncode == 2
+    assert "does not exist" in one_error_line(result, "implant-run: error: bundle: model bundle")
+    assert not (tmp_path / "run").exists(), "refused before anything was written"
+
+
+def test_a_bundle_without_its_weights_is_one_line(tmp_path):
+    folder = ModelBundle.random("Hopper").save(tmp_path / "bundle")
+    (folder / "weights.safetensors").unlink()
+    result = run("implant-run", "--bundle", str(folder), "--output", str(tmp_path / "run"))
+    assert result.returncode == 2 and "weights.safetensors is missing" in one_error_line(result, "implant-run: error:")
+
+
+def test_a_broken_or_missing_run_configuration_is_one_line(tmp_path):
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("environment: Hopper\n  method: [implant\n")
+    result = run("implant-run", "--config", str(broken))
+    assert result.returncode == 2
+    assert "not valid YAML (line 2" in one_error_line(result, f"implant-run: error: {broken}")
+    result = run("implant-run", "--config", "no_such_config")
+    line = one_error_line(result, "implant-run: error: no run configuration 'no_such_config'")
+    assert result.returncode == 2 and "hopper_implant_motor" in line and "config" in line
+
+
+def test_a_run_never_writes_over_an_earlier_recording(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    earlier = os.urandom(4096)
+    (out / "run.mcap").write_bytes(earlier)
+    (out / "report").mkdir()
+    result = run("implant-run", "--output", str(out), "--steps", "5", "--set", f"domain_id={next_domain_id()}")
+    assert result.returncode == 2
+    assert "--overwrite" in one_error_line(result, f"implant-run: error: {out} holds a recording")
+    assert (out / "run.mcap").read_bytes() == earlier and (out / "report").is_dir()
+    assert sorted(p.name for p in out.iterdir()) == ["report", "run.mcap"]
+
+
+def test_an_invalid_ros_domain_id_from_the_environment_is_refused_not_replaced(tmp_path):
+    result = run("implant-run", "--output", str(tmp_path / "run"), env={"ROS_DOMAIN_ID": "171"})
+    assert result.returncode == 2
+    assert "0-101" in one_error_line(result, "implant-run: error: ROS_DOMAIN_ID=171")
+
+
+def test_a_node_given_a_missing_params_file_says_so():
+    result = run("implant_sim_node", "--ros-args", "--params-file", "/tmp/no_such_params.yaml",
+                 env={"ROS_DOMAIN_ID": str(next_domain_id())})
+    assert result.returncode == 2
+    assert one_error_line(result, "error: --params-file /tmp/no_such_params.yaml: no such file")
+
+
+def test_training_on_what_is_not_demonstrations_is_one_line(tmp_path):
+    result = run("implant-train", "bc", "--demos", str(REPO / "README.md"), "--out", str(tmp_path / "bc"))
+    assert result.returncode == 2
+    assert "is not a demonstrations file" in one_error_line(result, "implant-train bc: error:")
+    result = run("implant-train", "bc", "--demos", str(REPO / "models" / "hopper" / "demos.npz"),
+                 "--trajectories", "100000", "--out", str(tmp_path / "bc"))
+    assert result.returncode == 2
+    assert "100000 trajectories requested" in one_error_line(result, "implant-train bc: error:")
+    assert not (tmp_path / "bc").exists()
+
+
+def test_plotting_a_run_that_is_not_there_fails(tmp_path):
+    result = run("implant-train", "plot", str(tmp_path / "nothing"))
+    assert result.returncode == 2 and one_error_line(result, "implant-train plot: error: no run directory")
+    (tmp_path / "empty").mkdir()
+    result = run("implant-train", "plot", str(tmp_path / "empty"))
+    assert result.returncode == 2 and "none of the learning-curve files" in result.stderr
+
+
+def test_evaluation_names_are_checked_before_anything_starts_and_accept_the_other_tools_spelling(tmp_path):
+    result = run("implant-eval", "sweep", "--methods", "IMPLANT", "implnt", "--results", str(tmp_path / "r"))
+    line = one_error_line(result, "implant-eval sweep: error: unknown methods 'implnt'")
+    assert result.returncode == 2 and all(name in line for name in METHODS)
+    assert not (tmp_path / "r").exists()
+    result = run("implant-eval", "sweep", "--envs", "hoper", "--results", str(tmp_path / "r"))
+    assert result.returncode == 2 and "Hopper, HalfCheetah, Walker2d" in result.stderr
+    assert canonical(["implant", "gail", "policy", "reward_only", "expert"], list(METHODS), "methods",
+                     METHOD_ALIASES) == ["IMPLANT", "GAIL", "GAIL", "GAIL-Reward-Only", "Expert"]
+    assert canonical(["hopper", "WALKER2D"], ["Hopper", "Walker2d"], "environments") == ["Hopper", "Walker2d"]
+
+
+def test_evaluation_without_results_or_bundles_fails_instead_of_writing_nothing(tmp_path):
+    result = run("implant-eval", "tables", "--results", str(tmp_path / "nothing"))
+    assert result.returncode == 2 and one_error_line(result, "implant-eval tables: error: no results folder")
+    assert not (tmp_path / "nothing").exists()
+    (tmp_path / "empty").mkdir()
+    result = run("implant-eval", "tables", "--results", str(tmp_path / "empty"))
+    assert result.returncode == 2 and "holds no cells" in result.stderr
+    result = run("implant-eval", "sweep", "--settings", "clean", "--seeds", "0", "--models", str(tmp_path / "empty"),
+                 "--results", str(tmp_path / "r"))
+    assert result.returncode == 2 and "no bundle for any of the" in one_error_line(result, "implant-eval sweep:")
+
+
+def test_evaluation_finds_the_shipped_models_from_any_directory(tmp_path):
+    from implant_core.bundle import shipped_models_directory
+
+    here = Path.cwd()
+    try:
+        os.chdir(tmp_path)
+        assert shipped_models_directory() == (REPO / "models").resolve()
+    finally:
+        os.chdir(here)
+
+
+def test_the_expert_method_refuses_a_bundle_that_is_not_an_experts():
+    gail = ModelBundle.load(REPO / "models" / "hopper" / "gail")
+    with pytest.raises(BundleError, match="method expert runs an expert bundle, not a gail one"):
+        Planner(gail, PlannerConfig(method="expert"))
+
+
+def test_the_run_header_gives_b_and_h_only_for_planning_methods():
+    assert "(B=20, H=50)" in describe(RunConfig(method="implant").resolved())
+    assert "B=" not in describe(RunConfig(method="policy").resolved())
+
+
+def test_bundles_are_readable_by_everyone(tmp_path):
+    folder = ModelBundle.random("Hopper").save(tmp_path / "bundle")
+    assert {p.name: oct(p.stat().st_mode & 0o777) for p in folder.iterdir()} == {
+        "bundle.json": "0o644", "weights.safetensors": "0o644", "card.md": "0o644"}
+
+
+def test_the_defaults_params_file_can_be_written_anywhere(tmp_path):
+    out = tmp_path / "mine.yaml"
+    subprocess.run([sys.executable, "-m", "implant_bringup.params", "--out", str(out)], check=True,
+                   capture_output=True)
+    assert (REPO / "implant_bringup" / "params" / "defaults.yaml").read_text() == out.read_text()
+
+
+def test_the_report_says_continued_for_an_episode_without_its_own_seed_and_counts_short_videos(tmp_path):
+    from implant_recording.report import VIDEO_STEPS, _markdown
+
+    result = {"file": "run.mcap", "run": {}, "episodes": [
+        {"episode": 1, "seed": 3, "return": 10.0, "length": 50, "end": "unhealthy"},
+        {"episode": 2, "seed": -1, "return": 20.0, "length": 1000, "end": "time_limit"}],
+        "videos": {"worst": "worst.gif", "best": "best.gif"}, "video_lengths": {"worst": 50, "best": 1000}}
+    text = _markdown(result, tmp_path)
+    assert "| 1 | 3 |" in text and "| 2 | continued |" in text and "| -1 |" not in text
+    assert "## worst (all 50 steps)" in text and f"## best ({VIDEO_STEPS} last steps)" in text
+
+
+def test_a_lifecycle_request_by_an_impossible_transition_id_is_refused_and_the_node_stays(ros_context):
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    from implant_sim_node.sim_node import SimNode
+
+    node = SimNode(context=ros_context)
+    try:
+        service = next(s for s in node.services if s.srv_name.endswith("/change_state"))
+        for transition in (Transition.TRANSITION_ACTIVATE, Transition.TRANSITION_DEACTIVATE, 99):
+            request = ChangeState.Request()
+            request.transition.id = transition
+            assert service.callback(request, ChangeState.Response()).success is False
+        assert node._state_machine.current_state[1] == "unconfigured"
+        request = ChangeState.Request()
+        request.transition.id = Transition.TRANSITION_CONFIGURE
+        assert service.callback(request, ChangeState.Response()).success is True
+    finally:
+        node.destroy_node()
+
+
+def test_a_node_refuses_an_integer_beyond_its_range_with_the_range_it_has(ros_context):
+    from rclpy.parameter import Parameter
+
+    from implant_sim_node.sim_node import SimNode
+
+    node = SimNode(context=ros_context)
+    try:
+        result = node.set_parameters([Parameter("seed", value=-5)])[0]
+        assert not result.successful and "4611686018427387904" not in result.reason
+        assert node.set_parameters([Parameter("seed", value=2**62 + 1)])[0].successful
+    finally:
+        node.destroy_node()
+
+
+def test_demonstrations_load_errors_name_the_file(tmp_path):
+    from implant_training.demos import Demonstrations
+
+    path = tmp_path / "partial.npz"
+    np.savez(path, environment="Hopper", qpos=np.zeros((2, 6)))
+    with pytest.raises(ValueError, match=f"{path} is not a demonstrations file.*no 'qvel', 'observations'"):
+        Demonstrations.load(path)

@@ -221,3 +221,16 @@ def test_demonstrations_load_errors_name_the_file(tmp_path):
     np.savez(path, environment="Hopper", qpos=np.zeros((2, 6)))
     with pytest.raises(ValueError, match=f"{path} is not a demonstrations file.*no 'qvel', 'observations'"):
         Demonstrations.load(path)
+
+
+def test_a_real_time_summary_says_the_horizon_reached_and_the_misses():
+    from implant_recording.report import format_report
+
+    result = {"episodes": [], "injected_noise": {}, "run": {"mode": "realtime", "H": 50},
+              "planning": {"methods": ["implant"], "decisions": 100, "deadline_misses": 52,
+                           "latency_ms": {"p50": 5.0, "p95": 8.0, "max": 9.0}},
+              "timing": {"horizon_reached": {"p50": 1.0, "mean": 1.4, "p95": 3.0, "max": 4.0}}}
+    assert "horizon reached: p50 1, mean 1.4 of H=50; 52 of 100 decisions missed their deadline" in \
+        format_report(result)
+    result["run"]["mode"] = "lockstep"
+    assert "horizon reached" not in format_report(result)

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
 from rclpy.parameter import Parameter
 from visualization_msgs.msg import Marker, MarkerArray
@@ -168,3 +169,14 @@ def test_the_foxglove_layout_shows_topics_and_fields_a_recording_has(recorded_ru
                 assert all(isinstance(v, (int, float)) for v in values), (panel, plot["value"])
             else:
                 assert any(int(index) < len(v) for v in values), (panel, plot["value"])
+
+
+def test_a_range_with_nothing_to_draw_says_what_the_recording_holds(recorded_run, tmp_path):  # noqa: F811
+    from implant_recording.render import RenderError
+
+    path, *_ = recorded_run
+    recording = read_recording(path)
+    episodes = sorted({e for e in (f.episode for f in frames_of(recording, Environment.named("Hopper"))) if e >= 0})
+    for kwargs in ({"episode": max(episodes) + 5}, {"start_s": 1e6}):
+        with pytest.raises(RenderError, match=f"it holds episode {episodes[0]} from 0.000 s to"):
+            render(recording, tmp_path / "none.gif", progress=False, **kwargs)

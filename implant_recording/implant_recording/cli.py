@@ -62,6 +62,9 @@ def _main(argv: list[str] | None) -> int:
         out = Path(args.out) if args.out else recording.path.parent / "report"
         result = write_report(recording, out)
         print(format_report(result))
+        if not result["episodes"]:
+            print(f"implant-bag report: {recording.path} holds no episode step (sim/episode_step): returns and "
+                  f"episodes are empty", file=sys.stderr)
         print(f"report written to {out}")
     elif args.command == "render":
         from implant_recording.render import RenderError, render

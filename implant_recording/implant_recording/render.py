@@ -91,6 +91,20 @@ def frames_of(recording: Recording, env, start_s: float = 0.0, end_s: float | No
     return frames[::every]
 
 
+def holds(recording: Recording, env) -> str:
+    """What a recording holds to draw, for an error that says why nothing was: its episodes and sim times."""
+    frames = frames_of(recording, env)
+    if not frames:
+        return "it holds no joint states of the robot"
+    spans: dict[int, list[float]] = {}
+    first = frames[0].stamp
+    for frame in frames:
+        spans.setdefault(frame.episode, []).append((frame.stamp - first) / 1e9)
+    parts = [f"episode {e} from {min(t):.3f} s to {max(t):.3f} s" if e >= 0 else f"{len(t)} states outside an "
+             f"episode" for e, t in sorted(spans.items())]
+    return f"it holds {', '.join(parts)} (--start/--end in sim seconds from the first state, --episode)"
+
+
 def render(recording: Recording, out: str | Path, fps: float | None = None, start_s: float = 0.0,
            end_s: float | None = None, every: int = 1, episode: int | None = None, progress: bool = True,
            dpi: int = 100) -> int:
@@ -118,7 +132,7 @@ def render(recording: Recording, out: str | Path, fps: float | None = None, star
     env = environment_of(recording)
     frames = frames_of(recording, env, start_s, end_s, every, episode)
     if not frames:
-        raise RenderError(f"{recording.path}: no recorded states in the range")
+        raise RenderError(f"{recording.path}: no recorded states in the range asked for; {holds(recording, env)}")
     fps = fps or 1.0 / (env.dt * every)
     if out.suffix == ".mp4":
         writer = FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])

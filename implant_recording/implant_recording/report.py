@@ -313,4 +313,9 @@ def format_report(result: dict[str, Any]) -> str:
                      f"without a planned action after the first decision"
                      + (f"; achieved real-time factor {rtf:.3f}" if rtf else "")
                      + (f"; {timing['missed_ticks']} missed ticks" if "missed_ticks" in timing else ""))
+    reached, horizon = timing.get("horizon_reached"), result["run"].get("H")
+    if reached and result["run"].get("mode") == "realtime":
+        decisions = result["planning"]["decisions"]
+        lines.append(f"horizon reached: p50 {reached['p50']:.0f}, mean {reached['mean']:.1f} of H={horizon}; "
+                     f"{result['planning']['deadline_misses']} of {decisions} decisions missed their deadline")
     return "\n".join(lines)

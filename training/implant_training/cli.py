@@ -179,6 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="implant-train", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
+    # Every subcommand's --help shows its defaults.
+    add_parser = sub.add_parser
+    sub.add_parser = lambda *a, **k: add_parser(*a, formatter_class=argparse.ArgumentDefaultsHelpFormatter, **k)
 
     expert = sub.add_parser("expert", help="train a SAC or TQC expert on the true reward (resumable)")
     expert.add_argument("--env", choices=ENV_NAMES, default="Hopper")
@@ -266,6 +269,10 @@ def build_parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="write PNG learning curves for a run directory")
     plot.add_argument("run")
     plot.set_defaults(func=_plot)
+    for subparser in sub.choices.values():  # options without a help text still show their default
+        for action in subparser._actions:
+            if action.help is None and action.option_strings and action.default is not None:
+                action.help = "(default: %(default)s)"
     return parser
 
 

@@ -125,7 +125,7 @@ def test_a_failed_job_is_named_and_the_others_land(cluster, tmp_path):
     jobs = [Job("good", [bc + ["--out", "{models}/hopper/bc"]], "hopper/bc", ["hopper/demos.npz"]),
             Job("bad", [bc + ["--trajectories", "99", "--out", "{models}/hopper/bc_dropout"]], "hopper/bc_dropout",
                 ["hopper/demos.npz"])]
-    with pytest.raises(JobsFailed, match="bad: .*99 requested") as failure:
+    with pytest.raises(JobsFailed, match="bad: .*99 trajectories requested") as failure:
         run_jobs(jobs, models, tmp_path / "runs", progress=False)
     assert [r["product"] for r in failure.value.records] == ["hopper/bc"]
     assert ModelBundle.load(models / "hopper/bc").kind == "bc" and not (models / "hopper/bc_dropout").exists()

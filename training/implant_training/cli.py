@@ -276,8 +276,9 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-class UsageError(Exception):
-    """A user's mistake (a wrong file, a name, a number): one line and exit 2, no traceback."""
+class UsageError(ValueError):
+    """A user's mistake (a wrong file, a name, a number): one line and exit 2 on the command line, no
+    traceback."""
 
 
 def _plot(args: argparse.Namespace) -> None:
@@ -300,6 +301,8 @@ def main(argv: list[str] | None = None, shown_as: list[str] | None = None) -> No
     try:
         args.func(args)
     except UsageError as error:
+        if argv is not None:  # called as a library (the pipeline's jobs): the caller reports it
+            raise
         print(f"implant-train {args.command}: error: {error}", file=sys.stderr)
         raise SystemExit(2) from None
 

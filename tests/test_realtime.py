@@ -128,3 +128,74 @@ def test_latency_compensation_predicts_through_the_actions_in_flight():
     assert not np.array_equal(planner.decide(*ahead).action, planner.decide(qpos, qvel).action)
     agent.config = RealtimeConfig(period_s=0.008, latency_compensation=False)
     assert agent.delay_steps == 0
+
+
+def test_resets_interleaved_with_decisions_never_break_the_agent_or_carry_a_plan_into_the_next_episode():
+    """2000 resets, each while the planning thread is deciding for the episode's last state, with the simulator's
+    delay reports arriving meanwhile (as the node's executor thread gives them): no exception on the thread, no
+    decision of an earlier episode published after its reset, and no episode's first plan warm-started from an
+    earlier episode's (its steps continue the earlier ones, as the simulator's clock does, so a stale plan fits)."""
+    import threading
+
+    bundle = ModelBundle.random("Hopper", seed=5, kind="gail")
+    planner = Planner(bundle, PlannerConfig(budget=2, horizon=3, threads=1))
+    decisions: list = []
+    decided = threading.Condition()
+    errors: list[BaseException] = []
+    episode = {"current": 0}
+    stale: list = []
+
+    def publish(result) -> None:
+        with decided:
+            if result.state_step < 4 * episode["current"] + 1:
+                stale.append(result.state_step)
+            decisions.append(result)
+            decided.notify_all()
+
+    agent = RealtimeAgent(planner, RealtimeConfig(period_s=0.008, deadline_s=10.0, adaptive_horizon=False), publish)
+    deciding = threading.Event()
+    decide = planner.decide
+
+    def slow_decide(*args, **kwargs):  # a decision long enough for the caller's reset to land inside it
+        deciding.set()
+        time.sleep(0.001)
+        return decide(*args, **kwargs)
+
+    planner.decide = slow_decide
+    original_excepthook = threading.excepthook
+    threading.excepthook = lambda args: errors.append(args.exc_value)
+    sim = Simulation("Hopper", seed=3)
+    sim.reset()
+    qpos, qvel = sim.data.qpos.copy(), sim.data.qvel.copy()
+    firsts = []
+
+    def decision_for(step: int):
+        with decided:
+            assert decided.wait_for(lambda: errors or any(d.state_step == step for d in decisions), timeout=10)
+            return next((d for d in decisions if d.state_step == step), None)
+
+    agent.start()
+    try:
+        for k in range(2000):
+            first = 4 * k + 1
+            agent.set_state(first, qpos, qvel)
+            firsts.append(decision_for(first))
+            agent.set_state(first + 1, qpos, qvel)
+            decision_for(first + 1)
+            deciding.clear()
+            agent.set_state(first + 2, qpos, qvel)  # the episode's last state: reset while it is planned
+            assert deciding.wait(10)
+            for _ in range(5):
+                agent.observe_delay(k % 3)
+            agent.reset()
+            with decided:
+                episode["current"] = k + 1
+            if errors:
+                break
+    finally:
+        agent.stop()
+        threading.excepthook = original_excepthook
+    assert not errors, f"the planning thread raised {errors[0]!r}"
+    assert not stale, f"{len(stale)} decisions of earlier episodes published after their reset"
+    assert len(firsts) == 2000 and not any(f.warm_started for f in firsts[1:]), \
+        f"{sum(f.warm_started for f in firsts[1:])} episodes' first plans warm-started from an earlier episode's"

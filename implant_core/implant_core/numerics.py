@@ -75,7 +75,7 @@ def _exp2_in_place(z: np.ndarray) -> np.ndarray:
 
 
 def exp(x: np.ndarray) -> np.ndarray:
-    """e**x, float64 (relative error below 1e-14 for |x| < 50)."""
+    """e**x, float64 (relative error below 3e-9 over the normal doubles)."""
     return exp2(np.multiply(x, LOG2E, dtype=np.float64))
 
 
@@ -183,7 +183,7 @@ class ExactLinear:
     def grid(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(integers, row units): each row of x as integers of ``bits`` bits times its row's power of two."""
         x = np.asarray(x, dtype=np.float64)
-        exponent = np.frexp(np.maximum.reduce(np.abs(x), axis=-1, keepdims=True))[1]  # |x| < 2**exponent
+        exponent = np.frexp(np.maximum.reduce(np.abs(x), axis=-1, keepdims=True, initial=0.0))[1]  # |x| < 2**e
         xi = x * np.ldexp(1.0, self.bits - exponent)
         return np.rint(xi, out=xi), np.ldexp(1.0, exponent - self.bits)
 

@@ -112,6 +112,7 @@ class _State:
     qvel: np.ndarray
     nuisance: np.ndarray | None
     received_at: float
+    episode: int = 0  # the agent's count of resets when the state arrived
 
 
 class LatencyCompensator:
@@ -188,9 +189,13 @@ class RealtimeAgent:
         self.publish = publish
         self.compensator = LatencyCompensator(planner)
         self.timing = _Timing(delays=deque(maxlen=config.delay_window), applied=deque(maxlen=config.delay_window))
+        # Owned by the thread that decides (the agent's, or a test calling decide): the plan to warm-start from and
+        # the compensator's commands in flight. A reset from another thread is queued and applied between decisions.
         self._previous: RealtimeDecision | None = None
         self._pending: _State | None = None
-        self._wake = threading.Condition()
+        self._episode = 0  # resets so far
+        self._reset_due = False
+        self._wake = threading.Condition()  # guards _pending, _episode, _reset_due, timing.applied, _running
         self._running = False
         self._thread: threading.Thread | None = None
         self.decisions = 0
@@ -238,6 +243,7 @@ class RealtimeAgent:
                        None if nuisance is None else np.array(nuisance, dtype=np.float64),
                        time.perf_counter() if received_at is None else received_at)
         with self._wake:
+            state.episode = self._episode
             if self._pending is not None:
                 if step <= self._pending.step:
                     return
@@ -246,16 +252,18 @@ class RealtimeAgent:
             self._wake.notify()
 
     def reset(self) -> None:
-        """A new episode: forget the actions in flight and the previous plan."""
+        """A new episode (from any thread; never blocks): the state waiting is dropped, a decision in progress is
+        not published, and the next decision starts with nothing in flight and no previous plan."""
         with self._wake:
             self._pending = None
-        self.compensator.reset()
-        self._previous = None
+            self._episode += 1
+            self._reset_due = True
 
     def observe_delay(self, steps: int) -> None:
         """An action reached the simulator in time to act ``steps`` steps after the state it answers, no earlier
         (its loop took between ``steps`` and ``steps + 1`` periods from the state's publication)."""
-        self.timing.applied.append(int(steps))
+        with self._wake:
+            self.timing.applied.append(int(steps))
 
     @property
     def delay_steps(self) -> int:
@@ -263,7 +271,9 @@ class RealtimeAgent:
         slow one; an action that comes a step late is held a step longer), the simulator's observations when there
         are enough (they include the transport both ways), else the agent's own."""
         # A few of the simulator's observations first: the first actions of a run can be slow (new connections).
-        delays = self.timing.applied if len(self.timing.applied) >= 3 else self.timing.delays
+        with self._wake:
+            applied = list(self.timing.applied)
+        delays = applied if len(applied) >= 3 else list(self.timing.delays)
         if not self.config.latency_compensation:
             return 0
         if not delays:  # the first decision: the deadline and the transport allowance are all there is to go by
@@ -281,7 +291,8 @@ class RealtimeAgent:
                     return
                 state, self._pending = self._pending, None
             result = self.decide(state)
-            self.publish(result)
+            if state.episode == self._episode:  # a reset while it was planned: its episode is over
+                self.publish(result)
 
     def _newer_state_waiting(self) -> bool:
         return self.config.preempt and self._pending is not None
@@ -290,6 +301,11 @@ class RealtimeAgent:
         """One decision for ``state`` under the schedule (the thread calls this; tests may too)."""
         config, planner = self.config, self.planner
         begin = time.perf_counter()
+        with self._wake:
+            reset_due, self._reset_due = self._reset_due, False
+        if reset_due:
+            self.compensator.reset()
+            self._previous = None
         delay = self.delay_steps
         qpos, qvel = state.qpos, state.qvel
         if delay:

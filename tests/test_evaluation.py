@@ -173,7 +173,7 @@ def _fresh(environment, returns, method="Expert"):
              "training_seed": 0, "episode_return": value} for i, value in enumerate(returns)]
 
 
-def test_experts_report_says_which_expert_meets_the_papers_target(tmp_path):
+def test_experts_report_says_which_expert_meets_the_papers_target(tmp_path, capsys):
     from implant_eval.cli import main
     from implant_eval.experts import expert_status
 
@@ -214,6 +214,10 @@ def test_experts_report_says_which_expert_meets_the_papers_target(tmp_path):
     assert [r["environment"] for r in json.loads((out / "experts.json").read_text())] == [
         "Hopper", "HalfCheetah", "Walker2d"]
     assert (out / "experts.png").exists()
-    # A results folder without Expert cells is an error, not a table of "not evaluated".
-    with pytest.raises(SystemExit, match="no clean Expert cells"):
-        main(["experts", "--models", str(models), "--fresh", str(tmp_path / "empty"), "--out", str(out)])
+    # A results folder without Expert cells is an error, not a table of "not evaluated"; no folder at all too.
+    (tmp_path / "gail_only" / "cells").mkdir(parents=True)
+    (tmp_path / "gail_only" / "cells" / "gail.json").write_text(json.dumps(_fresh("Hopper", [10.0], method="GAIL")[0]))
+    for fresh_folder, message in (("gail_only", "no clean Expert cells"), ("empty", "no results folder")):
+        assert main(["experts", "--models", str(models), "--fresh", str(tmp_path / fresh_folder), "--out",
+                     str(out)]) == 2
+        assert message in capsys.readouterr().err

@@ -216,8 +216,9 @@ def test_the_run_takes_the_environments_domain_id_unless_one_is_set(monkeypatch)
     assert run_domain_id(RunConfig(domain_id=5)) == 5
     from implant_ros.domain import VALID_IDS
 
-    monkeypatch.setenv("ROS_DOMAIN_ID", "150")  # beyond the ports Fast DDS's defaults give: a reserved one instead
-    assert run_domain_id(RunConfig()) in VALID_IDS
+    monkeypatch.setenv("ROS_DOMAIN_ID", "150")  # beyond the ports Fast DDS's defaults give: refused, not replaced
+    with pytest.raises(ValueError, match="ROS_DOMAIN_ID=150 .* must be an integer in 0-101"):
+        run_domain_id(RunConfig())
     monkeypatch.delenv("ROS_DOMAIN_ID")
     assert run_domain_id(RunConfig()) in VALID_IDS
 

@@ -178,5 +178,5 @@ def test_a_range_with_nothing_to_draw_says_what_the_recording_holds(recorded_run
     recording = read_recording(path)
     episodes = sorted({e for e in (f.episode for f in frames_of(recording, Environment.named("Hopper"))) if e >= 0})
     for kwargs in ({"episode": max(episodes) + 5}, {"start_s": 1e6}):
-        with pytest.raises(RenderError, match=f"it holds episode {episodes[0]} from 0.000 s to"):
+        with pytest.raises(RenderError, match=f"it holds .*episode {episodes[0]} from [0-9.]+ s to [0-9.]+ s"):
             render(recording, tmp_path / "none.gif", progress=False, **kwargs)

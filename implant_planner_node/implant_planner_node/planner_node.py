@@ -18,6 +18,7 @@ period dt / ``real_time_factor``). Warm start, latency compensation and the adap
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 
@@ -129,7 +130,8 @@ class PlannerNode(ManagedNode):
         self.counters = {"decisions": 0, "deadline_misses": 0, "rejected_states": 0, "rejected_nuisance": 0,
                          "resent_commands": 0}
         self.decision_rate = RateMeter()
-        self.recent_latencies_ms: list[float] = []
+        self.recent_latencies_ms: list[float] = []  # appended on the deciding thread, taken by diagnostics()
+        self._latencies_lock = threading.Lock()
 
         self.agent = None
         if self.realtime:
@@ -193,7 +195,8 @@ class PlannerNode(ManagedNode):
         self.planner = None
 
     def diagnostics(self) -> tuple[str, dict, bool]:
-        latencies, self.recent_latencies_ms = np.asarray(self.recent_latencies_ms), []
+        with self._latencies_lock:  # in real time the agent's thread appends meanwhile
+            latencies, self.recent_latencies_ms = np.asarray(self.recent_latencies_ms), []
         values = dict(self.counters)
         values["decision_rate_hz"] = round(self.decision_rate.rate(), 2)
         values["latency_p50_ms"] = round(float(np.percentile(latencies, 50)), 3) if latencies.size else 0.0
@@ -277,7 +280,8 @@ class PlannerNode(ManagedNode):
     def _publish(self, decision: Decision, stamp: int, target: int, schedule: RealtimeDecision | None = None) -> None:
         self.counters["decisions"] += 1
         self.decision_rate.tick()
-        self.recent_latencies_ms.append(decision.planning_time_s * 1e3)
+        with self._latencies_lock:
+            self.recent_latencies_ms.append(decision.planning_time_s * 1e3)
         if not decision.deadline_met:
             self.counters["deadline_misses"] += 1
         # Real time: the rest of the chosen plan goes along, for the steps until the next command arrives.

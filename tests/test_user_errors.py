@@ -234,3 +234,12 @@ def test_a_real_time_summary_says_the_horizon_reached_and_the_misses():
         format_report(result)
     result["run"]["mode"] = "lockstep"
     assert "horizon reached" not in format_report(result)
+
+
+def test_implant_run_takes_implant_evals_spellings_of_methods_and_environments():
+    config = RunConfig.load(None, ["method=IMPLANT", "environment=hopper"])
+    assert (config.method, config.environment) == ("implant", "Hopper")
+    assert RunConfig.load(None, ["method=GAIL"]).method == "policy"
+    assert RunConfig.load(None, ["method=GAIL-Reward-Only", "environment=WALKER2D"]).method == "reward_only"
+    with pytest.raises(ValueError, match=r"method must be one of \['implant', 'policy', 'reward_only', 'expert'\]"):
+        RunConfig.load(None, ["method=BC-Dropout"])

@@ -31,6 +31,9 @@ def default_bundle(environment: str, method: str, models: str = "") -> str:
     return str(shipped_bundle_path(models or models_directory(), environment, agent))
 
 
+# Method names as implant-eval and the result tables write them, lower-cased, to implant-run's.
+METHOD_ALIASES = {**{m: m for m in METHODS}, "gail": "policy", "gail-reward-only": "reward_only"}
+
 # The README's main job injects motor noise 0.1 (the defaults of implant-run).
 DEFAULT_PERTURBATION = PerturbationConfig(kind="motor", sigma=0.1)
 
@@ -181,6 +184,12 @@ class RunConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunConfig:
         data = dict(data)
+        # implant-eval's and the tables' spellings are accepted too: any case, IMPLANT, GAIL (its policy), ...
+        if isinstance(data.get("environment"), str):
+            data["environment"] = {n.lower(): n for n in ENV_NAMES}.get(data["environment"].lower(),
+                                                                          data["environment"])
+        if isinstance(data.get("method"), str):
+            data["method"] = METHOD_ALIASES.get(data["method"].lower(), data["method"])
         unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
             raise ValueError(f"unknown run settings {sorted(unknown)}")

@@ -229,3 +229,79 @@ def test_diagnostics_are_stamped_in_sim_time_with_use_sim_time(executor, ros_con
     message = next(m for m in received if any(s.name == "implant_planner" for s in m.status))
     stamp = message.header.stamp.sec * 10**9 + message.header.stamp.nanosec
     assert 0 < stamp <= 5 * sim.period_ns + sim.period_ns, "sim time (a few 8 ms steps), not the wall clock"
+
+
+def test_any_exception_in_configure_or_activate_fails_the_transition_with_its_reason_and_releases_everything(
+        ros_context):
+    from implant_ros.managed import ManagedNode
+
+    class Faulty(ManagedNode):
+        PARAMETERS = [ParameterSpec("fail_in", "configure", "where to fail", choices=("configure", "activate", ""))]
+
+        def __init__(self, **kwargs):
+            super().__init__("implant_faulty", **kwargs)
+            self.calls: list[str] = []
+            self.entities: list = []
+
+        def configure(self, values):
+            self.fail_in = values["fail_in"]
+            self.entities = [self.create_lifecycle_publisher(JointState, "faulty/state", STATE_QOS)]
+            if self.fail_in == "configure":
+                raise RuntimeError("the device is gone")
+
+        def activate(self):
+            self.calls.append("activate")
+            if self.fail_in == "activate":
+                raise OSError("port busy")
+
+        def deactivate(self):
+            self.calls.append("deactivate")
+
+        def cleanup(self):
+            self.calls.append("cleanup")
+            self.destroy_entities(self.entities)
+
+    node = Faulty(context=ros_context, parameter_overrides=[Parameter("autostart", value=False)])
+    try:
+        assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+        assert node.configure_error == "RuntimeError: the device is gone"
+        assert _topic_publishers(node, "/faulty/state") == 0 and node.calls == ["cleanup"]
+        assert node._state_machine.current_state[1] == "unconfigured"
+
+        node.set_parameters([Parameter("fail_in", value="activate")])
+        node.calls.clear()
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert node.trigger_activate() == TransitionCallbackReturn.FAILURE
+        assert node.calls == ["activate", "deactivate"] and not node.active
+        assert node._state_machine.current_state[1] == "inactive"
+
+        node.calls.clear()
+        assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+        node.set_parameters([Parameter("fail_in", value="")])
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+        assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+        # Deactivate once on the way down: cleanup does not repeat it.
+        assert node.calls == ["cleanup", "activate", "deactivate", "cleanup"]
+        assert _topic_publishers(node, "/faulty/state") == 0
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize("node_class", [SimNode, PlannerNode])
+def test_going_down_deactivates_a_node_once(ros_context, node_class, tmp_path):
+    overrides = [Parameter("autostart", value=False)]
+    if node_class is PlannerNode:
+        overrides.append(Parameter("bundle", value=str(ModelBundle.random("Hopper").save(tmp_path / "b"))))
+    node = node_class(context=ros_context, parameter_overrides=overrides)
+    deactivate, calls = node.deactivate, []
+    node.deactivate = lambda: (calls.append("deactivate"), deactivate())
+    try:
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+        assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+        assert calls == ["deactivate"]
+    finally:
+        node.destroy_node()

@@ -189,7 +189,6 @@ class PlannerNode(ManagedNode):
         setattr(self, name, value)
 
     def cleanup(self) -> None:
-        self.deactivate()
         self.agent = None
         self.destroy_entities(self.entities)
         self.planner = None

@@ -100,7 +100,6 @@ class RecorderNode(ManagedNode):
             self.writer.flush()
 
     def cleanup(self) -> None:
-        self.deactivate()
         self.close()
         if self.tap is not None:
             self.tap.destroy()

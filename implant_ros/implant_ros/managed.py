@@ -198,9 +198,9 @@ class ManagedNode(LifecycleNode):
             if problems:
                 raise ParameterError(problems[0])
             self.configure(values)
-        except (ParameterError, ValueError) as error:
-            self.configure_error = str(error)
-            self.get_logger().error(f"configure failed: {error}")
+        except Exception as error:  # any reason at all: FAILURE with it, and whatever was made released
+            self.configure_error = str(error) if isinstance(error, ValueError) else f"{type(error).__name__}: {error}"
+            self.get_logger().error(f"configure failed: {self.configure_error}")
             self._release()
             return TransitionCallbackReturn.FAILURE
         self.configure_error = ""
@@ -212,7 +212,16 @@ class ManagedNode(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         result = super().on_activate(state)  # enables the lifecycle publishers
         self.active = True
-        self.activate()
+        try:
+            self.activate()
+        except Exception as error:  # back to inactive, with what activate started stopped again
+            self.get_logger().error(f"activate failed: {type(error).__name__}: {error}")
+            self.active = False
+            try:
+                self.deactivate()
+            finally:
+                super().on_deactivate(state)
+            return TransitionCallbackReturn.FAILURE
         return result
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -226,13 +235,13 @@ class ManagedNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        if self.active:
-            self.active = False
-            self.deactivate()
         self._release()
         return TransitionCallbackReturn.SUCCESS
 
     def _release(self) -> None:
+        if self.active:  # deactivate runs once, whichever way the node goes down; cleanup() never repeats it
+            self.active = False
+            self.deactivate()
         if self._diagnostics_timer is not None:
             self.destroy_timer(self._diagnostics_timer)
             self._diagnostics_timer = None
@@ -244,10 +253,7 @@ class ManagedNode(LifecycleNode):
         self.configured = False
 
     def destroy_node(self) -> None:
-        if self.active:
-            self.active = False
-            self.deactivate()
-        if self.configured:
+        if self.configured or self.active:
             self._release()
         super().destroy_node()
 

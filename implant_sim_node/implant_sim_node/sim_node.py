@@ -219,7 +219,6 @@ class SimNode(ManagedNode):
         self.publish_state()
 
     def cleanup(self) -> None:
-        self.deactivate()
         self.destroy_entities(self.entities)
         self.sim = None
 

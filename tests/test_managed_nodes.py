@@ -305,3 +305,17 @@ def test_going_down_deactivates_a_node_once(ros_context, node_class, tmp_path):
         assert calls == ["deactivate"]
     finally:
         node.destroy_node()
+
+
+def test_each_node_names_its_own_hardware_in_diagnostics(ros_context):
+    hopper = SimNode(context=ros_context, parameter_overrides=[Parameter("autostart", value=False)])
+    cheetah = SimNode(context=ros_context, parameter_overrides=[Parameter("autostart", value=False),
+                                                                Parameter("environment", value="HalfCheetah")])
+    try:
+        assert hopper.hardware_id == cheetah.hardware_id == ""
+        assert hopper.trigger_configure() == cheetah.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert (hopper.hardware_id, cheetah.hardware_id) == ("Hopper", "HalfCheetah")
+        assert not hasattr(SimNode, "HARDWARE_ID")
+    finally:
+        hopper.destroy_node()
+        cheetah.destroy_node()

@@ -63,7 +63,7 @@ class PerturbationNode(ManagedNode):
 
     def configure(self, values: dict) -> None:
         self.env = Environment.named(values["environment"])
-        self.HARDWARE_ID = self.env.name
+        self.hardware_id = self.env.name
         self.per_state_transition_noise = bool(values["per_state_transition_noise"])
         try:
             self.perturber = Perturber(self.env, self._config({}))

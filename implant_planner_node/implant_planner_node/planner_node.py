@@ -118,7 +118,7 @@ class PlannerNode(ManagedNode):
         except ValueError as error:
             raise ParameterError(f"planner parameter {error}") from None
         self.env = env
-        self.HARDWARE_ID = env.name
+        self.hardware_id = env.name
         self.period_ns = dt_ns(env)
         self.realtime = p["mode"] == "realtime"
         self.deadline_s = p["deadline_ms"] / 1e3 if p["deadline_ms"] > 0 else None

@@ -120,7 +120,6 @@ class ManagedNode(LifecycleNode):
     """
 
     PARAMETERS: list[ParameterSpec] = []
-    HARDWARE_ID = ""
 
     def __init__(self, node_name: str, **kwargs) -> None:
         super().__init__(node_name, **kwargs)
@@ -128,6 +127,7 @@ class ManagedNode(LifecycleNode):
         self.configured = False
         self.active = False
         self.configure_error = ""
+        self.hardware_id = ""  # what /diagnostics names as the hardware: the environment, once configured
         self._diagnostics_pub = None
         self._diagnostics_timer = None
         for spec in self.specs.values():
@@ -300,7 +300,7 @@ class ManagedNode(LifecycleNode):
             return
         message, values, warn = self.diagnostics()
         status = DiagnosticStatus(level=DiagnosticStatus.WARN if warn else DiagnosticStatus.OK,
-                                  name=self.get_name(), hardware_id=self.HARDWARE_ID, message=message)
+                                  name=self.get_name(), hardware_id=self.hardware_id, message=message)
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()  # sim time when use_sim_time is set

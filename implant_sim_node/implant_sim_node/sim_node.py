@@ -127,12 +127,20 @@ class SimNode(ManagedNode):
 
     # ---------------------------------------------------------------- lifecycle
     def configure(self, values: dict) -> None:
-        for name in ("environment", "seed", "mode", "real_time_factor", "max_episode_steps", "auto_reset", "episodes",
-                     "command_joints", "expect_state_perturbation", "start_on_command", "resend_after",
-                     "publish_markers"):
-            setattr(self, name, values[name])
+        self.environment: str = values["environment"]
+        self.seed: int = values["seed"]
+        self.mode: str = values["mode"]
+        self.real_time_factor: float = values["real_time_factor"]
+        self.max_episode_steps: int = values["max_episode_steps"]
+        self.auto_reset: bool = values["auto_reset"]
+        self.episodes: int = values["episodes"]
+        self.command_joints: list[str] = values["command_joints"]
+        self.expect_state_perturbation: bool = values["expect_state_perturbation"]
+        self.start_on_command: bool = values["start_on_command"]
+        self.resend_after: float = values["resend_after"]
+        self.publish_markers: bool = values["publish_markers"]
         self.env = Environment(self.environment)
-        self.HARDWARE_ID = self.env.name
+        self.hardware_id = self.env.name
         self.sim = Simulation(self.env, seed=self.seed, max_episode_steps=self.max_episode_steps)
         self.command_order = self._command_order()
         self.period_ns = dt_ns(self.env)

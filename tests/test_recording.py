@@ -455,10 +455,19 @@ def test_what_reached_the_recorder_before_its_deactivate_is_written(ros_context,
     assert spin_until(executor, lambda: "/last_words" in recorder.recorded_topics(), timeout=20)
     assert spin_until(executor, lambda: publisher.get_subscription_count() > 0
                       and recorder.subscriptions_by_topic["/last_words"].get_publisher_count() > 0, timeout=20)
+    # A witness on the same topic, spun here: once it has all 25, loopback has delivered them to every reader,
+    # the recorder's (not spun) included: a condition to wait for instead of a fixed sleep.
+    witness = Node("witness", context=ros_context)
+    heard = []
+    witness.create_subscription(JointState, "/last_words", heard.append, LOOP_QOS)
     executor.remove_node(recorder)
+    executor.add_node(witness)
+    assert spin_until(executor, lambda: publisher.get_subscription_count() >= 2, timeout=20)
     for k in range(25):
         publisher.publish(JointState(name=[f"j{k}"]))
-    time.sleep(0.5)  # loopback delivery into the recorder's reader
+    assert spin_until(executor, lambda: len(heard) == 25, timeout=20)
+    executor.remove_node(witness)
+    witness.destroy_node()
     recorder.trigger_deactivate()
     recorder.trigger_cleanup()
     recorder.destroy_node()

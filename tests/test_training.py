@@ -135,10 +135,16 @@ def test_interrupted_gail_run_resumes_from_its_checkpoint(demos, tmp_path):
                "--checkpoint-every", "512", "--eval-episodes", "1"]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                start_new_session=True)
+    def checkpointed_steps() -> int:
+        try:
+            return int(torch.load(run / "checkpoint.pt", weights_only=True)["num_timesteps"])
+        except (OSError, RuntimeError, EOFError):  # not written yet (checkpoints are replaced atomically)
+            return 0
+
+    # Killed once a second checkpoint is down (the run is well under way), not after a fixed sleep.
     deadline = time.monotonic() + 120
-    while not (run / "checkpoint.pt").exists() and time.monotonic() < deadline:
-        time.sleep(0.2)
-    time.sleep(1.0)
+    while checkpointed_steps() < 1024 and time.monotonic() < deadline and process.poll() is None:
+        time.sleep(0.1)
     os.killpg(process.pid, signal.SIGKILL)
     process.wait()
     interrupted_at = int(torch.load(run / "checkpoint.pt", weights_only=True)["num_timesteps"])

@@ -106,18 +106,13 @@ def components(mujoco_threads: int) -> dict[str, str]:
     return out
 
 
-def cpu_flags() -> set[str]:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("flags"):
-            return set(line.partition(":")[2].split())
-    return set()
-
-
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--components":
         print(json.dumps(components(int(sys.argv[2]))))
         return
-    flags = cpu_flags()
+    from implant_core.numerics import cpu_info
+
+    flags = cpu_info()[1]
     variants = {"OpenBLAS Prescott": ({"OPENBLAS_CORETYPE": "Prescott"}, 2)}
     if "avx" in flags:
         variants["OpenBLAS Sandybridge"] = ({"OPENBLAS_CORETYPE": "Sandybridge"}, 2)

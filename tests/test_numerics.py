@@ -20,17 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 FINGERPRINT = REPO / "tests" / "numerics_fingerprint.py"
 
 
-def _cpu_flags() -> set[str]:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("flags"):
-                return set(line.partition(":")[2].split())
-    except OSError:
-        pass
-    return set()
-
-
-FLAGS = _cpu_flags()
+FLAGS = numerics.cpu_info()[1]
 # Only kernels this CPU can execute: forcing one it lacks the instructions for kills the process.
 KERNELS = [kernel for kernel, needs in (("Prescott", "sse3"), ("Sandybridge", "avx"), ("Haswell", "avx2"),
                                         ("SkylakeX", "avx512f")) if needs in FLAGS or kernel == "Prescott"]

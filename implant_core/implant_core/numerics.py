@@ -208,24 +208,33 @@ def platform() -> dict[str, object]:
 
 
 @functools.cache
+def cpu_info() -> tuple[str, frozenset[str]]:
+    """The CPU's model name and instruction-set flags from /proc/cpuinfo (empty where there is none): which BLAS
+    kernels and SIMD paths this machine can be forced into, and what the platform record names."""
+    model, flags = "", frozenset()
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            for line in cpuinfo:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name":
+                    model = value.strip()
+                elif key.strip() == "flags":
+                    flags = frozenset(value.split())
+                    break
+    except OSError:
+        pass
+    return model, flags
+
+
+@functools.cache
 def _platform() -> dict[str, object]:
     import platform as stdlib_platform
 
     import mujoco
     from threadpoolctl import threadpool_info
 
-    cpu, flags = stdlib_platform.processor() or stdlib_platform.machine(), set()
-    try:
-        with open("/proc/cpuinfo") as cpuinfo:
-            for line in cpuinfo:
-                key, _, value = line.partition(":")
-                if key.strip() == "model name":
-                    cpu = value.strip()
-                elif key.strip() == "flags":
-                    flags = set(value.split())
-                    break
-    except OSError:
-        pass
+    cpu, flags = cpu_info()
+    cpu = cpu or stdlib_platform.processor() or stdlib_platform.machine()
     blas = next((info for info in threadpool_info() if info.get("user_api") == "blas"), {})
     return {
         "cpu": cpu,

@@ -18,6 +18,7 @@ import json
 import time
 from pathlib import Path
 
+import names
 import numpy as np
 
 from implant_core.bundle import ModelBundle, default_models_directory, shipped_bundle_path
@@ -50,14 +51,14 @@ def delayed_episode(bundle: ModelBundle, horizon: int, delay: int, seed: int, ki
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env", default="Hopper")
-    parser.add_argument("--setting", default="motor:0.2")
+    parser.add_argument("--env", type=names.environment, default="Hopper")
+    parser.add_argument("--setting", type=names.setting, default="motor:0.2")
     parser.add_argument("--horizons", nargs="+", type=int, default=[1, 2, 10])
     parser.add_argument("--delays", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     parser.add_argument("--out", default=str(ROOT / "results" / "realtime" / "delay_horizon.json"))
     args = parser.parse_args()
-    kind, sigma = args.setting.split(":")
+    kind, sigma = args.setting.kind, args.setting.sigma
     bundle = ModelBundle.load(shipped_bundle_path(default_models_directory(), args.env, "gail"))
     rows = []
     started = time.monotonic()
@@ -67,7 +68,7 @@ def main() -> None:
             for seed in args.seeds:
                 episode_return, length = delayed_episode(bundle, horizon, delay, seed, kind, float(sigma))
                 returns.append(episode_return)
-                print(f"{args.env} {args.setting} H={horizon} d={delay} seed {seed}: {episode_return:.0f} "
+                print(f"{args.env} {args.setting.label} H={horizon} d={delay} seed {seed}: {episode_return:.0f} "
                       f"({length} steps)", flush=True)
             rows.append({"H": horizon, "delay": delay, "returns": returns, "mean": float(np.mean(returns)),
                          "std": float(np.std(returns))})
@@ -76,7 +77,7 @@ def main() -> None:
         print(f"| {row['H']} | {row['delay']} | {', '.join(f'{r:.0f}' for r in row['returns'])} | "
               f"{row['mean']:.0f} ± {row['std']:.0f} |")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"env": args.env, "setting": args.setting, "seeds": args.seeds,
+    Path(args.out).write_text(json.dumps({"env": args.env, "setting": args.setting.label, "seeds": args.seeds,
                                           "rows": rows, "wall_s": time.monotonic() - started}, indent=2) + "\n")
 
 

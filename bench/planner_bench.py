@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 
 import mujoco
+import names
 import numpy as np
 
 from implant_core.bundle import ModelBundle, shipped_bundle_path
@@ -155,7 +156,7 @@ def compare_with(rev: str, args: argparse.Namespace) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--envs", nargs="+", default=list(ENV_NAMES))
+    parser.add_argument("--envs", nargs="+", type=names.environment, default=list(ENV_NAMES))
     parser.add_argument("--budgets", nargs="+", type=int, default=[2, 20, 100])
     parser.add_argument("--horizon", type=int, default=50)
     parser.add_argument("--repeats", type=int, default=5)

@@ -32,6 +32,7 @@ import sys
 import time
 from pathlib import Path
 
+import names
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -198,8 +199,8 @@ def plot(rows: list[dict], path: Path) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--envs", nargs="+", default=["Hopper", "Walker2d"])
-    parser.add_argument("--settings", nargs="+", default=["motor:0.2", "transition:0.005"])
+    parser.add_argument("--envs", nargs="+", type=names.environment, default=["Hopper", "Walker2d"])
+    parser.add_argument("--settings", nargs="+", type=names.setting, default=["motor:0.2", "transition:0.005"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     parser.add_argument("--threads-seeds", nargs="*", type=int, default=[0, 1, 2])
     parser.add_argument("--repeats", type=int, default=10)
@@ -229,7 +230,7 @@ def main() -> int:
     rows = []
     for env in args.envs:
         for setting in args.settings:
-            kind, sigma = setting.split(":")
+            kind, sigma = setting.kind, setting.sigma
             for seed in args.seeds:
                 rows.append(lockstep_cell(env, kind, float(sigma), seed))
                 variants = [("implant", [], ""), ("policy", [], "")]
@@ -239,14 +240,14 @@ def main() -> int:
                     row = realtime_run(out, env, method, kind, float(sigma), seed, args.domain_id, extra,
                                        max_steal=args.max_steal, label=label)
                     rows.append(row)
-                    print(f"{env} {setting} {row['method']} seed {seed}: return {row['return']:.0f} "
+                    print(f"{env} {setting.label} {row['method']} seed {seed}: return {row['return']:.0f} "
                           f"({row['length']} steps), on time {row['on_time_share']:.1%}, age p50 {row['age_p50']}, "
                           f"H p50 {row['horizon_p50']}, RTF {row['rtf']:.3f}, {row['wall_s']:.0f} s", flush=True)
                 if args.unrecorded:  # the recorder's share of two cores, measured by leaving it out
                     row = realtime_run(out, env, "implant", kind, float(sigma), seed, args.domain_id, record=False,
                                        max_steal=args.max_steal)
                     rows.append(row)
-                    print(f"{env} {setting} {row['method']} seed {seed}: return {row['return']:.0f} "
+                    print(f"{env} {setting.label} {row['method']} seed {seed}: return {row['return']:.0f} "
                           f"({row['length']} steps)", flush=True)
 
     contention_rows = []

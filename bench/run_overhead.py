@@ -25,6 +25,7 @@ from pathlib import Path
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
+import names  # noqa: E402
 from implant_eval.episode import run_episode  # noqa: E402
 
 from implant_bringup.run_config import RunConfig  # noqa: E402
@@ -60,8 +61,8 @@ def direct(env: str, method: str, steps: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--envs", nargs="+", default=["HalfCheetah", "Hopper"])
-    parser.add_argument("--method", default="policy")
+    parser.add_argument("--envs", nargs="+", type=names.environment, default=["HalfCheetah", "Hopper"])
+    parser.add_argument("--method", type=names.method, default="policy")
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", help="also write <out>.md and <out>.json")

@@ -28,6 +28,7 @@ from implant_ros.domain import reserve_domain_id  # noqa: E402
 
 os.environ.setdefault("ROS_DOMAIN_ID", str(reserve_domain_id()))
 
+import names  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks  # noqa: E402
@@ -158,7 +159,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--envs", nargs="+", default=list(ENV_NAMES))
+    parser.add_argument("--envs", nargs="+", type=names.environment, default=list(ENV_NAMES))
     parser.add_argument("--processes", type=int, nargs="+", default=[1, 2], choices=[1, 2])
     parser.add_argument("--priority", type=int, default=0,
                         help="run the loop under SCHED_FIFO at this priority, the scheduling implant-run's "

@@ -243,3 +243,39 @@ def test_implant_run_takes_implant_evals_spellings_of_methods_and_environments()
     assert RunConfig.load(None, ["method=GAIL-Reward-Only", "environment=WALKER2D"]).method == "reward_only"
     with pytest.raises(ValueError, match=r"method must be one of \['implant', 'policy', 'reward_only', 'expert'\]"):
         RunConfig.load(None, ["method=BC-Dropout"])
+
+
+def test_one_vocabulary_of_names_across_implant_train_implant_eval_and_the_benchmarks(tmp_path):
+    from implant_eval.sweep import setting_key
+
+    from implant_core.envs import canonical_env_name
+    from implant_core.perturbations import PerturbationConfig
+
+    assert [canonical_env_name(n) for n in ("hopper", "HALFCHEETAH", "Walker2d")] == ["Hopper", "HalfCheetah",
+                                                                                       "Walker2d"]
+    # The tables' labels, implant-eval's names and the benchmarks' kind:sigma are one setting each.
+    for spelling in ("motor 0.2", "motor:0.2", "Motor_0.2"):
+        assert PerturbationConfig.parse(spelling) == PerturbationConfig("motor", 0.2)
+        assert setting_key(spelling) == "motor 0.2"
+    assert setting_key("state_nuisance (test)") == "state_nuisance" and setting_key("CLEAN") == "clean"
+    with pytest.raises(ValueError, match="not one of the sweep's"):
+        setting_key("motor 0.3")
+    result = run("implant-eval", "sweep", "--settings", "wind 3", "--results", str(tmp_path / "r"))
+    assert result.returncode == 2 and "unknown setting 'wind 3'" in one_error_line(result, "implant-eval sweep: error")
+    result = run("implant-train", "expert", "--env", "hoper", "--out", str(tmp_path / "e"))
+    assert result.returncode == 2 and "Hopper, HalfCheetah, Walker2d" in one_error_line(result, "implant-train")
+    assert not (tmp_path / "e").exists()
+    for script, argument in (("planner_bench.py", ["--envs", "hoper"]), ("delay_horizon.py", ["--setting", "wind"]),
+                             ("run_overhead.py", ["--method", "implnt"])):
+        result = subprocess.run([sys.executable, str(REPO / "bench" / script), *argument], capture_output=True,
+                                text=True, timeout=120)
+        assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-2000:]
+        assert one_error_line(result, f"{script}: error: argument {argument[0]}")
+    sys.path.insert(0, str(REPO / "bench"))
+    try:
+        import names
+    finally:
+        sys.path.remove(str(REPO / "bench"))
+    assert [names.method(m) for m in ("IMPLANT", "gail", "GAIL-Reward-Only", "expert")] == [
+        "implant", "policy", "reward_only", "expert"]
+    assert names.setting("transition:0.005").label == "transition 0.005"

@@ -17,8 +17,8 @@ import sys
 import time
 from pathlib import Path
 
-from implant_core.envs import ENV_NAMES
-from implant_eval.sweep import METHODS, SETTINGS, available, grid, run_sweep
+from implant_core.envs import ENV_NAMES, canonical_env_name
+from implant_eval.sweep import METHODS, SETTINGS, available, grid, run_sweep, setting_key
 
 
 def _load(results: Path) -> list[dict]:
@@ -181,13 +181,13 @@ def _run(args: argparse.Namespace) -> int:
         path = write_experts(models, _load(Path(args.fresh)), Path(args.out))
         print(path.read_text(), end="")
         return 0
-    settings = canonical(args.settings, list(SETTINGS), "settings")
+    settings = [setting_key(s) for s in args.settings]
     if args.command == "sweep":
-        cells = grid(canonical(args.envs, ENV_NAMES, "environments"),
+        cells = grid([canonical_env_name(e) for e in args.envs],
                      canonical(args.methods, list(METHODS), "methods", METHOD_ALIASES), settings, args.seeds,
                      max_steps=args.max_steps, training_seeds=args.training_seeds)
     else:
-        cells = grid(canonical([args.env], ENV_NAMES, "environments"), ["IMPLANT"], settings, args.seeds,
+        cells = grid([canonical_env_name(args.env)], ["IMPLANT"], settings, args.seeds,
                      budget=args.budget, horizons=args.horizons, max_steps=args.max_steps)
     missing = [cell for cell in cells if not available(cell, models)]
     if len(missing) == len(cells):

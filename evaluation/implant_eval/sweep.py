@@ -40,6 +40,22 @@ SETTINGS = {
 }
 
 
+def setting_key(text: str) -> str:
+    """The sweep's name of a setting from any spelling :meth:`PerturbationConfig.parse` reads (``motor:0.1``,
+    ``Motor_0.1``, ``state_nuisance (test)``) or the name itself.
+
+    :raises ValueError: naming every setting of the sweep."""
+    by_label = {config.label: key for key, config in SETTINGS.items()}
+    known = f"settings: {', '.join(map(repr, SETTINGS))} (any case; motor:0.1 and motor_0.1 too)"
+    try:
+        label = PerturbationConfig.parse(text).label
+    except ValueError:
+        raise ValueError(f"unknown setting {text!r}; {known}") from None
+    if label not in by_label:
+        raise ValueError(f"setting {text!r} is not one of the sweep's; {known}")
+    return by_label[label]
+
+
 @dataclass(frozen=True)
 class Cell:
     """One episode of the sweep."""

@@ -6,6 +6,7 @@ one full episode. A YAML file overrides any of them, and ``--set section.key=val
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -18,7 +19,7 @@ import yaml
 
 from implant_bringup.paths import models_directory
 from implant_core.bundle import BundleError, ModelBundle, code_commit, shipped_bundle_path
-from implant_core.envs import ENV_NAMES, ENV_SPECS
+from implant_core.envs import ENV_NAMES, ENV_SPECS, canonical_env_name
 from implant_core.networks import NUMERICS, resolve_numerics
 from implant_core.numerics import platform
 from implant_core.perturbations import PerturbationConfig
@@ -186,8 +187,8 @@ class RunConfig:
         data = dict(data)
         # implant-eval's and the tables' spellings are accepted too: any case, IMPLANT, GAIL (its policy), ...
         if isinstance(data.get("environment"), str):
-            data["environment"] = {n.lower(): n for n in ENV_NAMES}.get(data["environment"].lower(),
-                                                                          data["environment"])
+            with contextlib.suppress(ValueError):  # an unknown one is refused by validate(), with the others
+                data["environment"] = canonical_env_name(data["environment"])
         if isinstance(data.get("method"), str):
             data["method"] = METHOD_ALIASES.get(data["method"].lower(), data["method"])
         unknown = set(data) - {f.name for f in dataclasses.fields(cls)}

@@ -144,6 +144,17 @@ ENV_SPECS: dict[str, EnvSpec] = {
 ENV_NAMES: tuple[str, ...] = tuple(ENV_SPECS)
 
 
+def canonical_env_name(name: str) -> str:
+    """An environment's name as the stack spells it, from any case (``hopper`` -> ``Hopper``): the one vocabulary
+    of implant-run, implant-eval, implant-train and the benchmarks.
+
+    :raises ValueError: naming every environment there is."""
+    by_key = {known.lower(): known for known in ENV_NAMES}
+    if not isinstance(name, str) or name.lower() not in by_key:
+        raise ValueError(f"unknown environment {name!r}; environments: {', '.join(ENV_NAMES)} (any case)")
+    return by_key[name.lower()]
+
+
 def _open_interval(x: np.ndarray, bounds: tuple[float, float]) -> np.ndarray:
     low, high = bounds
     return np.logical_and(low < x, x < high)

@@ -15,6 +15,7 @@ the state it is drawn for, so seeded runs repeat exactly, through the nodes or d
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +61,33 @@ class PerturbationConfig:
             raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
         if not isinstance(self.enabled, bool):
             raise ValueError(f"enabled must be true or false, got {self.enabled!r}")
+
+    @classmethod
+    def parse(cls, text: str) -> PerturbationConfig:
+        """A setting as tables, implant-eval and the benchmarks write it: ``clean``, ``motor 0.1`` (or ``motor:0.1``,
+        ``motor_0.1``), ``transition 0.005``, ``state_nuisance`` (test mode) or ``state_nuisance (train)``.
+
+        :raises ValueError: saying what a setting looks like."""
+        match = re.fullmatch(r"\s*([a-z_]+?)(?:[ :_=]([0-9.eE+-]+)|\s*\((train|test)\))?\s*", str(text).lower())
+        usage = ("a setting is clean, motor <sigma>, transition <sigma>, action_nuisance or state_nuisance "
+                 f"[(train)], e.g. 'motor 0.1' or 'motor:0.1'; got {text!r}")
+        if match is None:
+            raise ValueError(usage)
+        kind, sigma, mode = match.groups()
+        kind = "none" if kind == "clean" else kind
+        if kind in ("motor", "transition") and sigma is None:
+            raise ValueError(usage)
+        if kind not in ("motor", "transition") and sigma is not None:
+            raise ValueError(usage)
+        try:
+            config = cls(kind=kind, sigma=float(sigma or 0.0), mode=mode or "test")
+        except ValueError:
+            raise ValueError(usage) from None
+        try:
+            config.validate()
+        except ValueError as error:
+            raise ValueError(f"{usage}: {error}") from None
+        return config
 
     @property
     def label(self) -> str:

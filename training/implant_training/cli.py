@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from implant_core.envs import ENV_NAMES
+from implant_core.envs import ENV_NAMES, canonical_env_name
 
 NUISANCE_VARIANTS = {"none": "plain", "action": "action_nuisance", "state": "state_nuisance"}
 
@@ -175,6 +175,14 @@ def _pipeline(args: argparse.Namespace) -> None:
         raise SystemExit(1)
 
 
+def _environment(text: str) -> str:
+    """An argparse type: an environment's name in any case (``hopper`` -> ``Hopper``)."""
+    try:
+        return canonical_env_name(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="implant-train", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -184,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser = lambda *a, **k: add_parser(*a, formatter_class=argparse.ArgumentDefaultsHelpFormatter, **k)
 
     expert = sub.add_parser("expert", help="train a SAC or TQC expert on the true reward (resumable)")
-    expert.add_argument("--env", choices=ENV_NAMES, default="Hopper")
+    expert.add_argument("--env", type=_environment, choices=ENV_NAMES, default="Hopper")
     expert.add_argument("--algorithm", choices=["sac", "tqc"], default="sac",
                         help="sac (stable-baselines3) or tqc (sb3-contrib: higher MuJoCo returns per step)")
     expert.add_argument("--steps", type=int, default=1_000_000)
@@ -241,7 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     jobs = sub.add_parser("pipeline", help="every stage (expert, demonstrations, BC, GAIL and its variants) for "
                           "environments and training seeds, as Ray tasks (local, or a cluster's --address)")
-    jobs.add_argument("--env", nargs="+", choices=ENV_NAMES, default=["Hopper"])
+    jobs.add_argument("--env", nargs="+", type=_environment, choices=ENV_NAMES, default=["Hopper"])
     jobs.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds of BC and GAIL")
     jobs.add_argument("--stages", nargs="+", choices=STAGES, default=list(STAGES))
     jobs.add_argument("--models", default="models", help="where the bundles go (and are found: those are skipped)")

@@ -33,8 +33,13 @@ def test_launcher_runs_records_and_reports(tmp_path, cheetah_bundle):
     result = subprocess.run([RUN, "--env", "HalfCheetah", "--bundle", str(cheetah_bundle), "--steps", "150",
                              "--episodes", "2", "--perturbation", "transition", "--sigma", "0.01", "--set",
                              "budget=2", "--set", "horizon=3", "--set", f"domain_id={next_domain_id()}",
+                             "--set", "sim.resend_after=2", "--set", "planner.candidate_markers_period=0",
                              "--output", str(out), "--no-progress"], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    # The nodes' own parameters reach them through the params file the run writes (whole numbers as floats).
+    params = yaml.safe_load((out / "params.yaml").read_text())
+    assert params["implant_sim"]["ros__parameters"]["resend_after"] == 2.0
+    assert params["implant_planner"]["ros__parameters"]["candidate_markers_period"] == 0.0
     recording = read_recording(out / "run.mcap")
     assert recording.indexed and not recording.damage
     counts = recording.counts()
@@ -107,8 +112,9 @@ def _steps_recorded(path) -> int:
 def test_in_process_stack_runs_an_episode(tmp_path):
     bundle = ModelBundle.random("Hopper", seed=1, kind="gail").save(tmp_path / "hopper")
     config = RunConfig(environment="Hopper", method="implant", bundle=str(bundle), budget=3, horizon=4,
-                       max_episode_steps=50, output=str(tmp_path / "run"))
+                       max_episode_steps=50, output=str(tmp_path / "run"), nodes={"planner": {"mixture_prob": 0.25}})
     with InProcessStack(config, domain_id=next_domain_id()) as stack:
+        assert stack.nodes["planner"].get_parameter("mixture_prob").value == 0.25
         results = stack.run_episodes(2)
         again = stack.run_episodes(1)
         simulated_steps = stack.nodes["sim"].counters["steps"]
@@ -127,7 +133,7 @@ def test_bad_run_configuration_is_a_clear_error(tmp_path):
     result = subprocess.run([RUN, "--method", "magic"], capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "method must be one of" in result.stderr
     bad = tmp_path / "bad.yaml"
-    bad.write_text("planner: {budget: 3}\n")
+    bad.write_text("controller: {gain: 3}\n")
     result = subprocess.run([RUN, "--config", str(bad)], capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "unknown run settings" in result.stderr
 

@@ -28,6 +28,7 @@ import yaml
 from implant_bringup.container import ROLE_CLASSES
 from implant_bringup.lifecycle_manager import LifecycleError, LifecycleManager
 from implant_bringup.run_config import RunConfig, describe, run_domain_id
+from implant_bringup.schema import params_yaml
 from implant_bringup.stack import NODE_NAMES, node_parameters
 
 MODULES = {role: module for role, (module, _) in ROLE_CLASSES.items()}  # each node's own ``python -m``
@@ -90,8 +91,7 @@ class Launcher:
         self.check_realtime_priority()  # resolved before anything records the configuration (the bag's metadata)
         parameters = node_parameters(self.config)
         params_file = self.output / "params.yaml"
-        params_file.write_text(yaml.safe_dump({NODE_NAMES[name]: {"ros__parameters": values}
-                                               for name, values in parameters.items()}, sort_keys=False))
+        params_file.write_text(run_params_yaml(self.config, parameters))
         (self.output / "config.yaml").write_text(yaml.safe_dump(self.config.to_dict(), sort_keys=False))
         if self.attach:
             return
@@ -356,10 +356,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the recording an --output folder holds (refused otherwise)")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="print every node's parameters for this run as a params file (the one the run would "
+                             "write to <output>/params.yaml) and start nothing")
     parser.add_argument("--attach", action="store_true",
                         help="the nodes run already, unconfigured (e.g. compose services started with "
                              "autostart:=false): set their parameters, bring them up, run, bring them down")
     return parser
+
+
+def run_params_yaml(config: RunConfig, parameters: dict[str, dict] | None = None) -> str:
+    """The params file of a resolved run: every parameter of every node it starts, commented with its spec."""
+    return params_yaml(parameters if parameters is not None else node_parameters(config), [
+        f"implant-run: {describe(config)}",
+        "Every node's parameters for this run (their specs' defaults where the run sets nothing); use with",
+        "--ros-args --params-file, each node reads its own section."])
 
 
 def config_from_args(args: argparse.Namespace) -> RunConfig:
@@ -390,6 +401,13 @@ def resolve_config_path(name: str | None) -> str | None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.dry_run:
+        try:
+            print(run_params_yaml(config_from_args(args).resolved()), end="")
+        except (ValueError, OSError) as error:
+            print(f"implant-run: error: {error}", file=sys.stderr)
+            return 2
+        return 0
     try:
         launcher = Launcher(config_from_args(args), progress=not args.no_progress, attach=args.attach)
         launcher.claim_output(overwrite=args.overwrite)

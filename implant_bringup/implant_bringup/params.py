@@ -12,30 +12,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from implant_bringup.stack import NODE_NAMES, node_specs
+from implant_bringup.schema import node_specs, params_yaml
 
 PATH = Path(__file__).resolve().parent.parent / "params" / "defaults.yaml"
 
 
 def defaults_yaml() -> str:
-    lines = ["# Every node's parameters and defaults (generated from the node specs: python -m implant_bringup.params)",
-             "# Use with: implant_sim_node --ros-args --params-file defaults.yaml (each node reads its own section)."]
-    for role, specs in node_specs().items():
-        lines.append(f"{NODE_NAMES[role]}:")
-        lines.append("  ros__parameters:")
-        for spec in specs:
-            value = spec.default
-            text = ("true" if value else "false") if isinstance(value, bool) else \
-                f'"{value}"' if isinstance(value, str) else \
-                "[" + ", ".join(f'"{v}"' for v in value) + "]" if isinstance(value, list) else repr(value)
-            bounds = []
-            if spec.choices:
-                bounds.append("one of " + ", ".join(c or "''" for c in spec.choices))
-            if spec.low is not None:
-                bounds.append(f">= {spec.low:g}" + (f", <= {spec.high:g}" if spec.high is not None else ""))
-            note = f" ({'; '.join(bounds)})" if bounds else ""
-            lines.append(f"    {spec.name}: {text}  # {spec.description}{note}")
-    return "\n".join(lines) + "\n"
+    return params_yaml({role: {} for role in node_specs()}, [
+        "Every node's parameters and defaults (generated from the node specs: python -m implant_bringup.params)",
+        "Use with: implant_sim_node --ros-args --params-file defaults.yaml (each node reads its own section)."])
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,7 +1,10 @@
 """The run configuration shared by the launcher, the in-process stack and the container: one YAML file.
 
 Defaults are the README's main job: Hopper, the shipped IMPLANT (GAIL) bundle, lockstep, motor noise sigma 0.1,
-one full episode. A YAML file overrides any of them, and ``--set section.key=value`` overrides the file.
+one full episode. A YAML file overrides any of them, and ``--set section.key=value`` overrides the file. Every node
+parameter is reached the same way, under its node's role (``planner.mixture_prob``, ``sim.resend_after``; the
+schema is implant_bringup.schema): the run-level settings here are the ones that mean something for the run as a
+whole, and they set the node values they imply in one place (:func:`implant_bringup.stack.node_parameters`).
 """
 
 from __future__ import annotations
@@ -11,19 +14,20 @@ import dataclasses
 import json
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from implant_bringup.paths import models_directory
+from implant_bringup.schema import RUN_SETTINGS, check_node_overrides, spec_of, split_sections
 from implant_core.bundle import BundleError, ModelBundle, code_commit, shipped_bundle_path
-from implant_core.envs import ENV_NAMES, ENV_SPECS, canonical_env_name
-from implant_core.networks import NUMERICS, resolve_numerics
+from implant_core.envs import ENV_SPECS, canonical_env_name
+from implant_core.networks import resolve_numerics
 from implant_core.numerics import platform
 from implant_core.perturbations import PerturbationConfig
-from implant_core.planner import METHODS, ROLLOUT_POLICIES
+from implant_core.planner import METHODS
 
 
 def default_bundle(environment: str, method: str, models: str = "") -> str:
@@ -77,6 +81,8 @@ class RunConfig:
     :param markers: the robot (sim/robot_markers) and the planner's candidates (planner/candidates) as markers.
     :param output: run folder ('' = runs/<timestamp> in the working directory); the recording is <output>/run.mcap.
     :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = the environment's ROS_DOMAIN_ID, else a free one).
+    :param nodes: the nodes' own parameters, by role (``{"planner": {"mixture_prob": 0.3}}``; in YAML a ``planner:``
+        section, on the command line ``--set planner.mixture_prob=0.3``); the rest keep their specs' defaults.
     """
 
     environment: str = "Hopper"
@@ -110,40 +116,33 @@ class RunConfig:
     domain_id: int = -1
     startup_timeout_s: float = 60.0
     report: bool = True
+    nodes: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def validate(self) -> None:
         """Check every setting's type and range before anything starts.
 
         :raises ValueError: one line naming the first bad setting and what it accepts.
         """
-        _check(self, "environment", str, choices=ENV_NAMES)
-        _check(self, "method", str, choices=METHODS)
-        _check(self, "bundle", str)
-        _check(self, "models", str)
-        _check(self, "budget", int, low=0, note="0 = the environment's default")
-        _check(self, "horizon", int, low=-1, note="-1 = the environment's default")
-        _check(self, "gamma", float, low=-1.0, high=1.0, note="-1 = the bundle's")
+        # A setting that is a node parameter is checked by that parameter's spec (its range written once).
+        notes = {"budget": "0 = the environment's default", "horizon": "-1 = the environment's default",
+                 "gamma": "-1 = the bundle's", "deadline_ms": "0 = none in lockstep, 0.7 of the period in real time"}
+        for name, targets in RUN_SETTINGS.items():
+            if name in _RUN_RANGES:
+                continue
+            spec = spec_of(*targets[0])
+            _check(self, name, type(spec.default), choices=spec.choices or None, low=spec.low, high=spec.high,
+                   note=notes.get(name, ""))
         if -1.0 < self.gamma < 0.0:
             raise ValueError(f"gamma must be in [0, 1] or -1 (the bundle's), got {self.gamma}")
-        _check(self, "rollout_policy", str, choices=ROLLOUT_POLICIES)
-        _check(self, "seed", int, low=0)
-        _check(self, "episodes", int, low=1)
-        _check(self, "max_episode_steps", int, low=1)
-        _check(self, "mode", str, choices=("lockstep", "realtime"))
-        _check(self, "real_time_factor", float, low=0.0, strict=True)
-        _check(self, "deadline_ms", float, low=0.0, note="0 = none in lockstep, 0.7 of the period in real time")
-        _check(self, "realtime_priority", int, low=-1, high=99,
-               note="-1 = 50 where permitted, 0 = off, 1-99 = SCHED_FIFO priority")
-        for name in ("warm_start", "latency_compensation", "adaptive_horizon", "preempt", "record", "report",
-                     "markers", "recorder_yields"):
+        for name, (kind, low, high, note) in _RUN_RANGES.items():
+            _check(self, name, kind, low=low, high=high, note=note)
+        for name in ("record", "report", "recorder_yields"):
             _check(self, name, bool)
-        _check(self, "threads", int, low=-1, note="-1 = automatic, 0 = all cores")
-        _check(self, "compression", str, choices=("zstd", "lz4", "none"))
         _check(self, "composition", str, choices=("auto", "loop", "none"))
-        _check(self, "numerics", str, choices=("auto", *NUMERICS))
+        _check(self, "models", str)
         _check(self, "output", str)
-        _check(self, "domain_id", int, low=-1, high=101, note="-1 = the environment's, else from the process id")
         _check(self, "startup_timeout_s", float, low=0.0, strict=True)
+        check_node_overrides(self.nodes)
         if not isinstance(self.perturbation, PerturbationConfig):
             raise ValueError(f"perturbation must be a mapping of {_PERTURBATION_FIELDS}")
         try:
@@ -184,7 +183,7 @@ class RunConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunConfig:
-        data = dict(data)
+        data = split_sections(dict(data))
         # implant-eval's and the tables' spellings are accepted too: any case, IMPLANT, GAIL (its policy), ...
         if isinstance(data.get("environment"), str):
             with contextlib.suppress(ValueError):  # an unknown one is refused by validate(), with the others
@@ -218,16 +217,18 @@ class RunConfig:
                 raise ValueError(f"{path}: not a text file") from None
             if not isinstance(loaded, dict):
                 raise ValueError(f"{path}: a run configuration is a mapping")
-            _merge(data, loaded)
+            _merge(data, split_sections(loaded, str(path)))
         for item in overrides or []:
             key, sep, raw = item.partition("=")
             if not sep:
                 raise ValueError(f"override {item!r} is not key=value")
-            target = data
+            override: dict[str, Any] = {}
+            target = override
             *parents, leaf = key.split(".")
             for parent in parents:
                 target = target.setdefault(parent, {})
             target[leaf] = yaml.safe_load(raw)
+            _merge(data, split_sections(override))
         config = cls.from_dict(data)
         config.validate()
         return config
@@ -278,6 +279,8 @@ def _check(owner, name: str, kind: type, choices=None, low=None, high=None, stri
     if choices is not None and value not in choices:
         raise ValueError(f"{label} must be one of {list(choices)}, got {value!r}")
     extra = f" ({note})" if note else ""
+    if low is not None and high is not None and not strict and not low <= value <= high:
+        raise ValueError(f"{label} must be in [{low:g}, {high:g}]{extra}, got {value!r}")
     if low is not None and (value <= low if strict else value < low):
         raise ValueError(f"{label} must be {'>' if strict else '>='} {low}{extra}, got {value!r}")
     if high is not None and value > high:
@@ -285,6 +288,14 @@ def _check(owner, name: str, kind: type, choices=None, low=None, high=None, stri
 
 
 _PERTURBATION_FIELDS = [f.name for f in dataclasses.fields(PerturbationConfig)]
+# Run-level settings with a range of their own: the run's sentinels (threads -1: automatic) or what a run needs
+# (at least one episode; the simulator's 0 means no limit) differ from the node parameter they set.
+_RUN_RANGES = {
+    "threads": (int, -1, None, "-1 = automatic, 0 = all cores"),
+    "episodes": (int, 1, None, ""),
+    "realtime_priority": (int, -1, 99, "-1 = 50 where permitted, 0 = off, 1-99 = SCHED_FIFO priority"),
+    "domain_id": (int, -1, 101, "-1 = the environment's, else from the process id"),
+}
 _KIND_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}
 
 

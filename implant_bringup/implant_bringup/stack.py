@@ -31,68 +31,56 @@ from rclpy.qos import QoSProfile
 
 from implant_bringup.lifecycle_manager import BRINGUP_ORDER, LifecycleError, LifecycleManager
 
-__all__ = ["EpisodeResult", "InProcessStack", "LifecycleError", "RunMonitor", "node_parameters"]
+__all__ = ["NODE_NAMES", "EpisodeResult", "InProcessStack", "LifecycleError", "RunMonitor", "node_parameters",
+           "node_specs"]
 from implant_bringup.run_config import RunConfig, run_domain_id, run_metadata
+from implant_bringup.schema import NODE_NAMES, ROLES, RUN_SETTINGS, node_specs
 from implant_core.bundle import ModelBundle
 from implant_msgs.msg import EpisodeStep, PlannerDiagnostics
 from implant_msgs.srv import ResetEpisode
 from implant_ros import topics
 from implant_ros.executor import LeanExecutor, tighten_timer_slack
-from implant_ros.managed import AUTOSTART, DIAGNOSTICS_PERIOD, ParameterSpec, check_parameters
+from implant_ros.managed import check_parameters
 from implant_ros.qos import LOOP_QOS
 from implant_ros.tap import TAP_SUFFIX, Tap
 
-NODE_NAMES = {"sim": "implant_sim", "perturbation": "implant_perturbation", "planner": "implant_planner",
-              "recorder": "implant_recorder"}
-
 
 def node_parameters(config: RunConfig) -> dict[str, dict]:
-    """Each node's parameters for a resolved run configuration (role -> name -> value), checked against the
-    nodes' parameter specs.
+    """Each node's parameters for a resolved run configuration (role -> name -> value): what the run-level settings
+    imply (implant_bringup.schema.RUN_SETTINGS), then the run's own values of the nodes' parameters
+    (``config.nodes``), checked against the nodes' parameter specs.
 
     :raises ValueError: when a value is one a node would refuse (a bug here, or a spec that changed).
     """
+    roles = [role for role in ROLES if role != "recorder" or config.record]
+    parameters: dict[str, dict] = {role: {"autostart": False} for role in roles}
+    for setting, targets in RUN_SETTINGS.items():
+        for role, name in targets:
+            if role in parameters:
+                parameters[role][name] = getattr(config, setting)
     p = config.perturbation
-    parameters = {
-        "sim": {"environment": config.environment, "seed": config.seed, "mode": config.mode,
-                "real_time_factor": config.real_time_factor, "max_episode_steps": config.max_episode_steps,
-                "auto_reset": True, "episodes": config.episodes,
-                "expect_state_perturbation": config.mode == "lockstep",
-                "publish_markers": config.markers, "autostart": False},
-        "perturbation": {"environment": config.environment, "kind": p.kind, "sigma": float(p.sigma),
-                         "threshold": float(p.threshold), "mode": p.mode, "seed": p.seed, "enabled": p.enabled,
-                         "per_state_transition_noise": config.mode == "realtime", "autostart": False},
-        "planner": {"bundle": config.bundle, "environment": config.environment, "method": config.method,
-                    "budget": config.budget, "horizon": config.horizon, "gamma": float(config.gamma),
-                    "rollout_policy": config.rollout_policy, "seed": config.seed, "threads": config.threads,
-                    "deadline_ms": float(config.deadline_ms), "mode": config.mode,
-                    "real_time_factor": float(config.real_time_factor), "warm_start": config.warm_start,
-                    "latency_compensation": config.latency_compensation,
-                    "adaptive_horizon": config.adaptive_horizon, "preempt": config.preempt,
-                    "numerics": config.numerics, "publish_candidates": config.markers, "autostart": False},
-    }
+    parameters["perturbation"].update(kind=p.kind, sigma=float(p.sigma), threshold=float(p.threshold), mode=p.mode,
+                                      seed=p.seed, enabled=p.enabled)
+    # What the mode implies, unless the run says otherwise: in lockstep the simulator waits for each step's state
+    # perturbation (so that runs repeat exactly); in real time transition noise is drawn per state.
+    parameters["sim"].update(auto_reset=True, expect_state_perturbation=config.mode == "lockstep")
+    parameters["perturbation"]["per_state_transition_noise"] = config.mode == "realtime"
     if config.record:
-        parameters["recorder"] = {"output": str(Path(config.output) / "run.mcap"), "compression": config.compression,
-                                  "run_metadata": json.dumps(run_metadata(config), default=str),
-                                  "autostart": False}
+        parameters["recorder"].update(output=str(Path(config.output) / "run.mcap"),
+                                      run_metadata=json.dumps(run_metadata(config), default=str))
+    for role, values in config.nodes.items():
+        if role in parameters:
+            parameters[role].update(values)
     specs = node_specs()
     for role, values in parameters.items():
+        for spec in specs[role]:  # a whole number given for a float parameter (ROS refuses an integer there)
+            value = values.get(spec.name)
+            if isinstance(spec.default, float) and isinstance(value, int) and not isinstance(value, bool):
+                values[spec.name] = float(value)
         problems = check_parameters(specs[role], values)
         if problems:
             raise ValueError(f"{NODE_NAMES[role]}: {'; '.join(problems)}")
     return parameters
-
-
-def node_specs() -> dict[str, list[ParameterSpec]]:
-    """Every node's parameter specs, by role (what params files and compose files are checked against)."""
-    from implant_perturbation_node import perturbation_node
-    from implant_planner_node import planner_node
-    from implant_recording import recorder
-    from implant_sim_node import sim_node
-
-    common = [AUTOSTART, DIAGNOSTICS_PERIOD]
-    return {"sim": sim_node.PARAMETERS + common, "perturbation": perturbation_node.PARAMETERS + common,
-            "planner": planner_node.PARAMETERS + common, "recorder": recorder.PARAMETERS + common}
 
 
 def expected_connections(config: RunConfig) -> dict[str, set[str]]:

@@ -43,6 +43,11 @@ def plan_row(plan: np.ndarray, target_step: int, step: int) -> np.ndarray:
     return plan[min(max(step - target_step, 0), len(plan) - 1)]
 
 
+# The ranges the planner node's parameters take too (written once, here).
+DEADLINE_FRACTION_RANGE = (0.01, 1.0)  # of the simulator's period
+REAL_TIME_FACTOR_RANGE = (1e-3, 1e3)  # sim seconds per wall second
+
+
 @dataclass(frozen=True)
 class RealtimeConfig:
     """How the agent schedules its plans.
@@ -78,8 +83,9 @@ class RealtimeConfig:
             raise ValueError(f"period_s must be > 0, got {self.period_s}")
         if self.deadline_s is not None and not self.deadline_s > 0:
             raise ValueError(f"deadline_s must be > 0, got {self.deadline_s}")
-        if not 0 < self.deadline_fraction <= 10:
-            raise ValueError(f"deadline_fraction must be in (0, 10], got {self.deadline_fraction}")
+        low, high = DEADLINE_FRACTION_RANGE
+        if not low <= self.deadline_fraction <= high:
+            raise ValueError(f"deadline_fraction must be in [{low:g}, {high:g}], got {self.deadline_fraction}")
         if self.transport_s < 0:
             raise ValueError(f"transport_s must be >= 0, got {self.transport_s}")
         if self.delay_window < 1 or self.max_delay_steps < 0:

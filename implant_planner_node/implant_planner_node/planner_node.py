@@ -31,7 +31,13 @@ from implant_core.envs import ENV_NAMES, Environment, Simulation
 from implant_core.networks import NUMERICS, resolve_numerics
 from implant_core.observations import ObservationVariant
 from implant_core.planner import FALLBACKS, METHODS, ROLLOUT_POLICIES, Decision, Planner, PlannerConfig
-from implant_core.realtime import RealtimeAgent, RealtimeConfig, RealtimeDecision
+from implant_core.realtime import (
+    DEADLINE_FRACTION_RANGE,
+    REAL_TIME_FACTOR_RANGE,
+    RealtimeAgent,
+    RealtimeConfig,
+    RealtimeDecision,
+)
 from implant_msgs.msg import ActionCommand, EpisodeStep, NuisanceFeatures, PlannerDiagnostics
 from implant_ros import topics
 from implant_ros.conversions import dt_ns, make_action_command, ns_from_time, state_from_joint_state, time_from_ns
@@ -65,9 +71,9 @@ PARAMETERS = [
     ParameterSpec("mode", "lockstep", "lockstep (one full plan per state) or realtime (anytime, on a thread of its "
                   "own)", choices=MODES),
     ParameterSpec("real_time_factor", 1.0, "realtime: the simulator's real-time factor (the period is dt / factor)",
-                  low=1e-3, high=1e3),
-    ParameterSpec("deadline_fraction", 0.7, "realtime: the default deadline as a fraction of the period", low=0.01,
-                  high=1.0),
+                  *REAL_TIME_FACTOR_RANGE),
+    ParameterSpec("deadline_fraction", 0.7, "realtime: the default deadline as a fraction of the period",
+                  *DEADLINE_FRACTION_RANGE),
     ParameterSpec("warm_start", True, "realtime: candidate 0 is the previous best plan, shifted"),
     ParameterSpec("latency_compensation", True, "realtime: plan from the state predicted for when the action acts"),
     ParameterSpec("adaptive_horizon", True, "realtime: fit the horizon to the deadline (at most 'horizon')"),

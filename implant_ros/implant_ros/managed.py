@@ -73,23 +73,28 @@ class ParameterSpec:
                 from_value=int(self.low), to_value=int(self.high if self.high is not None else 2**63 - 1), step=0)]
         return descriptor
 
-    def check(self, value: Any) -> str | None:
-        """Why ``value`` is refused, or None when it is accepted."""
+    def check(self, value: Any, label: str | None = None) -> str | None:
+        """Why ``value`` is refused, or None when it is accepted (``label``: how the message names the parameter)."""
+        label = label or f"parameter '{self.name}'"
         if self.choices and value not in self.choices:
-            return f"parameter '{self.name}': {value!r} is not one of {list(self.choices)}"
+            return f"{label}: {value!r} is not one of {list(self.choices)}"
         if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if self.low is not None and self.high is not None and not self.low <= value <= self.high:
+                return f"{label} must be in [{self.low:g}, {self.high:g}], got {value}"
             if self.low is not None and value < self.low:
-                return f"parameter '{self.name}' must be >= {self.low}, got {value}"
+                return f"{label} must be >= {self.low}, got {value}"
             if self.high is not None and value > self.high:
-                return f"parameter '{self.name}' must be <= {self.high}, got {value}"
+                return f"{label} must be <= {self.high}, got {value}"
         return None
 
 
-def check_parameters(specs: list[ParameterSpec], values: dict[str, Any]) -> list[str]:
+def check_parameters(specs: list[ParameterSpec], values: dict[str, Any], prefix: str | None = None) -> list[str]:
     """Every problem of ``values`` against ``specs``: unknown names, wrong types, refused values (for launchers
-    and tests that write a node's parameters without starting it)."""
+    and tests that write a node's parameters without starting it). ``prefix`` names them ``<prefix><name>``
+    (``planner.mixture_prob``) instead of ``parameter '<name>'``."""
     by_name = {s.name: s for s in specs}
-    problems = [f"unknown parameter '{name}'" for name in values if name not in by_name]
+    label = (lambda name: f"parameter '{name}'") if prefix is None else (lambda name: f"{prefix}{name}")
+    problems = [f"unknown {label(name)}" for name in values if name not in by_name]
     for name, value in values.items():
         spec = by_name.get(name)
         if spec is None:
@@ -97,9 +102,11 @@ def check_parameters(specs: list[ParameterSpec], values: dict[str, Any]) -> list
         expected = type(spec.default)
         same = isinstance(value, expected) and (expected is bool) == isinstance(value, bool)
         if not same and not (expected is float and isinstance(value, int) and not isinstance(value, bool)):
-            problems.append(f"parameter '{name}' must be a {expected.__name__}, got {value!r}")
+            kind = {bool: "true or false", list: "a list", float: "a number", int: "an integer",
+                    str: "a string"}.get(expected, f"a {expected.__name__}")
+            problems.append(f"{label(name)} must be {kind}, got {value!r}")
             continue
-        reason = spec.check(value)
+        reason = spec.check(value, label(name))
         if reason:
             problems.append(reason)
     return problems

@@ -41,7 +41,7 @@ from std_srvs.srv import SetBool
 from visualization_msgs.msg import MarkerArray
 
 from implant_core.envs import ENV_NAMES, Environment, Simulation, StepResult
-from implant_core.realtime import plan_row
+from implant_core.realtime import REAL_TIME_FACTOR_RANGE, plan_row
 from implant_msgs.msg import ActionCommand, EpisodeStep, StatePerturbation
 from implant_msgs.srv import ResetEpisode, StepSimulation
 from implant_ros import topics
@@ -89,7 +89,7 @@ PARAMETERS = [
     ParameterSpec("environment", "Hopper", "the environment to simulate", choices=ENV_NAMES),
     ParameterSpec("seed", 0, "seed of the first episode's initial state (later episodes continue it)", low=0),
     ParameterSpec("mode", "lockstep", "lockstep (step once per command) or realtime (wall-clock rate)", choices=MODES),
-    ParameterSpec("real_time_factor", 1.0, "realtime mode: sim seconds per wall second", low=1e-3, high=1e3),
+    ParameterSpec("real_time_factor", 1.0, "realtime mode: sim seconds per wall second", *REAL_TIME_FACTOR_RANGE),
     ParameterSpec("max_episode_steps", 1000, "steps after which an episode is truncated", low=1, reconfigure=False),
     ParameterSpec("auto_reset", True, "start the next episode when one ends", reconfigure=False),
     ParameterSpec("episodes", 0, "episodes to run from the last reset request: once that many have ended the "

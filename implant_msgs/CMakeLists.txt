@@ -29,6 +29,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/NuisanceFeatures.msg"
   "msg/PlannerDiagnostics.msg"
   "msg/StatePerturbation.msg"
+  "srv/ManageLifecycleNodes.srv"
   "srv/ResetEpisode.srv"
   "srv/StepSimulation.srv"
   DEPENDENCIES std_msgs sensor_msgs

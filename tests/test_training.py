@@ -88,14 +88,15 @@ def test_expert_export_matches_sb3_and_resume_continues(tmp_path, algorithm):
 
 
 def test_export_expert_of_a_run_without_its_checkpoint_says_so(tmp_path):
-    from implant_training.cli import main
+    from implant_training.cli import UsageError, main
 
-    with pytest.raises(SystemExit, match="has no best_actor.pt"):
+    # Called with arguments (as a library, the pipeline's way) a user's mistake is raised; implant-train prints it.
+    with pytest.raises(UsageError, match="has no best_actor.pt"):
         main(["export-expert", "--run", str(tmp_path / "nothing"), "--out", str(tmp_path / "bundle")])
     config = ExpertConfig(env="Hopper", total_steps=150, learning_starts=100, buffer_size=1000, checkpoint_every=150,
                           eval_every=10_000, batch_size=32, net_arch=(32, 32))
     train_expert(config, tmp_path / "run")
-    with pytest.raises(SystemExit, match="--checkpoint last exports the latest"):
+    with pytest.raises(UsageError, match="--checkpoint last exports the latest"):
         main(["export-expert", "--run", str(tmp_path / "run"), "--out", str(tmp_path / "bundle")])
     assert main(["export-expert", "--run", str(tmp_path / "run"), "--out", str(tmp_path / "bundle"),
                  "--checkpoint", "last", "--eval-episodes", "1"]) in (0, None)

@@ -14,8 +14,7 @@ from implant_training.jobs import SHIPPED_GAIL_STEPS, SHIPPED_VARIANT_STEPS, Bud
 ray = pytest.importorskip("ray")
 from ray.cluster_utils import Cluster  # noqa: E402
 
-TINY = Budgets(expert_steps=300, expert_extra=["--learning-starts", "100", "--eval-every", "300",
-                                               "--checkpoint-every", "300", "--buffer-size", "1000"],
+TINY = Budgets(expert_steps=300, expert_learning_starts=100, expert_eval_every=300, expert_buffer_size=1000,
                export_checkpoint="last", eval_episodes=1, demo_episodes=4, bc_steps=30, gail_steps=1024,
                variant_steps=1024, n_steps=512)
 
@@ -48,8 +47,9 @@ def test_the_pipeline_orders_every_job_after_its_inputs():
     # the plain baselines alone (the grid over training seeds): BC, BC-Dropout and GAIL at the shipped budgets
     plain = pipeline("Hopper", [1], Budgets(), ("bc", "gail"))
     assert sorted(j.product for j in plain) == ["hopper/seed1/bc", "hopper/seed1/bc_dropout", "hopper/seed1/gail"]
-    steps = {env: next(j for j in pipeline(env, [0], Budgets(), ("gail",))).commands[0] for env in SHIPPED_GAIL_STEPS}
-    assert {env: int(c[c.index("--steps") + 1]) for env, c in steps.items()} == SHIPPED_GAIL_STEPS
+    steps = {env: next(j for j in pipeline(env, [0], Budgets(), ("gail",))).calls[0][1]["config"].total_steps
+             for env in SHIPPED_GAIL_STEPS}
+    assert steps == SHIPPED_GAIL_STEPS
     # ... which are what the shipped bundles' cards say they were trained for
     root = Path(__file__).resolve().parents[1] / "models"
     for env, budgets in ((e, (SHIPPED_GAIL_STEPS[e], SHIPPED_VARIANT_STEPS[e])) for e in SHIPPED_GAIL_STEPS):
@@ -76,8 +76,9 @@ def test_training_jobs_run_on_a_two_node_ray_cluster_and_land_in_models(cluster,
     card = ModelBundle.load(models / "hopper/seed1/gail").card
     assert card["seed"] == 1
     # The card names the command as run from the repository, not the worker's folders nor Ray's own arguments.
-    assert card["command"].startswith("implant-train gail --demos models/hopper/demos.npz --seed 1 ")
-    assert "--run training_runs/hopper_gail_s1 --out models/hopper/seed1/gail" in card["command"]
+    assert card["command"].startswith("implant-train gail --demos models/hopper/demos.npz ")
+    assert " --seed 1 " in card["command"] and " --steps 1024 " in card["command"]
+    assert card["command"].endswith("--run training_runs/hopper_gail_s1 --out models/hopper/seed1/gail")
     assert str(tmp_path) not in json.dumps(ModelBundle.load(models / "hopper/expert").card)
     assert json.loads((models / "hopper/gail/bundle.json").read_text())["kind"] == "gail"
     assert (models / "hopper/demos.npz").exists() and (runs / "hopper_gail_s1").is_dir()
@@ -113,6 +114,7 @@ def test_a_sweep_runs_on_the_two_node_cluster_as_on_one_machine(cluster, tmp_pat
 
 @pytest.mark.timeout(600)
 def test_a_failed_job_is_named_and_the_others_land(cluster, tmp_path):
+    from implant_training.configs import BCConfig
     from implant_training.demos import record_demonstrations
     from implant_training.jobs import Job, JobsFailed
 
@@ -121,11 +123,49 @@ def test_a_failed_job_is_named_and_the_others_land(cluster, tmp_path):
     expert.policy.mean_net.weights[-1] *= 0.1  # calm actions: episodes of a few dozen steps
     (models / "hopper").mkdir(parents=True)
     record_demonstrations(expert, episodes=4, seed=0).save(models / "hopper/demos.npz")
-    bc = ["bc", "--demos", "{models}/hopper/demos.npz", "--steps", "20", "--eval-episodes", "1"]
-    jobs = [Job("good", [bc + ["--out", "{models}/hopper/bc"]], "hopper/bc", ["hopper/demos.npz"]),
-            Job("bad", [bc + ["--trajectories", "99", "--out", "{models}/hopper/bc_dropout"]], "hopper/bc_dropout",
-                ["hopper/demos.npz"])]
+    bc = {"demos": "{models}/hopper/demos.npz", "eval_episodes": 1}
+    jobs = [Job("good", [("bc", {**bc, "config": BCConfig(steps=20), "out": "{models}/hopper/bc"})], "hopper/bc",
+                ["hopper/demos.npz"]),
+            Job("bad", [("bc", {**bc, "config": BCConfig(steps=20, demo_trajectories=99),
+                                "out": "{models}/hopper/bc_dropout"})], "hopper/bc_dropout", ["hopper/demos.npz"])]
     with pytest.raises(JobsFailed, match="bad: .*99 trajectories requested") as failure:
         run_jobs(jobs, models, tmp_path / "runs", progress=False)
     assert [r["product"] for r in failure.value.records] == ["hopper/bc"]
     assert ModelBundle.load(models / "hopper/bc").kind == "bc" and not (models / "hopper/bc_dropout").exists()
+
+
+def test_the_training_options_come_from_the_configurations_and_the_cards_name_the_equivalent_command():
+    import dataclasses
+
+    from implant_training.arguments import option, options_of
+    from implant_training.cli import build_parser
+    from implant_training.configs import BCConfig, ExpertConfig, GailConfig
+    from implant_training.stages import command_words
+
+    parser = build_parser()
+    subcommands = parser._subparsers._group_actions[0].choices
+    for command, config in (("expert", ExpertConfig), ("bc", BCConfig), ("gail", GailConfig), ("pipeline", Budgets)):
+        flags = {a.dest: a for a in subcommands[command]._actions}
+        for field in options_of(config):  # every field an option, with the field's own default and help
+            assert field.name in flags, (command, field.name)
+            default = field.default if field.default is not dataclasses.MISSING else field.default_factory()
+            assert flags[field.name].default == default and flags[field.name].help.startswith(
+                field.metadata["help"]), (command, field.name)
+    # A command line reads back into the configuration it shows, and a job's card says that command line.
+    args = parser.parse_args(["gail", "--demos", "d.npz", "--run", "r", "--out", "o", "--steps", "5000",
+                              "--expert-noise", "0.05", "--target-kl", "0.02", "--trajectories", "2"])
+    from implant_training.arguments import from_options
+
+    config = from_options(GailConfig, args)
+    assert (config.total_steps, config.expert_noise, config.target_kl, config.demo_trajectories) == (5000, 0.05,
+                                                                                                      0.02, 2)
+    words = command_words("gail", {"demos": "d.npz", "config": config, "nuisance": "none", "eval_episodes": 10,
+                                   "run": "r", "out": "o"})
+    assert from_options(GailConfig, parser.parse_args(words)) == config
+    expert = from_options(ExpertConfig, parser.parse_args(["expert", "--env", "walker2d", "--net-arch", "64", "64",
+                                                           "--out", "x"]))
+    assert expert.env == "Walker2d" and expert.net_arch == (64, 64)
+    # A stage call naming a setting that is not there fails where the jobs are made, not inside a worker.
+    with pytest.raises(TypeError, match="unexpected keyword argument 'stepz'"):
+        BCConfig(stepz=10)
+    assert option(3, "x").metadata["help"] == "x"

@@ -16,6 +16,7 @@ from implant_core.bundle import ModelBundle
 from implant_core.envs import Environment
 from implant_core.networks import GaussianPolicy, ObservationNormalizer
 from implant_training.common import CsvLog
+from implant_training.configs import BCConfig  # noqa: F401 (re-exported beside train_bc)
 from implant_training.export import bundle, linears, mlp_from_linears, torch_float32
 
 

@@ -10,7 +10,7 @@ SB3's own ``save``/``load`` cloudpickles parts of the model; our checkpoints hol
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -29,28 +29,7 @@ from implant_training.common import (
     evaluate_policy_fn,
     set_torch_threads,
 )
-
-
-@dataclass
-class ExpertConfig:
-    """Hyperparameters of the expert (SB3 defaults, rl-zoo's learning_starts; TQC: sb3-contrib's defaults)."""
-
-    env: str = "Hopper"
-    algorithm: str = "sac"
-    total_steps: int = 1_000_000
-    seed: int = 0
-    learning_rate: float = 3e-4
-    buffer_size: int = 1_000_000
-    batch_size: int = 256
-    learning_starts: int = 10_000
-    gamma: float = 0.99
-    tau: float = 0.005
-    net_arch: tuple[int, ...] = (256, 256)
-    checkpoint_every: int = 20_000
-    eval_every: int = 10_000
-    eval_episodes: int = 5
-    threads: int = 1
-
+from implant_training.configs import ExpertConfig
 
 # Settings a resumed run may change; every other one must match the run being resumed.
 _RESUMABLE = {"total_steps", "threads", "checkpoint_every", "eval_every", "eval_episodes"}

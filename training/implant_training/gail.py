@@ -19,7 +19,7 @@ dicts (``torch.load(weights_only=True)``); an interrupted run resumes from the l
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import gymnasium as gym
@@ -43,46 +43,8 @@ from implant_training.common import (
     claim_run_directory,
     set_torch_threads,
 )
+from implant_training.configs import GailConfig
 from implant_training.export import bundle, linears, mlp_from_linears, policy_from_sb3_actor_critic
-
-# Table 5 of the paper, per environment.
-PAPER_HYPERPARAMETERS = {
-    "Hopper": {"n_steps": 1024, "cg_damping": 0.01, "n_critic_updates": 3, "gae_lambda": 0.98, "gamma": 0.99},
-    "HalfCheetah": {"n_steps": 50_000, "cg_damping": 0.1, "n_critic_updates": 5, "gae_lambda": 0.97,
-                    "gamma": 0.995},
-    "Walker2d": {"n_steps": 50_000, "cg_damping": 0.1, "n_critic_updates": 5, "gae_lambda": 0.97, "gamma": 0.995},
-}
-
-
-@dataclass
-class GailConfig:
-    env: str = "Hopper"
-    variant: str = "plain"
-    total_steps: int = 1_000_000
-    seed: int = 0
-    expert_noise: float = 0.0
-    n_steps: int | None = None  # None: the paper's batch size for the environment
-    target_kl: float = 0.01
-    cg_max_steps: int = 10
-    critic_learning_rate: float = 3e-4
-    critic_batch_size: int = 128
-    generator_steps: int = 3
-    discriminator_steps: int = 1
-    discriminator_learning_rate: float = 3e-4
-    discriminator_entropy: float = 0.01
-    discriminator_batch_size: int = 128
-    hidden: int = 100
-    demo_trajectories: int = 4
-    demo_every: int = 20
-    checkpoint_every: int = 50_000
-    threads: int = 1
-
-    def trpo_kwargs(self) -> dict:
-        paper = dict(PAPER_HYPERPARAMETERS[self.env])
-        if self.n_steps is not None:
-            paper["n_steps"] = self.n_steps
-        return paper
-
 
 _RESUMABLE = {"total_steps", "checkpoint_every", "threads"}
 

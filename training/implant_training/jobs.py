@@ -3,8 +3,9 @@
     implant-train pipeline --env Hopper --seeds 0 1 2                        # a local Ray, every core
     implant-train pipeline --env Hopper Walker2d --address ray://head:10001 # a cluster
 
-One job is one ``implant-train`` subcommand (expert, export-expert, demos, bc, gail), run inside a Ray worker with
-the same arguments as on the command line, so each resumes from its checkpoints exactly as it does there. Jobs wait
+One job is one or two calls of a training stage (implant_training.stages: expert, export-expert, demos, bc, gail),
+the functions the ``implant-train`` subcommands run, with the configurations checked when the jobs are made, so each
+resumes from its checkpoints exactly as it does on the command line; its card names the equivalent command. Jobs wait
 for the ones whose products they read (export for the expert, demonstrations for the export, BC and GAIL for the
 demonstrations); the products (model bundles and the demonstrations: a few hundred kB each) travel as bytes, so a
 job may run on any node, and the driver writes each product into ``models/`` as soon as it is done, card included.
@@ -23,38 +24,47 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from implant_training.arguments import option
+from implant_training.configs import BCConfig, ExpertConfig, GailConfig
+
 STAGES = ("expert", "demos", "bc", "gail", "variants")
 # What the shipped GAIL bundles were trained for (their cards): Hopper's reward model needs the longest.
 SHIPPED_GAIL_STEPS = {"Hopper": 2_000_000, "Walker2d": 1_500_000, "HalfCheetah": 1_000_000}
 SHIPPED_VARIANT_STEPS = {"Hopper": 1_000_000, "Walker2d": 500_000, "HalfCheetah": 500_000}
-GAIL_VARIANTS = [("gail_expert_noise", ["--expert-noise", "0.05"]), ("gail_state_nuisance", ["--nuisance", "state"]),
-                 ("gail_action_nuisance", ["--nuisance", "action"])]
+GAIL_VARIANTS = [("gail_expert_noise", {"expert_noise": 0.05}, "none"), ("gail_state_nuisance", {}, "state"),
+                 ("gail_action_nuisance", {}, "action")]
 
 
 @dataclass
 class Budgets:
-    """Training budgets (the defaults are what the shipped models used; tests pass tiny ones)."""
+    """Training budgets of ``implant-train pipeline`` (the defaults are what the shipped models used; tests pass
+    tiny ones); each field is one of its options."""
 
-    expert_steps: int = 1_000_000
-    expert_algorithm: str = "sac"
-    expert_extra: list[str] = field(default_factory=list)  # e.g. --learning-starts for a smoke run
-    export_checkpoint: str = "best"
-    eval_episodes: int = 10
-    demo_episodes: int = 10
-    bc_steps: int = 20_000
-    gail_steps: int | None = None  # None: the shipped bundles' (SHIPPED_GAIL_STEPS)
-    variant_steps: int | None = None  # None: the shipped variants' (SHIPPED_VARIANT_STEPS)
-    n_steps: int | None = None  # TRPO batch (None: the shipped bundles', 1024 for Hopper, 5000 otherwise)
-    threads: int = 1
+    expert_steps: int = option(1_000_000, "the expert's environment steps")
+    expert_algorithm: str = option("sac", "the expert's algorithm", choices=("sac", "tqc"))
+    expert_learning_starts: int = option(10_000, "the expert's random steps before its first update")
+    expert_eval_every: int = option(10_000, "steps between the expert's evaluations (and checkpoints)")
+    expert_buffer_size: int = option(1_000_000, "the expert's replay buffer")
+    export_checkpoint: str = option("best", "which of the expert's actors is exported", choices=("best", "last"))
+    eval_episodes: int = option(10, "episodes of each bundle's evaluation (its card)")
+    demo_episodes: int = option(10, "expert trajectories recorded")
+    bc_steps: int = option(20_000, "BC's gradient steps")
+    gail_steps: int | None = option(None, "GAIL steps (default: the shipped bundles': Hopper 2M, Walker2d 1.5M, "
+                                    "HalfCheetah 1M)")
+    variant_steps: int | None = option(None, "steps of GAIL's variants (default: the shipped ones': Hopper 1M, "
+                                       "the others 0.5M)")
+    n_steps: int | None = option(None, "TRPO batch (default: the shipped bundles': 1024 for Hopper, 5000 otherwise)")
+    threads: int = option(1, "torch threads per job")
 
 
 @dataclass
 class Job:
-    """``implant-train`` calls run one after the other on one node. ``product`` (relative to the models root) is
+    """Stage calls (implant_training.stages: name, keyword arguments) run one after the other on one node;
+    ``{models}`` and ``{runs}`` in their paths are filled in there. ``product`` (relative to the models root) is
     what the job makes; ``inputs`` the products of other jobs it reads."""
 
     name: str
-    commands: list[list[str]]
+    calls: list[tuple[str, dict]]
     product: str
     inputs: list[str] = field(default_factory=list)
 
@@ -73,41 +83,43 @@ def pipeline(env: str, seeds: list[int], budgets: Budgets, stages: tuple[str, ..
     if "expert" in stages:
         # Training and export in one job: the export reads the run's checkpoints, on the node that wrote them.
         run = f"{{runs}}/{e}_expert_s0"
+        config = ExpertConfig(env=env, algorithm=budgets.expert_algorithm, total_steps=budgets.expert_steps,
+                              seed=0, threads=budgets.threads, learning_starts=budgets.expert_learning_starts,
+                              eval_every=budgets.expert_eval_every, checkpoint_every=budgets.expert_eval_every,
+                              buffer_size=budgets.expert_buffer_size)
         jobs.append(Job(f"{env} expert", [
-            ["expert", "--env", env, "--algorithm", budgets.expert_algorithm, "--steps", str(budgets.expert_steps),
-             "--seed", "0", "--threads", str(budgets.threads), "--out", run, *budgets.expert_extra],
-            ["export-expert", "--run", run, "--out", f"{{models}}/{expert}", "--eval-episodes",
-             str(budgets.eval_episodes), "--checkpoint", budgets.export_checkpoint]], product=expert))
+            ("expert", {"config": config, "out": run}),
+            ("export-expert", {"run": run, "out": f"{{models}}/{expert}", "checkpoint": budgets.export_checkpoint,
+                               "eval_episodes": budgets.eval_episodes})], product=expert))
     if "demos" in stages:
-        jobs.append(Job(f"{env} demos", [["demos", "--expert", f"{{models}}/{expert}", "--episodes",
-                                         str(budgets.demo_episodes), "--seed", "1000", "--out", f"{{models}}/{demos}"]],
+        jobs.append(Job(f"{env} demos", [("demos", {"expert": f"{{models}}/{expert}", "episodes": budgets.demo_episodes,
+                                                    "seed": 1000, "out": f"{{models}}/{demos}"})],
                         product=demos, inputs=[expert]))
     # The shipped bundles' TRPO batch (scripts/train_env.sh's reasons): Table 5's 50000 leaves 20 updates in 1M steps.
-    n_steps = ["--n-steps", str(budgets.n_steps or (1024 if env == "Hopper" else 5000))]
+    n_steps = budgets.n_steps or (1024 if env == "Hopper" else 5000)
     for seed in seeds:
         where = e if seed == 0 else f"{e}/seed{seed}"
-        common = ["--demos", f"{{models}}/{demos}", "--seed", str(seed), "--eval-episodes", str(budgets.eval_episodes)]
+        common = {"demos": f"{{models}}/{demos}", "eval_episodes": budgets.eval_episodes}
         # BC on the plain observation is a baseline of every setting; the nuisance BCs (like GAIL's variants)
         # serve only the causal-confusion settings.
         bc_nuisances = ([("none", "")] if "bc" in stages else []) + \
             ([("action", "_action_nuisance"), ("state", "_state_nuisance")] if "variants" in stages else [])
-        if bc_nuisances:
-            for nuisance, suffix in bc_nuisances:
-                for dropout in (False, True):
-                    name = "bc" + ("_dropout" if dropout else "") + suffix
-                    command = ["bc", *common, "--nuisance", nuisance, "--steps", str(budgets.bc_steps),
-                               "--out", f"{{models}}/{where}/{name}"] + (["--dropout", "0.2"] if dropout else [])
-                    jobs.append(Job(f"{env} {name} seed {seed}", [command], product=f"{where}/{name}",
-                                    inputs=[demos]))
+        for nuisance, suffix in bc_nuisances:
+            for dropout in (0.0, 0.2):
+                name = "bc" + ("_dropout" if dropout else "") + suffix
+                config = BCConfig(steps=budgets.bc_steps, dropout=dropout, seed=seed)
+                jobs.append(Job(f"{env} {name} seed {seed}", [("bc", {
+                    **common, "config": config, "nuisance": nuisance, "out": f"{{models}}/{where}/{name}"})],
+                    product=f"{where}/{name}", inputs=[demos]))
         gail_steps = budgets.gail_steps or SHIPPED_GAIL_STEPS[env]
-        gails = ([("gail", [], gail_steps)] if "gail" in stages else []) + \
-            ([(name, extra, budgets.variant_steps or SHIPPED_VARIANT_STEPS[env]) for name, extra in GAIL_VARIANTS]
-             if "variants" in stages else [])
-        for name, extra, steps in gails:
-            jobs.append(Job(f"{env} {name} seed {seed}",
-                            [["gail", *common, "--steps", str(steps), *n_steps, "--threads", str(budgets.threads),
-                              "--run", f"{{runs}}/{e}_{name}_s{seed}", "--out", f"{{models}}/{where}/{name}", *extra]],
-                            product=f"{where}/{name}", inputs=[demos]))
+        gails = ([("gail", {}, "none", gail_steps)] if "gail" in stages else []) + \
+            ([(name, extra, nuisance, budgets.variant_steps or SHIPPED_VARIANT_STEPS[env])
+              for name, extra, nuisance in GAIL_VARIANTS] if "variants" in stages else [])
+        for name, extra, nuisance, steps in gails:
+            config = GailConfig(total_steps=steps, seed=seed, n_steps=n_steps, threads=budgets.threads, **extra)
+            jobs.append(Job(f"{env} {name} seed {seed}", [("gail", {
+                **common, "config": config, "nuisance": nuisance, "run": f"{{runs}}/{e}_{name}_s{seed}",
+                "out": f"{{models}}/{where}/{name}"})], product=f"{where}/{name}", inputs=[demos]))
     return jobs
 
 
@@ -142,19 +154,25 @@ def run_job(job: Job, models: str, runs: str, shown_roots: tuple[str, str], *inp
     made them) written under ``models`` first; returns its own product as bytes, with where and how long it ran.
     The cards show the commands with ``shown_roots`` (the models and runs folders as the user named them), not the
     worker's paths."""
-    from implant_training.cli import main
+    from implant_training.stages import STAGE_FUNCTIONS, command_words
 
     models_root = Path(models)
     for made in inputs:
         unpack(models_root, made["files"])
     start = time.monotonic()
-    for command in job.commands:
-        main([a.replace("{models}", models).replace("{runs}", runs) for a in command],
-             shown_as=[a.replace("{models}", shown_roots[0]).replace("{runs}", shown_roots[1]) for a in command])
+    for stage, kwargs in job.calls:
+        shown = command_words(stage, _filled(kwargs, *shown_roots))
+        STAGE_FUNCTIONS[stage](**_filled(kwargs, models, runs), command=" ".join(["implant-train", *shown]))
     import ray
 
     node = ray.get_runtime_context().get_node_id() if ray.is_initialized() else "local"
     return {"job": job.name, "node": node, "wall_s": time.monotonic() - start, "files": pack(models_root, job.product)}
+
+
+def _filled(kwargs: dict, models: str, runs: str) -> dict:
+    """A call's keyword arguments with ``{models}`` and ``{runs}`` in its paths filled in."""
+    return {k: v.replace("{models}", models).replace("{runs}", runs) if isinstance(v, str) else v
+            for k, v in kwargs.items()}
 
 
 def run_jobs(jobs: list[Job], models: Path, runs: Path, address: str | None = None, num_cpus: int | None = None,

@@ -216,7 +216,7 @@ class Launcher:
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
 
-        from implant_bringup.stack import RunMonitor
+        from implant_bringup.stack import RunMonitor, RunSequence
 
         print(f"implant-run: {describe(self.config)}\n  output {self.output} (ROS_DOMAIN_ID {self.domain_id})",
               flush=True)
@@ -227,14 +227,14 @@ class Launcher:
         monitor = RunMonitor(self.config, context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(monitor)
-        lifecycle = self.lifecycle = LifecycleManager(monitor, [NODE_NAMES[r] for r in monitor.roles], self._wait,
-                                                      explain=self.configure_error)
+        sequence = self.sequence = RunSequence(self.config, monitor, self._idle, explain=self.configure_error)
+        self.lifecycle = sequence.lifecycle
         interrupted = False
         try:
             self.start_nodes()
-            self._bring_up(monitor, lifecycle)
-            self._run_episodes(monitor, lifecycle)
-            lifecycle.shutdown()  # the recorder finishes its file at its cleanup
+            sequence.bring_up(before_configure=self._attach if self.attach else None)
+            self._run_episodes(sequence)
+            sequence.bring_down()  # the recorder finishes its file at its cleanup
         except KeyboardInterrupt:
             interrupted = True
             print("\nimplant-run: interrupted; stopping the nodes and keeping the recording", flush=True)
@@ -246,27 +246,14 @@ class Launcher:
                 rclpy.shutdown(context=context)
         return self._report(monitor, interrupted)
 
-    def _spin_until(self, condition, timeout: float, what: str) -> None:
-        deadline = time.monotonic() + timeout
-        while not condition():
-            self.check_nodes()
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
-            self.executor.spin_once(timeout_sec=0.05)
+    def _idle(self, seconds: float) -> None:
+        """While the nodes work: a node process that ended stops the run; the monitor's executor answers."""
+        self.check_nodes()
+        self.executor.spin_once(timeout_sec=seconds)
 
-    def _wait(self, future, timeout: float, what: str):
-        self._spin_until(future.done, timeout, what)
-        return future.result()
-
-    def _bring_up(self, monitor, lifecycle: LifecycleManager) -> None:
-        """Configure every node and activate all but the simulator, then wait until they have found each other."""
-        timeout = self.config.startup_timeout_s
-        lifecycle.wait_for_nodes(timeout, poll=lambda: (self.check_nodes(), self.executor.spin_once(timeout_sec=0.05)))
-        if self.attach:
-            self._attached = True
-            self._set_parameters(monitor, lifecycle)
-        lifecycle.startup(activate=[NODE_NAMES[r] for r in monitor.roles if r != "sim"])
-        self._spin_until(monitor.connected, timeout, "the nodes to connect")
+    def _attach(self) -> None:
+        self._attached = True
+        self._set_parameters(self.sequence.monitor, self.lifecycle)
 
     def _set_parameters(self, monitor, lifecycle: LifecycleManager) -> None:
         """Attach: each running node back to unconfigured if a run left it configured, then its parameters."""
@@ -283,39 +270,33 @@ class Launcher:
             if state == "inactive":
                 lifecycle.change(name, Transition.TRANSITION_CLEANUP)
             client = AsyncParameterClient(monitor, name)
-            self._spin_until(client.services_are_ready, 30, f"the parameter services of {name}")
+            self.sequence.until(client.services_are_ready, 30, f"the parameter services of {name}")
             parameters = [Parameter(k, value=v) for k, v in values.items() if k != "autostart"]
-            results = self._wait(client.set_parameters(parameters), 30, f"the parameters of {name}").results
+            results = self.sequence.wait(client.set_parameters(parameters), 30, f"the parameters of {name}").results
             refused = [f"{p.name}: {r.reason}" for p, r in zip(parameters, results) if not r.successful]
             if refused:
                 raise LifecycleError(name, "take its parameters", "; ".join(refused))
 
-    def _run_episodes(self, monitor, lifecycle: LifecycleManager) -> None:
-        """A seeded reset, the simulator activated, progress until the episodes are done, the simulator stopped."""
+    def _run_episodes(self, sequence) -> None:
+        """The run's episodes (RunSequence.run_episodes) with a progress bar: step, return so far, planning time."""
         from tqdm import tqdm
 
-        from implant_msgs.srv import ResetEpisode
-
-        response = self._wait(monitor.reset_client.call_async(
-            ResetEpisode.Request(use_seed=True, seed=self.config.seed)), 30, "service sim/reset")
-        monitor.first_episode = response.episode
-        lifecycle.activate([NODE_NAMES["sim"]])
         total = self.config.episodes * self.config.max_episode_steps
         bar = tqdm(total=total, desc="run", unit="step", disable=not self.progress, mininterval=1.0)
-        done_steps = 0
-        while not monitor.done:
-            self.check_nodes()
-            self.executor.spin_once(timeout_sec=0.1)
-            monitor.poll()
-            finished = sum(r.length for r in monitor.results)
-            current = finished + (monitor.step if not monitor.done else 0)
-            bar.update(max(0, current - done_steps))
-            done_steps = max(done_steps, current)
+        shown = 0
+
+        def progress(monitor) -> None:
+            nonlocal shown
+            current = sum(r.length for r in monitor.results) + (monitor.step if not monitor.done else 0)
+            bar.update(max(0, current - shown))
+            shown = max(shown, current)
             bar.set_postfix(episode=min(len(monitor.results) + 1, self.config.episodes),
-                            ret=f"{monitor.episode_return:.1f}",
-                            plan_ms=f"{monitor.planning_ms:.1f}", refresh=False)
-        bar.close()
-        lifecycle.deactivate([NODE_NAMES["sim"]])
+                            ret=f"{monitor.episode_return:.1f}", plan_ms=f"{monitor.planning_ms:.1f}", refresh=False)
+
+        try:
+            sequence.run_episodes(progress=progress)
+        finally:
+            bar.close()
 
     def _report(self, monitor, interrupted: bool) -> dict:
         results = [r.__dict__ for r in monitor.results]

@@ -23,6 +23,7 @@ import json
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -178,6 +179,81 @@ class RunMonitor(Node):
         return len(self.results) >= self.config.episodes
 
 
+class RunSequence:
+    """The one run sequence of the stack once its nodes exist: bring them up in order, run seeded episodes, bring
+    them down. ``implant-run`` (nodes in processes; compose's ``run`` service is ``implant-run --attach``) and
+    :class:`InProcessStack` (nodes in this process) differ only in how time passes while the nodes work.
+
+    :param config: the resolved run configuration.
+    :param monitor: the run's monitor node (its service clients drive the nodes).
+    :param idle: ``idle(seconds)`` lets the nodes work for at most that long and raises if the caller sees a node
+        fail: the launcher spins its executor and checks its processes; the in-process stack, whose executors spin
+        on their own threads, waits until a service answer wakes it.
+    :param explain: node name -> why it failed, for the lifecycle manager's errors.
+    """
+
+    def __init__(self, config: RunConfig, monitor: RunMonitor, idle: Callable[[float], None],
+                 explain: Callable[[str], str] | None = None) -> None:
+        self.config, self.monitor, self.idle = config, monitor, idle
+        self.woken = threading.Event()  # set when a service answer arrives (idle may wait on it)
+        self.lifecycle = LifecycleManager(monitor, [NODE_NAMES[r] for r in monitor.roles], self.wait, explain=explain)
+
+    def until(self, condition: Callable[[], bool], timeout: float, what: str | Callable[[], str]) -> None:
+        """Let the nodes work until ``condition()`` holds.
+
+        :raises TimeoutError: naming ``what`` (or what ``what()`` says then) after ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
+        while not condition():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what() if callable(what) else what}")
+            self.idle(min(0.05, left))
+
+    def wait(self, future, timeout: float, what: str):
+        """The result of a service call (a :data:`implant_bringup.lifecycle_manager.Waiter`)."""
+        future.add_done_callback(lambda _: self.woken.set())
+        self.until(future.done, timeout, what)
+        return future.result()
+
+    def bring_up(self, before_configure: Callable[[], None] | None = None) -> None:
+        """Wait for the nodes' lifecycle services, configure every node and activate all but the simulator (its
+        activation starts the loop: :meth:`run_episodes`), then wait until they have found each other."""
+        timeout = self.config.startup_timeout_s
+        self.lifecycle.wait_for_nodes(timeout, poll=lambda: self.idle(0.05))
+        if before_configure is not None:
+            before_configure()
+        self.lifecycle.startup(activate=[NODE_NAMES[r] for r in self.monitor.roles if r != "sim"])
+        self.until(self.monitor.connected, timeout,
+                   lambda: f"the nodes to connect (missing: {', '.join(self.monitor.missing_connections())})")
+
+    def run_episodes(self, timeout: float = float("inf"),
+                     progress: Callable[[RunMonitor], None] | None = None) -> list[EpisodeResult]:
+        """A seeded reset, the simulator activated, ``config.episodes`` episodes, the simulator deactivated (the
+        others stay active for the next call)."""
+        response = self.wait(self.monitor.reset_client.call_async(
+            ResetEpisode.Request(use_seed=True, seed=self.config.seed)), 30.0, "service sim/reset")
+        with self.monitor.lock:
+            self.monitor.results.clear()
+            self.monitor.first_episode = response.episode
+        self.lifecycle.activate([NODE_NAMES["sim"]])
+        try:
+            deadline = time.monotonic() + timeout
+            while not self.monitor.done:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"{self.config.episodes} episodes did not finish in {timeout:.0f} s")
+                self.idle(0.05)  # the tap is read in batches, a few times a second
+                self.monitor.poll()
+                if progress is not None:
+                    progress(self.monitor)
+        finally:
+            self.lifecycle.deactivate([NODE_NAMES["sim"]])
+        return list(self.monitor.results[: self.config.episodes])
+
+    def bring_down(self) -> None:
+        """Deactivate and clean up every node in reverse order (the recorder finishes its file)."""
+        self.lifecycle.shutdown()
+
+
 class InProcessStack:
     """Simulator, perturbation, planner (and recorder) nodes in one process, spun on background threads.
 
@@ -201,6 +277,7 @@ class InProcessStack:
         self.threads: list[threading.Thread] = []
         self.executors: list = []
         self.monitor: RunMonitor | None = None
+        self.sequence: RunSequence | None = None
 
     def __enter__(self) -> InProcessStack:
         import rclpy
@@ -235,10 +312,10 @@ class InProcessStack:
             for thread in self.threads:
                 thread.start()
             by_name = {NODE_NAMES[role]: node for role, node in self.nodes.items()}
-            self.lifecycle = LifecycleManager(self.monitor, [NODE_NAMES[r] for r in self.monitor.roles],
-                                              _wait_for, explain=lambda name: by_name[name].configure_error)
-            self.lifecycle.wait_for_nodes(self.config.startup_timeout_s)
-            self.lifecycle.startup(activate=[NODE_NAMES[r] for r in self.monitor.roles if r != "sim"])
+            self.sequence = RunSequence(self.config, self.monitor, self._idle,
+                                        explain=lambda name: by_name[name].configure_error)
+            self.lifecycle = self.sequence.lifecycle
+            self.sequence.bring_up()
         except BaseException:
             self.__exit__()
             raise
@@ -249,38 +326,24 @@ class InProcessStack:
         while not self._stop.is_set() and self.context.ok():
             executor.spin_once(timeout_sec=0.05)
 
+    def _idle(self, seconds: float) -> None:
+        """The executors spin on their own threads: wait until a service answer arrives, or ``seconds``."""
+        if self.sequence.woken.wait(seconds):
+            self.sequence.woken.clear()
+
     def wait_connected(self, timeout: float | None = None) -> None:
-        deadline = time.monotonic() + (timeout or self.config.startup_timeout_s)
-        while not self.monitor.connected():
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"the stack did not connect: missing {self.monitor.missing_connections()}")
-            time.sleep(0.02)
+        self.sequence.until(self.monitor.connected, timeout or self.config.startup_timeout_s,
+                            lambda: f"the stack to connect: missing {self.monitor.missing_connections()}")
 
     def run_episodes(self, episodes: int | None = None, timeout: float = 3600.0) -> list[EpisodeResult]:
         """Start from a fresh seeded episode and run ``episodes`` (default: the config's)."""
         from rclpy.parameter import Parameter
 
-        self.wait_connected()
         self.config.episodes = episodes or self.config.episodes
         self.monitor.config = self.config
         # The simulator holds after the last of them, so the run (and its recording) ends on that episode.
         self.nodes["sim"].set_parameters([Parameter("episodes", value=self.config.episodes)])
-        response = _wait_for(self.monitor.reset_client.call_async(
-            ResetEpisode.Request(use_seed=True, seed=self.config.seed)), 30.0, "service sim/reset")
-        with self.monitor.lock:
-            self.monitor.results.clear()
-            self.monitor.first_episode = response.episode
-        self.lifecycle.activate([NODE_NAMES["sim"]])
-        try:
-            deadline = time.monotonic() + timeout
-            while not self.monitor.done:
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f"{self.config.episodes} episodes did not finish in {timeout} s")
-                time.sleep(0.02)
-                self.monitor.poll()
-        finally:
-            self.lifecycle.deactivate([NODE_NAMES["sim"]])
-        return list(self.monitor.results[: self.config.episodes])
+        return self.sequence.run_episodes(timeout)
 
     def __exit__(self, *exc) -> None:
         self._stop.set()
@@ -299,13 +362,3 @@ class InProcessStack:
             executor.shutdown()
         if self.context.ok():
             rclpy.shutdown(context=self.context)
-
-
-def _wait_for(future, timeout: float, what: str):
-    """The result of a service call made from a thread other than the spinning one."""
-    deadline = time.monotonic() + timeout
-    while not future.done():
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"{what} did not answer in {timeout:.0f} s")
-        time.sleep(0.005)
-    return future.result()

@@ -103,6 +103,23 @@ class PlannerNode(ManagedNode):
         self.agent: RealtimeAgent | None = None
 
     def configure(self, p: dict) -> None:
+        """The bundle and planner, the per-run bookkeeping, the real-time agent (in real time), then the topics."""
+        self.planner = self._make_planner(p)
+        self._reset_bookkeeping()
+        self.agent = self._make_agent(p) if self.realtime else None
+        self._make_topics(p)
+        c = self.planner.config
+        self.get_logger().info(
+            f"{self.env.name}: method {c.method} with {self.bundle.kind} bundle {p['bundle']}, B={c.budget} "
+            f"H={c.horizon} gamma={self.planner.gamma} rollout={c.rollout_policy} seed={c.seed}"
+            + (f", deadline {self.deadline_s * 1e3:.2f} ms" if self.deadline_s else "")
+            + (f", real time (warm start {p['warm_start']}, latency compensation {p['latency_compensation']}, "
+               f"adaptive horizon {p['adaptive_horizon']})" if self.realtime else ""))
+        if self.agent is not None:
+            self._warm_up(p["seed"])
+
+    def _make_planner(self, p: dict) -> Planner:
+        """The bundle (checked against the environment) and the planner with the paper's defaults filled in."""
         if not p["bundle"]:
             raise ParameterError("parameter 'bundle' is required (a model bundle folder)")
         if not Path(p["bundle"]).exists():
@@ -118,7 +135,7 @@ class PlannerNode(ManagedNode):
                 mixture_prob=p["mixture_prob"], seed=p["seed"], threads=p["threads"],
                 deadline_fallback=p["deadline_fallback"],
                 numerics=resolve_numerics(p["numerics"], p["mode"] == "realtime"))
-            self.planner = Planner(self.bundle, config)
+            planner = Planner(self.bundle, config)
         except BundleError as error:
             raise ParameterError(f"parameter 'bundle': {error}") from None
         except ValueError as error:
@@ -129,29 +146,38 @@ class PlannerNode(ManagedNode):
         self.realtime = p["mode"] == "realtime"
         self.deadline_s = p["deadline_ms"] / 1e3 if p["deadline_ms"] > 0 else None
         self.needs_nuisance = self.bundle.variant is not ObservationVariant.PLAIN
+        return planner
+
+    def _reset_bookkeeping(self) -> None:
+        """What the node keeps between messages: states waiting for their nuisance features, the last answer (a
+        resent state is answered the same), counters, latencies."""
         self.pending_states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.pending_nuisance: dict[int, np.ndarray] = {}
         self.last_answered: int | None = None
         self.last_command: ActionCommand | None = None
+        self.last_received: int | None = None
         self.counters = {"decisions": 0, "deadline_misses": 0, "rejected_states": 0, "rejected_nuisance": 0,
                          "resent_commands": 0}
         self.decision_rate = RateMeter()
         self.recent_latencies_ms: list[float] = []  # appended on the deciding thread, taken by diagnostics()
         self._latencies_lock = threading.Lock()
 
-        self.agent = None
-        if self.realtime:
-            try:
-                realtime = RealtimeConfig(
-                    period_s=env.dt / p["real_time_factor"], deadline_s=self.deadline_s,
-                    deadline_fraction=p["deadline_fraction"], warm_start=p["warm_start"],
-                    latency_compensation=p["latency_compensation"], adaptive_horizon=p["adaptive_horizon"],
-                    preempt=p["preempt"], transport_s=p["transport_ms"] / 1e3)
-                self.agent = RealtimeAgent(self.planner, realtime, self._publish_realtime)
-            except ValueError as error:
-                raise ParameterError(f"real-time parameter {error}") from None
-            self.deadline_s = realtime.deadline
-        self.last_received: int | None = None
+    def _make_agent(self, p: dict) -> RealtimeAgent:
+        """Real time: the anytime agent on its own thread, with the deadline it resolves."""
+        try:
+            realtime = RealtimeConfig(
+                period_s=self.env.dt / p["real_time_factor"], deadline_s=self.deadline_s,
+                deadline_fraction=p["deadline_fraction"], warm_start=p["warm_start"],
+                latency_compensation=p["latency_compensation"], adaptive_horizon=p["adaptive_horizon"],
+                preempt=p["preempt"], transport_s=p["transport_ms"] / 1e3)
+            agent = RealtimeAgent(self.planner, realtime, self._publish_realtime)
+        except ValueError as error:
+            raise ParameterError(f"real-time parameter {error}") from None
+        self.deadline_s = realtime.deadline
+        return agent
+
+    def _make_topics(self, p: dict) -> None:
+        """The publishers (lifecycle: silent until activated) and the subscriptions this run needs."""
         self.action_pub = self.create_lifecycle_publisher(ActionCommand, topics.PLANNER_ACTION, LOOP_QOS)
         self.diagnostics_pub = self.create_lifecycle_publisher(PlannerDiagnostics, topics.PLANNER_DIAGNOSTICS,
                                                                LOOP_QOS)
@@ -170,18 +196,14 @@ class PlannerNode(ManagedNode):
         if self.needs_nuisance:
             self.entities.append(self.create_subscription(NuisanceFeatures, topics.NUISANCE_FEATURES,
                                                           self.on_nuisance, LOOP_QOS))
-        c = self.planner.config
-        self.get_logger().info(
-            f"{self.env.name}: method {c.method} with {self.bundle.kind} bundle {p['bundle']}, B={c.budget} "
-            f"H={c.horizon} gamma={self.planner.gamma} rollout={c.rollout_policy} seed={c.seed}"
-            + (f", deadline {self.deadline_s * 1e3:.2f} ms" if self.deadline_s else "")
-            + (f", real time (warm start {p['warm_start']}, latency compensation {p['latency_compensation']}, "
-               f"adaptive horizon {p['adaptive_horizon']})" if self.realtime else ""))
-        if self.agent is not None:
-            sim = Simulation(env, seed=p["seed"])
-            sim.reset(p["seed"])
-            nuisance = np.zeros(self.planner.obs_model.nuisance_dim) if self.needs_nuisance else None
-            self.agent.warm_up(sim.data.qpos.copy(), sim.data.qvel.copy(), nuisance)
+
+    def _warm_up(self, seed: int) -> None:
+        """Real time: throw-away decisions from an initial state, so that the first one a run waits for is not the
+        process's slow first (and the adaptive horizon has its first measure of a rollout step)."""
+        sim = Simulation(self.env, seed=seed)
+        sim.reset(seed)
+        nuisance = np.zeros(self.planner.obs_model.nuisance_dim) if self.needs_nuisance else None
+        self.agent.warm_up(sim.data.qpos.copy(), sim.data.qvel.copy(), nuisance)
 
     def activate(self) -> None:
         if self.agent is not None:

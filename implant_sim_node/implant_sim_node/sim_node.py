@@ -85,6 +85,213 @@ class HeldAction:
         return (stamp_ns - self.stamp) // period_ns, (stamp_ns - self.target) // period_ns
 
 
+class LockstepStepper:
+    """Lockstep: the state of step t waits for the command of step t (and, with ``expect_state_perturbation``, its
+    state perturbation); then exactly one step. A state nobody answered for ``resend_after`` seconds goes out
+    again."""
+
+    mode = "lockstep"
+    follows_plans = False  # a command's plan rows are ignored: each step waits for its own command
+
+    def __init__(self, node: SimNode) -> None:
+        self.node = node
+        self.timer = None
+
+    def start(self) -> None:
+        self.timer = self.node.create_timer(self.node.resend_after / 2, self.on_resend_check)
+        self.step_if_ready()
+
+    def stop(self) -> None:
+        if self.timer is not None:
+            self.node.destroy_timer(self.timer)
+            self.timer = None
+
+    def on_episode_start(self) -> None:
+        self.node.waiting_for_command = False
+
+    def on_state_published(self) -> None:
+        pass
+
+    def answers_late_joiners(self) -> bool:
+        return True  # a node that joins while the loop waits would never see the state it must answer
+
+    def admits(self, stamp: int | None) -> bool:
+        node = self.node
+        if stamp is not None and stamp != node.stamp_ns:
+            node.counters["stale_commands"] += 1
+            node.get_logger().warning(f"dropped command for stamp {stamp} (current {node.stamp_ns})",
+                                      throttle_duration_sec=1.0)
+            return False
+        return True
+
+    def latency(self, stamp: int | None) -> float:
+        return -1.0
+
+    def take(self, command: HeldAction) -> None:
+        node = self.node
+        node.held, node.scheduled = command, []
+        node.pending_action = command.action
+        self.step_if_ready()
+
+    def take_perturbation(self, stamp: int, delta: tuple[np.ndarray, np.ndarray]) -> None:
+        node = self.node
+        if stamp < node.stamp_ns:
+            node.counters["stale_perturbations"] += 1
+            return
+        if stamp < node.episode_start_ns:
+            return  # drawn for the previous episode
+        node.pending_perturbations[stamp] = delta
+        self.step_if_ready()
+
+    def resume(self) -> None:
+        self.step_if_ready()
+
+    def step_if_ready(self) -> None:
+        node = self.node
+        if not node.active or node.paused or node.episode_over or node.pending_action is None:
+            return
+        if node.expect_state_perturbation and node.stamp_ns not in node.pending_perturbations:
+            return  # the action waits for its perturbation
+        perturbation = node.pending_perturbations.pop(node.stamp_ns, None)
+        action, node.pending_action = node.pending_action, None
+        node.advance(action, perturbation, node.held.age_at(node.stamp_ns, node.period_ns))
+
+    def on_resend_check(self) -> None:
+        """The planner answers a stamp it has answered with the same command, and the perturbation node forwards
+        it with the same perturbation, so a re-send changes nothing but the wait."""
+        node = self.node
+        if node.paused or node.episode_over or time.monotonic() - node.state_published_at < node.resend_after:
+            return
+        node.counters["resent_states"] += 1
+        node.publish_state()
+
+    def real_time_factor_target(self) -> float:
+        return 0.0
+
+
+class RealtimeStepper:
+    """Real time: a step every dt / real_time_factor seconds of wall time with the newest command (zero-order hold,
+    a command's plan followed row by row); a late timer catches up; a command planned for a later step waits for
+    it; a state perturbation is applied at its step or, late, at the next one."""
+
+    mode = "realtime"
+    follows_plans = True  # a command's plan is followed row by row until a newer command arrives
+    MAX_CATCH_UP = 5  # steps one tick may take to catch up with the wall clock; further behind, time is lost
+
+    def __init__(self, node: SimNode) -> None:
+        self.node = node
+        self.timer = None
+        self.published_at: dict[int, float] = {}  # when each recent state was published
+        self.clock_anchor, self.anchor_steps = time.monotonic(), 1
+        self.rtf_window: tuple[float, int] = (self.clock_anchor, 0)
+
+    def start(self) -> None:
+        self.anchor_clock()
+        self.timer = self.node.create_timer(self.node.wall_period, self.on_tick)
+
+    def stop(self) -> None:
+        if self.timer is not None:
+            self.node.destroy_timer(self.timer)
+            self.timer = None
+
+    def on_episode_start(self) -> None:
+        self.node.waiting_for_command = bool(self.node.start_on_command)
+
+    def on_state_published(self) -> None:
+        self.published_at[self.node.stamp_ns] = time.monotonic()
+        if len(self.published_at) > 256:
+            del self.published_at[min(self.published_at)]
+
+    def answers_late_joiners(self) -> bool:
+        return self.node.waiting_for_command
+
+    def admits(self, stamp: int | None) -> bool:
+        node = self.node
+        if stamp is not None and (stamp < node.episode_start_ns or (node.held.stamp is not None
+                                                                    and stamp < node.held.stamp)):
+            node.counters["dropped_commands"] += 1  # older than what is held (or from the previous episode)
+            return False
+        return True
+
+    def latency(self, stamp: int | None) -> float:
+        if stamp in self.published_at:
+            return (time.monotonic() - self.published_at[stamp]) / self.node.wall_period
+        return -1.0
+
+    def take(self, command: HeldAction) -> None:
+        node = self.node
+        if command.target is not None and command.target < node.stamp_ns:
+            node.counters["late_actions"] += 1  # its step is already simulated: held from the next one on
+        if command.target is not None and command.target > node.stamp_ns:
+            node.scheduled.append(command)
+            return
+        node.held = command
+        node.scheduled = [c for c in node.scheduled if c.stamp > command.stamp] if command.stamp is not None else []
+
+    def take_perturbation(self, stamp: int, delta: tuple[np.ndarray, np.ndarray]) -> None:
+        node = self.node
+        if stamp < node.episode_start_ns:
+            return  # drawn for the previous episode
+        if stamp in node.pending_perturbations:  # two for one step: both are applied
+            delta = tuple(a + b for a, b in zip(node.pending_perturbations[stamp], delta))
+        node.pending_perturbations[stamp] = delta
+
+    def resume(self) -> None:
+        pass  # the timer steps on its own
+
+    def anchor_clock(self, now: float | None = None) -> None:
+        """Step k is due at clock_anchor + k periods; the step due at the anchor itself counts as taken."""
+        self.clock_anchor, self.anchor_steps = time.monotonic() if now is None else now, 1
+        self.rtf_window = (self.clock_anchor, self.node.counters["steps"])
+
+    def on_tick(self) -> None:
+        node = self.node
+        now = time.monotonic()
+        if node.paused or node.episode_over or node.waiting_for_command:
+            self.anchor_clock(now)
+            return
+        # A tick up to half a period early or late is on time; one later than that owes a step more.
+        due = int((now - self.clock_anchor) / node.wall_period + 0.5) + 1 - self.anchor_steps
+        if due <= 0:
+            return
+        if due > 1:
+            node.counters["missed_ticks"] += due - 1
+        if due > self.MAX_CATCH_UP:  # too far behind to catch up: restart the clock from here
+            self.anchor_clock(now - node.wall_period)
+            due = 1
+        for _ in range(due):
+            self.step()
+            self.anchor_steps += 1
+            if node.paused or node.episode_over:
+                break
+        start, steps = self.rtf_window
+        if now - start >= 1.0:
+            node.realtime_factor_achieved = (node.counters["steps"] - steps) * node.env.dt / (now - start)
+            self.rtf_window = (now, node.counters["steps"])
+
+    def step(self) -> None:
+        """One step with the held action and every state perturbation due (late ones included)."""
+        node = self.node
+        due = [s for s in node.pending_perturbations if s <= node.stamp_ns]
+        perturbation = None
+        for s in sorted(due):
+            delta = node.pending_perturbations.pop(s)
+            if s < node.stamp_ns:
+                node.counters["late_perturbations"] += 1
+            perturbation = delta if perturbation is None else tuple(a + b for a, b in zip(perturbation, delta))
+        due = [c for c in node.scheduled if c.target <= node.stamp_ns]
+        if due:  # the newest command planned for this step or before; later ones keep waiting
+            node.held = max(due, key=lambda c: c.stamp)
+            node.scheduled = [c for c in node.scheduled if c.target > node.stamp_ns and c.stamp > node.held.stamp]
+        if node.held.stamp is None and node.held.untagged is False:
+            node.counters["initial_hold_steps"] += 1
+        node.advance(node.held.action_at(node.stamp_ns, node.period_ns), perturbation,
+                     node.held.age_at(node.stamp_ns, node.period_ns))
+
+    def real_time_factor_target(self) -> float:
+        return self.node.real_time_factor
+
+
 PARAMETERS = [
     ParameterSpec("environment", "Hopper", "the environment to simulate", choices=ENV_NAMES),
     ParameterSpec("seed", 0, "seed of the first episode's initial state (later episodes continue it)", low=0),
@@ -122,8 +329,7 @@ class SimNode(ManagedNode):
     def __init__(self, **kwargs) -> None:
         super().__init__("implant_sim", **kwargs)
         self.entities: list = []
-        self.realtime_timer = None
-        self.resend_timer = None
+        self.stepper: LockstepStepper | RealtimeStepper | None = None
 
     # ---------------------------------------------------------------- lifecycle
     def configure(self, values: dict) -> None:
@@ -145,6 +351,7 @@ class SimNode(ManagedNode):
         self.command_order = self._command_order()
         self.period_ns = dt_ns(self.env)
         self.wall_period = self.env.dt / self.real_time_factor
+        self.stepper = RealtimeStepper(self) if self.mode == "realtime" else LockstepStepper(self)
 
         self.tick = 0  # simulator steps since start, over all episodes; stamp = tick * dt
         self.episode = -1
@@ -156,7 +363,6 @@ class SimNode(ManagedNode):
         self.scheduled: list[HeldAction] = []  # commands planned for later steps, waiting for them
         self.waiting_for_command = False
         self.episode_start_ns = 0
-        self.published_at: dict[int, float] = {}  # real time: when each recent state was published
         self.pending_action: np.ndarray | None = None
         self.pending_perturbations: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.counters = {"rejected_commands": 0, "clipped_commands": 0, "stale_commands": 0,
@@ -204,31 +410,15 @@ class SimNode(ManagedNode):
             self.publish_episode_step(None, reason="reset")
         else:
             self.publish_state()
-        if self.mode == "realtime":
-            self._anchor_clock()
-            self.realtime_timer = self.create_timer(self.wall_period, self.on_realtime_tick)
-        else:
-            self.resend_timer = self.create_timer(self.resend_after / 2, self.on_resend_check)
-            self.try_lockstep_step()
+        self.stepper.start()
 
     def deactivate(self) -> None:
-        for timer in (self.realtime_timer, self.resend_timer):
-            if timer is not None:
-                self.destroy_timer(timer)
-        self.realtime_timer = self.resend_timer = None
-
-    def on_resend_check(self) -> None:
-        """Lockstep: a state nobody answered for ``resend_after`` seconds goes out again. The planner answers a
-        stamp it has answered with the same command, and the perturbation node forwards it with the same
-        perturbation, so a re-send changes nothing but the wait."""
-        if self.paused or self.episode_over or time.monotonic() - self.state_published_at < self.resend_after:
-            return
-        self.counters["resent_states"] += 1
-        self.publish_state()
+        self.stepper.stop()
 
     def cleanup(self) -> None:
         self.destroy_entities(self.entities)
         self.sim = None
+        self.stepper = None
 
     def apply_parameter(self, name: str, value) -> None:
         setattr(self, name, value)
@@ -259,7 +449,7 @@ class SimNode(ManagedNode):
         self.held = HeldAction(np.zeros(self.env.nu))
         self.scheduled = []
         self.episode_start_ns = self.stamp_ns
-        self.waiting_for_command = self.mode == "realtime" and bool(self.start_on_command)
+        self.stepper.on_episode_start()
         self.publish_state()
         self.publish_episode_step(None, reason="reset")
 
@@ -272,10 +462,7 @@ class SimNode(ManagedNode):
     def publish_state(self) -> None:
         self.state_published_at = time.monotonic()
         self.joint_state_pub.publish(self.joint_state())
-        if self.mode == "realtime":
-            self.published_at[self.stamp_ns] = time.monotonic()
-            if len(self.published_at) > 256:
-                del self.published_at[min(self.published_at)]
+        self.stepper.on_state_published()
         # Messages nobody subscribes to are not built (a lockstep step costs a few tenths of a millisecond).
         if self.clock_pub.get_subscription_count():
             self.clock_pub.publish(Clock(clock=time_from_ns(self.stamp_ns)))
@@ -331,9 +518,8 @@ class SimNode(ManagedNode):
         self.publish_state()
 
     def on_state_subscriber_matched(self, status) -> None:
-        # A node that joins while the lockstep loop waits would never see the state it must answer.
         if status.current_count_change > 0 and self.active and not self.episode_over \
-                and (self.mode == "lockstep" or self.waiting_for_command):
+                and self.stepper.answers_late_joiners():
             self.publish_state()
 
     # ---------------------------------------------------------------- inputs
@@ -343,7 +529,7 @@ class SimNode(ManagedNode):
         except ValueError as error:
             self._reject(error)
             return
-        self._take_command(rows[0], stamp, target, rows if self.mode == "realtime" else None)
+        self._take_command(rows[0], stamp, target, rows if self.stepper.follows_plans else None)
 
     def on_untagged_command(self, msg: Float64MultiArray) -> None:
         try:
@@ -359,41 +545,23 @@ class SimNode(ManagedNode):
 
     def _take_command(self, values: np.ndarray, stamp: int | None, target: int | None,
                       plan: np.ndarray | None = None) -> None:
-        """A command in the simulator's command order, stamped (the state it answers, the step it is for) or not."""
-        if self.mode == "lockstep" and stamp is not None and stamp != self.stamp_ns:
-            self.counters["stale_commands"] += 1
-            self.get_logger().warning(f"dropped command for stamp {stamp} (current {self.stamp_ns})",
-                                      throttle_duration_sec=1.0)
-            return
-        if self.mode == "realtime" and stamp is not None and (
-                stamp < self.episode_start_ns or (self.held.stamp is not None and stamp < self.held.stamp)):
-            self.counters["dropped_commands"] += 1  # older than what is held (or from the previous episode)
+        """A command in the simulator's command order, stamped (the state it answers, the step it is for) or not;
+        the stepper says whether it is taken and when it acts."""
+        if not self.stepper.admits(stamp):
             return
         action = np.empty(self.env.nu)
         action[self.command_order] = values
         clipped = self.env.clip_action(action)
         if not np.array_equal(clipped, action):
             self.counters["clipped_commands"] += 1
-        if self.mode == "realtime" and target is not None and target < self.stamp_ns:
-            self.counters["late_actions"] += 1  # its step is already simulated: held from the next one on
-        latency = -1.0
-        if self.mode == "realtime" and stamp in self.published_at:
-            latency = (time.monotonic() - self.published_at[stamp]) / self.wall_period
         if plan is not None:
             ordered = np.empty_like(plan)
             ordered[:, self.command_order] = plan
             plan = self.env.clip_action(ordered)
             plan[0] = clipped
-        command = HeldAction(clipped, stamp, target, untagged=stamp is None, latency=latency, plan=plan)
         self.waiting_for_command = False
-        if self.mode == "realtime" and target is not None and target > self.stamp_ns:
-            self.scheduled.append(command)
-            return
-        self.held = command
-        self.scheduled = [c for c in self.scheduled if c.stamp > stamp] if stamp is not None else []
-        if self.mode == "lockstep":
-            self.pending_action = clipped
-            self.try_lockstep_step()
+        self.stepper.take(HeldAction(clipped, stamp, target, untagged=stamp is None,
+                                     latency=self.stepper.latency(stamp), plan=plan))
 
     def on_perturbation(self, msg: StatePerturbation) -> None:
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -403,16 +571,7 @@ class SimNode(ManagedNode):
             self.counters["rejected_perturbations"] += 1
             self.get_logger().error(f"rejected state perturbation: {error}", throttle_duration_sec=1.0)
             return
-        if stamp < self.stamp_ns and self.mode == "lockstep":
-            self.counters["stale_perturbations"] += 1
-            return
-        if stamp < self.episode_start_ns:
-            return  # drawn for the previous episode
-        if stamp in self.pending_perturbations and self.mode == "realtime":  # two for one step: both are applied
-            delta = tuple(a + b for a, b in zip(self.pending_perturbations[stamp], delta))
-        self.pending_perturbations[stamp] = delta
-        if self.mode == "lockstep":
-            self.try_lockstep_step()
+        self.stepper.take_perturbation(stamp, delta)
 
     def _perturbation_delta(self, msg: StatePerturbation) -> tuple[np.ndarray, np.ndarray]:
         names = list(msg.joint_names)
@@ -427,64 +586,6 @@ class SimNode(ManagedNode):
         if not (np.all(np.isfinite(dqpos)) and np.all(np.isfinite(dqvel))):
             raise ValueError("non-finite deltas")
         return dqpos, dqvel
-
-    def try_lockstep_step(self) -> None:
-        if not self.active or self.paused or self.episode_over or self.pending_action is None:
-            return
-        if self.expect_state_perturbation and self.stamp_ns not in self.pending_perturbations:
-            return  # the action waits for its perturbation
-        perturbation = self.pending_perturbations.pop(self.stamp_ns, None)
-        action, self.pending_action = self.pending_action, None
-        self.advance(action, perturbation, self.held.age_at(self.stamp_ns, self.period_ns))
-
-    MAX_CATCH_UP = 5  # steps one tick may take to catch up with the wall clock; further behind, time is lost
-
-    def _anchor_clock(self, now: float | None = None) -> None:
-        """Step k is due at clock_anchor + k periods; the step due at the anchor itself counts as taken."""
-        self.clock_anchor, self.anchor_steps = time.monotonic() if now is None else now, 1
-        self.rtf_window: tuple[float, int] = (self.clock_anchor, self.counters["steps"])
-
-    def on_realtime_tick(self) -> None:
-        now = time.monotonic()
-        if self.paused or self.episode_over or self.waiting_for_command:
-            self._anchor_clock(now)
-            return
-        # A tick up to half a period early or late is on time; one later than that owes a step more.
-        due = int((now - self.clock_anchor) / self.wall_period + 0.5) + 1 - self.anchor_steps
-        if due <= 0:
-            return
-        if due > 1:
-            self.counters["missed_ticks"] += due - 1
-        if due > self.MAX_CATCH_UP:  # too far behind to catch up: restart the clock from here
-            self._anchor_clock(now - self.wall_period)
-            due = 1
-        for _ in range(due):
-            self.realtime_step()
-            self.anchor_steps += 1
-            if self.paused or self.episode_over:
-                break
-        start, steps = self.rtf_window
-        if now - start >= 1.0:
-            self.realtime_factor_achieved = (self.counters["steps"] - steps) * self.env.dt / (now - start)
-            self.rtf_window = (now, self.counters["steps"])
-
-    def realtime_step(self) -> None:
-        """One step with the held action and every state perturbation due (late ones included)."""
-        due = [s for s in self.pending_perturbations if s <= self.stamp_ns]
-        perturbation = None
-        for s in sorted(due):
-            delta = self.pending_perturbations.pop(s)
-            if s < self.stamp_ns:
-                self.counters["late_perturbations"] += 1
-            perturbation = delta if perturbation is None else tuple(a + b for a, b in zip(perturbation, delta))
-        due = [c for c in self.scheduled if c.target <= self.stamp_ns]
-        if due:  # the newest command planned for this step or before; later ones keep waiting
-            self.held = max(due, key=lambda c: c.stamp)
-            self.scheduled = [c for c in self.scheduled if c.target > self.stamp_ns and c.stamp > self.held.stamp]
-        if self.held.stamp is None and self.held.untagged is False:
-            self.counters["initial_hold_steps"] += 1
-        self.advance(self.held.action_at(self.stamp_ns, self.period_ns), perturbation,
-                     self.held.age_at(self.stamp_ns, self.period_ns))
 
     # ---------------------------------------------------------------- services
     def on_reset(self, request: ResetEpisode.Request, response: ResetEpisode.Response) -> ResetEpisode.Response:
@@ -503,8 +604,8 @@ class SimNode(ManagedNode):
     def on_pause(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
         self.paused = bool(request.data)
         response.success, response.message = True, "paused" if self.paused else "running"
-        if not self.paused and self.mode == "lockstep":
-            self.try_lockstep_step()
+        if not self.paused:
+            self.stepper.resume()
         return response
 
     def on_step_service(self, request: StepSimulation.Request,
@@ -525,7 +626,7 @@ class SimNode(ManagedNode):
 
     def diagnostics(self) -> tuple[str, dict, bool]:
         values = dict(self.counters)
-        values["real_time_factor_target"] = self.real_time_factor if self.mode == "realtime" else 0.0
+        values["real_time_factor_target"] = self.stepper.real_time_factor_target()
         values["real_time_factor_achieved"] = round(self.realtime_factor_achieved, 4)
         values["paused"] = self.paused or not self.active
         warn = bool(self.counters["rejected_commands"] or self.counters["missed_ticks"])

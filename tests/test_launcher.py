@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -97,6 +98,31 @@ def test_a_node_killed_mid_run_fails_the_launcher_naming_it(tmp_path, cheetah_bu
             os.kill(pid, 0)
     recording = read_recording(out / "run.mcap")
     assert recording.indexed, "the recorder was stopped cleanly and finished its file"
+
+
+def test_a_node_that_hangs_mid_run_is_noticed_by_its_heartbeat_and_named(tmp_path, cheetah_bundle):
+    """A hung process keeps its exit code to itself: the run notices the silence on /diagnostics instead."""
+    out = tmp_path / "run"
+    process = subprocess.Popen([RUN, "--env", "HalfCheetah", "--bundle", str(cheetah_bundle), "--steps", "100000",
+                                "--set", "budget=2", "--set", "horizon=20", "--set", f"domain_id={next_domain_id()}",
+                                "--set", "composition=none", "--set", "heartbeat_timeout_s=3", "--output", str(out),
+                                "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and _steps_recorded(out / "run.mcap") < 100:  # well into the run
+        time.sleep(0.2)
+    pids = yaml.safe_load((out / "pids.yaml").read_text())
+    os.kill(pids["perturbation"], signal.SIGSTOP)  # hung: alive, answering nothing
+    try:
+        stdout, stderr = process.communicate(timeout=120)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pids["perturbation"], signal.SIGKILL)
+    assert process.returncode == 1, stderr[-2000:]
+    assert "node implant_perturbation stopped answering: no /diagnostics for 3 s" in stderr
+    for pid in pids.values():  # the others were stopped, the hung one killed
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    assert read_recording(out / "run.mcap").indexed, "the recorder was stopped cleanly and finished its file"
 
 
 def _steps_recorded(path) -> int:

@@ -29,7 +29,7 @@ from implant_bringup.container import ROLE_CLASSES
 from implant_bringup.lifecycle_manager import LifecycleError, LifecycleManager
 from implant_bringup.run_config import RunConfig, describe, run_domain_id
 from implant_bringup.schema import params_yaml
-from implant_bringup.stack import NODE_NAMES, node_parameters
+from implant_bringup.stack import NODE_NAMES, NodeSilent, node_parameters
 
 MODULES = {role: module for role, (module, _) in ROLE_CLASSES.items()}  # each node's own ``python -m``
 
@@ -397,7 +397,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         report = launcher.run()
-    except (NodeFailed, LifecycleError, PermissionError) as error:
+    except (NodeFailed, NodeSilent, LifecycleError, PermissionError) as error:
         print(f"implant-run: {error}", file=sys.stderr)
         return 1
     except TimeoutError as error:

@@ -81,6 +81,8 @@ class RunConfig:
     :param markers: the robot (sim/robot_markers) and the planner's candidates (planner/candidates) as markers.
     :param output: run folder ('' = runs/<timestamp> in the working directory); the recording is <output>/run.mcap.
     :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = the environment's ROS_DOMAIN_ID, else a free one).
+    :param heartbeat_timeout_s: a node whose /diagnostics (once a second) fall silent this long during the episodes
+        is taken as hung or dead, and the run stops, naming it (0: off).
     :param nodes: the nodes' own parameters, by role (``{"planner": {"mixture_prob": 0.3}}``; in YAML a ``planner:``
         section, on the command line ``--set planner.mixture_prob=0.3``); the rest keep their specs' defaults.
     """
@@ -115,6 +117,7 @@ class RunConfig:
     output: str = ""
     domain_id: int = -1
     startup_timeout_s: float = 60.0
+    heartbeat_timeout_s: float = 10.0
     report: bool = True
     nodes: dict[str, dict[str, Any]] = field(default_factory=dict)
 
@@ -142,6 +145,7 @@ class RunConfig:
         _check(self, "models", str)
         _check(self, "output", str)
         _check(self, "startup_timeout_s", float, low=0.0, strict=True)
+        _check(self, "heartbeat_timeout_s", float, low=0.0, note="0 = off")
         check_node_overrides(self.nodes)
         if not isinstance(self.perturbation, PerturbationConfig):
             raise ValueError(f"perturbation must be a mapping of {_PERTURBATION_FIELDS}")

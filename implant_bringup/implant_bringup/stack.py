@@ -27,13 +27,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from implant_bringup.lifecycle_manager import BRINGUP_ORDER, LifecycleError, LifecycleManager
 
-__all__ = ["NODE_NAMES", "EpisodeResult", "InProcessStack", "LifecycleError", "RunMonitor", "node_parameters",
-           "node_specs"]
+__all__ = ["NODE_NAMES", "EpisodeResult", "InProcessStack", "LifecycleError", "NodeSilent", "RunMonitor",
+           "RunSequence", "node_parameters", "node_specs"]
 from implant_bringup.run_config import RunConfig, run_domain_id, run_metadata
 from implant_bringup.schema import NODE_NAMES, ROLES, RUN_SETTINGS, node_specs
 from implant_core.bundle import ModelBundle
@@ -42,7 +43,7 @@ from implant_msgs.srv import ResetEpisode
 from implant_ros import topics
 from implant_ros.executor import LeanExecutor, tighten_timer_slack
 from implant_ros.managed import check_parameters
-from implant_ros.qos import LOOP_QOS
+from implant_ros.qos import DIAGNOSTICS_QOS, LOOP_QOS
 from implant_ros.tap import TAP_SUFFIX, Tap
 
 
@@ -138,6 +139,9 @@ class RunMonitor(Node):
         self.tap = Tap(self)
         self.steps = self.tap.subscribe(EpisodeStep, topics.EPISODE_STEP, STEPS_QOS)
         self.planner_diagnostics = self.tap.subscribe(PlannerDiagnostics, topics.PLANNER_DIAGNOSTICS, LOOP_QOS)
+        # Every node's /diagnostics is its heartbeat: one that falls silent is dead or hung, whatever its process.
+        self.heartbeats = self.tap.subscribe(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.heard: dict[str, float] = {}  # node name -> when its /diagnostics were last seen (while watched)
         self.reset_client = self.create_client(ResetEpisode, topics.RESET_SERVICE)
         self.roles = [role for role in BRINGUP_ORDER if role != "recorder" or config.record]
 
@@ -161,6 +165,19 @@ class RunMonitor(Node):
             self.on_step(msg)
         for msg, _, _ in Tap.take(self.planner_diagnostics):
             self.planning_ms = msg.planning_time_ms
+        now = time.monotonic()
+        for msg, _, _ in Tap.take(self.heartbeats):
+            for status in msg.status:
+                if status.name in self.heard:
+                    self.heard[status.name] = now
+
+    def watch_heartbeats(self) -> None:
+        """From now on, a node of the run whose /diagnostics fall silent is reported by :meth:`silent_nodes`."""
+        self.heard = dict.fromkeys((NODE_NAMES[role] for role in self.roles), time.monotonic())
+
+    def silent_nodes(self, timeout_s: float) -> list[str]:
+        now = time.monotonic()
+        return [name for name, heard in self.heard.items() if now - heard > timeout_s]
 
     def destroy_node(self) -> None:
         self.tap.destroy()
@@ -177,6 +194,15 @@ class RunMonitor(Node):
     @property
     def done(self) -> bool:
         return len(self.results) >= self.config.episodes
+
+
+class NodeSilent(RuntimeError):
+    """A node of the run stopped answering: no /diagnostics (its heartbeat) for ``timeout_s``."""
+
+    def __init__(self, name: str, timeout_s: float) -> None:
+        self.name = name
+        super().__init__(f"node {name} stopped answering: no /diagnostics for {timeout_s:g} s (hung or dead); "
+                         "the others were brought down")
 
 
 class RunSequence:
@@ -236,6 +262,7 @@ class RunSequence:
             self.monitor.results.clear()
             self.monitor.first_episode = response.episode
         self.lifecycle.activate([NODE_NAMES["sim"]])
+        self.monitor.watch_heartbeats()
         try:
             deadline = time.monotonic() + timeout
             while not self.monitor.done:
@@ -243,6 +270,10 @@ class RunSequence:
                     raise TimeoutError(f"{self.config.episodes} episodes did not finish in {timeout:.0f} s")
                 self.idle(0.05)  # the tap is read in batches, a few times a second
                 self.monitor.poll()
+                silent = self.monitor.silent_nodes(self.config.heartbeat_timeout_s) \
+                    if self.config.heartbeat_timeout_s > 0 else []
+                if silent:
+                    raise NodeSilent(silent[0], self.config.heartbeat_timeout_s)
                 if progress is not None:
                     progress(self.monitor)
         finally:

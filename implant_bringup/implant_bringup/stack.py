@@ -263,6 +263,7 @@ class RunSequence:
             self.monitor.first_episode = response.episode
         self.lifecycle.activate([NODE_NAMES["sim"]])
         self.monitor.watch_heartbeats()
+        stopping = False  # Ctrl-C or a silent node: the caller stops every node, no transition is asked for first
         try:
             deadline = time.monotonic() + timeout
             while not self.monitor.done:
@@ -276,8 +277,12 @@ class RunSequence:
                     raise NodeSilent(silent[0], self.config.heartbeat_timeout_s)
                 if progress is not None:
                     progress(self.monitor)
+        except (KeyboardInterrupt, NodeSilent):
+            stopping = True
+            raise
         finally:
-            self.lifecycle.deactivate([NODE_NAMES["sim"]])
+            if not stopping:  # done, or timed out: the others stay active for the next call
+                self.lifecycle.deactivate([NODE_NAMES["sim"]])
         return list(self.monitor.results[: self.config.episodes])
 
     def bring_down(self) -> None:

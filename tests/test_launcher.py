@@ -300,6 +300,12 @@ def test_a_run_configuration_is_found_by_path_by_name_or_by_its_former_path(tmp_
     assert RunConfig.load(resolve_config_path("hopper_implant_motor")).perturbation.sigma == 0.1
 
 
+def _as_in_the_foreground() -> None:
+    """Ctrl-C (SIGINT) reaches the launcher as it does in a terminal, even where the test itself runs as a
+    shell's background job (which ignores SIGINT, and so would every process it starts)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _may_use_fifo(priority: int = 5) -> bool:
     try:
         subprocess.run([sys.executable, "-c", ""], check=True,
@@ -321,7 +327,8 @@ def test_realtime_priority_puts_every_thread_of_the_loops_nodes_under_sched_fifo
     process = subprocess.Popen([RUN, "--mode", "realtime", "--env", "HalfCheetah", "--bundle", str(cheetah_bundle),
                                 "--steps", "100000", "--set", "budget=2", "--set", "horizon=3", "--set",
                                 "realtime_priority=5", "--set", f"domain_id={next_domain_id()}", "--output", str(out),
-                                "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=_as_in_the_foreground)
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and _steps_recorded(out / "run.mcap") < 100:  # the planner's agent runs

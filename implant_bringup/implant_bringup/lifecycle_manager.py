@@ -102,10 +102,12 @@ class LifecycleManager:
         self.configure()
         self.activate([n for n in self.node_names if activate is None or n in activate])
 
-    def shutdown(self) -> None:
+    def shutdown(self, skip: tuple[str, ...] | list[str] = ()) -> None:
         """Deactivate the active nodes and clean every configured one up, in reverse order; best effort (a node
-        that is gone already is skipped)."""
+        that is gone already is skipped, as are ``skip``: nodes known not to answer)."""
         for name in reversed(self.node_names):
+            if name in skip:
+                continue
             try:
                 state = self.state(name)
                 if state == "active":

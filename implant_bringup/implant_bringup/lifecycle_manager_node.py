@@ -160,18 +160,7 @@ class LifecycleManagerNode(Node):
             self.get_logger().error(f"{silent[0]} stopped answering (no /diagnostics for {self.heartbeat_timeout:g} "
                                     f"s): bringing the others down")
             self._last_heard = {}
-            for name in reversed(self.node_names):
-                if name in silent:
-                    continue
-                try:
-                    state = self.manager.state(name)
-                    if state == "active":
-                        self.manager.change(name, Transition.TRANSITION_DEACTIVATE)
-                        state = "inactive"
-                    if state == "inactive":
-                        self.manager.change(name, Transition.TRANSITION_CLEANUP)
-                except (LifecycleError, TimeoutError):
-                    continue
+            self.manager.shutdown(skip=silent)
             self.failure = (f"{silent[0]} stopped answering (no /diagnostics for {self.heartbeat_timeout:g} s): the "
                             f"others were brought down")
         finally:

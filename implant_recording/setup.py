@@ -1,8 +1,8 @@
 from setuptools import setup
 
 DESCRIPTION = (
-    "Recording of the IMPLANT stack: the recorder node (rosbag2-layout MCAP) and implant-bag (info, "
-    "report, play)"
+    "Recording and live view of the IMPLANT stack: the recorder node (rosbag2-layout MCAP), the Foxglove "
+    "bridge node (WebSocket) and implant-bag (info, report, play)"
 )
 package_name = "implant_recording"
 
@@ -23,6 +23,7 @@ setup(
     entry_points={
         "console_scripts": [
             "implant_recorder = implant_recording.recorder:main",
+            "implant_foxglove_bridge = implant_recording.bridge:main",
             "implant-bag = implant_recording.cli:main",
         ],
     },

@@ -21,7 +21,8 @@ from implant_ros.runner import run_nodes
 ROLE_CLASSES = {"sim": ("implant_sim_node.sim_node", "SimNode"),
                 "perturbation": ("implant_perturbation_node.perturbation_node", "PerturbationNode"),
                 "planner": ("implant_planner_node.planner_node", "PlannerNode"),
-                "recorder": ("implant_recording.recorder", "RecorderNode")}
+                "recorder": ("implant_recording.recorder", "RecorderNode"),
+                "bridge": ("implant_recording.bridge", "FoxgloveBridgeNode")}
 
 
 def main(args: list[str] | None = None) -> int:

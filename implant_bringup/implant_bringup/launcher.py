@@ -30,6 +30,7 @@ from implant_bringup.lifecycle_manager import LifecycleError, LifecycleManager
 from implant_bringup.run_config import RunConfig, describe, run_domain_id
 from implant_bringup.schema import params_yaml
 from implant_bringup.stack import NODE_NAMES, NodeSilent, node_parameters
+from implant_recording.bridge import DEFAULT_PORT
 
 MODULES = {role: module for role, (module, _) in ROLE_CLASSES.items()}  # each node's own ``python -m``
 
@@ -129,12 +130,15 @@ class Launcher:
 
     def _priority(self, name: str):
         """Real time: the recorder yields the CPU to the loop's nodes (its subscriptions buffer what it has not
-        written yet, and it catches up when the planner waits), and with ``realtime_priority`` the loop's nodes
+        written yet, and it catches up when the planner waits), so does the Foxglove bridge, always (a viewer's
+        node; what it has not sent waits in its queues), and with ``realtime_priority`` the loop's nodes
         run under SCHED_FIFO (set before exec, so that every thread of the node inherits it: DDS's receive
         threads, the planner's agent); lockstep runs everything alike."""
         if self.config.mode != "realtime":
             return None
         if name == "recorder" and self.config.recorder_yields:
+            return lambda: os.nice(self.RECORDER_NICENESS)
+        if name == "bridge":
             return lambda: os.nice(self.RECORDER_NICENESS)
         if (name in self.LOOP_ROLES or name == "loop") and self.config.realtime_priority:
             return _fifo(self.config.realtime_priority)
@@ -336,6 +340,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--output", help="run folder (default runs/<timestamp>)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the recording an --output folder holds (refused otherwise)")
+    parser.add_argument("--foxglove", nargs="?", type=int, const=DEFAULT_PORT, metavar="PORT",
+                        help=f"watch the run live in Foxglove: a WebSocket server on 127.0.0.1:PORT (default "
+                             f"{DEFAULT_PORT}; another address with --set bridge.host=...); Foxglove: Open connection "
+                             "-> Foxglove WebSocket")
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument("--dry-run", action="store_true",
                         help="print every node's parameters for this run as a params file (the one the run would "
@@ -363,6 +371,8 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
         overrides.append(f"perturbation.kind={args.perturbation}")
     if args.sigma is not None:
         overrides.append(f"perturbation.sigma={args.sigma}")
+    if args.foxglove is not None:
+        overrides += ["foxglove=true", f"bridge.port={args.foxglove}"]
     return RunConfig.load(resolve_config_path(args.config), overrides)
 
 

@@ -17,9 +17,10 @@ from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.node import Node
 
-# Up in this order (the recorder first, so it records the first state; the simulator last, as its activation
-# publishes the state that starts the loop); down in the reverse order.
-BRINGUP_ORDER = ("recorder", "perturbation", "planner", "sim")
+# Up in this order (the recorder first, so it records the first state, and the Foxglove bridge, so a viewer may
+# watch from it; the simulator last, as its activation publishes the state that starts the loop); down in the
+# reverse order.
+BRINGUP_ORDER = ("recorder", "bridge", "perturbation", "planner", "sim")
 
 _LABELS = {Transition.TRANSITION_CONFIGURE: "configure", Transition.TRANSITION_ACTIVATE: "activate",
            Transition.TRANSITION_DEACTIVATE: "deactivate", Transition.TRANSITION_CLEANUP: "clean up"}

@@ -63,7 +63,7 @@ class LifecycleManagerNode(Node):
 
     def __init__(self, node_name: str = "lifecycle_manager", **kwargs) -> None:
         super().__init__(node_name, **kwargs)
-        default_names = [NODE_NAMES[role] for role in BRINGUP_ORDER]
+        default_names = [NODE_NAMES[role] for role in BRINGUP_ORDER if role != "bridge"]  # a viewer's, optional
         self.declare_parameter("node_names", default_names, ParameterDescriptor(
             description="the managed nodes, in bring-up order"))
         self.declare_parameter("autostart", False, ParameterDescriptor(

@@ -79,6 +79,8 @@ class RunConfig:
         ``native`` (faster, last bits machine-dependent) or ``auto`` (default): portable in lockstep, native in real
         time (implant_core.networks).
     :param markers: the robot (sim/robot_markers) and the planner's candidates (planner/candidates) as markers.
+    :param foxglove: serve the run's topics live to Foxglove (the bridge node, implant_recording.bridge): on
+        ws://127.0.0.1:8765 unless ``bridge.host``/``bridge.port`` say otherwise (``implant-run --foxglove [PORT]``).
     :param output: run folder ('' = runs/<timestamp> in the working directory); the recording is <output>/run.mcap.
     :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = the environment's ROS_DOMAIN_ID, else a free one).
     :param heartbeat_timeout_s: a node whose /diagnostics (once a second) fall silent this long during the episodes
@@ -113,6 +115,7 @@ class RunConfig:
     composition: str = "auto"
     numerics: str = "auto"
     markers: bool = True
+    foxglove: bool = False
     compression: str = "zstd"
     output: str = ""
     domain_id: int = -1
@@ -139,7 +142,7 @@ class RunConfig:
             raise ValueError(f"gamma must be in [0, 1] or -1 (the bundle's), got {self.gamma}")
         for name, (kind, low, high, note) in _RUN_RANGES.items():
             _check(self, name, kind, low=low, high=high, note=note)
-        for name in ("record", "report", "recorder_yields"):
+        for name in ("record", "report", "recorder_yields", "foxglove"):
             _check(self, name, bool)
         _check(self, "composition", str, choices=("auto", "loop", "none"))
         _check(self, "models", str)

@@ -2,8 +2,8 @@
 and the params file written from them.
 
 A node's ``PARAMETERS`` (:class:`implant_ros.managed.ParameterSpec`) are the only place a parameter, its default,
-its range or its choices are written. A run reaches every one of them, as ``--set <role>.<name>=<value>`` or under
-a ``<role>:`` section of a run configuration (roles: sim, perturbation, planner, recorder):
+its range or its choices are written. A run reaches every one of them, as ``--set <role>.<name>=<value>`` or
+under a ``<role>:`` section of a run configuration (roles: sim, perturbation, planner, recorder, bridge):
 
 - most are the node's own and go to it as given (``planner.mixture_prob``, ``sim.resend_after``);
 - some are what a run-level setting means for the nodes (:data:`RUN_SETTINGS`: ``budget`` is the planner's
@@ -22,9 +22,9 @@ from typing import Any
 
 from implant_ros.managed import AUTOSTART, DIAGNOSTICS_PERIOD, ParameterSpec, check_parameters
 
-ROLES = ("sim", "perturbation", "planner", "recorder")
+ROLES = ("sim", "perturbation", "planner", "recorder", "bridge")
 NODE_NAMES = {"sim": "implant_sim", "perturbation": "implant_perturbation", "planner": "implant_planner",
-              "recorder": "implant_recorder"}
+              "recorder": "implant_recorder", "bridge": "implant_foxglove_bridge"}
 
 # Run-level setting -> the node parameters it sets (role, name); the first one's spec checks the setting.
 RUN_SETTINGS: dict[str, tuple[tuple[str, str], ...]] = {
@@ -52,19 +52,26 @@ SET_BY_RUN: dict[tuple[str, str], str] = {
 }
 
 _ROLE_TITLES = {"sim": "the simulator", "perturbation": "the perturbation node", "planner": "the planner",
-                "recorder": "the recorder"}
+                "recorder": "the recorder", "bridge": "the Foxglove bridge"}
 
 
 def node_specs() -> dict[str, list[ParameterSpec]]:
     """Every node's parameter specs, by role (what params files, compose files and runs are checked against)."""
     from implant_perturbation_node import perturbation_node
     from implant_planner_node import planner_node
-    from implant_recording import recorder
+    from implant_recording import bridge, recorder
     from implant_sim_node import sim_node
 
     common = [AUTOSTART, DIAGNOSTICS_PERIOD]
     return {"sim": sim_node.PARAMETERS + common, "perturbation": perturbation_node.PARAMETERS + common,
-            "planner": planner_node.PARAMETERS + common, "recorder": recorder.PARAMETERS + common}
+            "planner": planner_node.PARAMETERS + common, "recorder": recorder.PARAMETERS + common,
+            "bridge": bridge.PARAMETERS + common}
+
+
+def run_roles(config: Any) -> list[str]:
+    """The roles of the nodes a run starts, in :data:`ROLES` order: the recorder where it records
+    (``config.record``), the Foxglove bridge where it serves a live view (``config.foxglove``)."""
+    return [role for role in ROLES if (role != "recorder" or config.record) and (role != "bridge" or config.foxglove)]
 
 
 def spec_of(role: str, name: str) -> ParameterSpec:

@@ -36,7 +36,7 @@ from implant_bringup.lifecycle_manager import BRINGUP_ORDER, LifecycleError, Lif
 __all__ = ["NODE_NAMES", "EpisodeResult", "InProcessStack", "LifecycleError", "NodeSilent", "RunMonitor",
            "RunSequence", "node_parameters", "node_specs"]
 from implant_bringup.run_config import RunConfig, run_domain_id, run_metadata
-from implant_bringup.schema import NODE_NAMES, ROLES, RUN_SETTINGS, node_specs
+from implant_bringup.schema import NODE_NAMES, RUN_SETTINGS, node_specs, run_roles
 from implant_core.bundle import ModelBundle
 from implant_msgs.msg import EpisodeStep, PlannerDiagnostics
 from implant_msgs.srv import ResetEpisode
@@ -54,7 +54,7 @@ def node_parameters(config: RunConfig) -> dict[str, dict]:
 
     :raises ValueError: when a value is one a node would refuse (a bug here, or a spec that changed).
     """
-    roles = [role for role in ROLES if role != "recorder" or config.record]
+    roles = run_roles(config)
     parameters: dict[str, dict] = {role: {"autostart": False} for role in roles}
     for setting, targets in RUN_SETTINGS.items():
         for role, name in targets:
@@ -143,7 +143,7 @@ class RunMonitor(Node):
         self.heartbeats = self.tap.subscribe(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.heard: dict[str, float] = {}  # node name -> when its /diagnostics were last seen (while watched)
         self.reset_client = self.create_client(ResetEpisode, topics.RESET_SERVICE)
-        self.roles = [role for role in BRINGUP_ORDER if role != "recorder" or config.record]
+        self.roles = [role for role in BRINGUP_ORDER if role in run_roles(config)]
 
     def connected(self) -> bool:
         """True once the graph shows every subscription the run needs (a message sent before DDS has matched
@@ -322,6 +322,7 @@ class InProcessStack:
 
         from implant_perturbation_node.perturbation_node import PerturbationNode
         from implant_planner_node.planner_node import PlannerNode
+        from implant_recording.bridge import FoxgloveBridgeNode
         from implant_recording.recorder import RecorderNode
         from implant_sim_node.sim_node import SimNode
 
@@ -329,7 +330,7 @@ class InProcessStack:
         self.context = Context()
         rclpy.init(context=self.context, domain_id=self.domain_id)
         classes = {"sim": SimNode, "perturbation": PerturbationNode, "planner": PlannerNode,
-                   "recorder": RecorderNode}
+                   "recorder": RecorderNode, "bridge": FoxgloveBridgeNode}
         self._stop = threading.Event()
         try:
             for name, values in node_parameters(self.config).items():

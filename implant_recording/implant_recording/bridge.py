@@ -1,0 +1,168 @@
+"""Foxglove bridge node: the stack's topics, live, to Foxglove over WebSocket (no ROS on the viewer's side).
+
+What foxglove_bridge does for navigation2 users, in the stack's own terms: every topic of the ROS graph is
+advertised as a channel with the schema text the recorder writes (``ros2msg``, implant_recording.interfaces) and
+CDR payloads as they come off the wire, so that *Open connection -> Foxglove WebSocket* with
+docs/foxglove-layout.json shows what the bag shows. A topic is subscribed in ROS only while some client subscribes
+to its channel (a viewer that watches the joint states costs the simulator no markers), in batches through a
+:class:`~implant_ros.tap.Tap` as the recorder does; the WebSocket side (implant_recording.live_server) runs on its
+own thread and queues at most ``backlog`` messages per client, so a slow or vanished client never holds up the
+stack: it loses its oldest messages, counted on /diagnostics with the requests refused.
+
+Managed: configure checks the parameters and starts listening (a port in use is a configure failure naming it);
+activate discovers the topics and forwards what clients subscribe to; deactivate stops forwarding (clients stay
+connected); cleanup closes every connection.
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from implant_recording.interfaces import message_class, ros2msg_schema
+from implant_recording.live_server import LiveServer
+from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec
+from implant_ros.runner import run_node
+from implant_ros.tap import Tap
+
+DEFAULT_PORT = 8765  # Foxglove's default for a WebSocket connection
+LOOPBACK = "127.0.0.1"
+
+PARAMETERS = [
+    ParameterSpec("host", LOOPBACK, "address to listen on (127.0.0.1: this machine only; 0.0.0.0: every "
+                  "interface, e.g. in a container whose port is published)"),
+    ParameterSpec("port", DEFAULT_PORT, "TCP port of the WebSocket server (0: one the system picks, logged)",
+                  low=0, high=65535),
+    ParameterSpec("topics", [""], "topics to serve ([''] = every topic)"),
+    ParameterSpec("exclude", [""], "topics not to serve"),
+    ParameterSpec("backlog", 1024, "messages queued per client before its oldest are dropped (a slow client)",
+                  low=1, high=1_000_000),
+    ParameterSpec("discovery_period", 0.25, "seconds between looks for new topics and client subscriptions",
+                  low=0.01),
+    ParameterSpec("poll_period", 0.02, "seconds between takes of what waits in the subscriptions", low=0.001,
+                  high=1.0),
+]
+
+ALWAYS_EXCLUDED = ("/parameter_events", "/rosout")
+
+
+class FoxgloveBridgeNode(ManagedNode):
+    """Serves the stack's topics to Foxglove WebSocket clients, read-only."""
+
+    PARAMETERS = PARAMETERS
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("implant_foxglove_bridge", **kwargs)
+        self.server: LiveServer | None = None
+        self.tap: Tap | None = None
+        self.channels: dict[str, int] = {}  # topic -> channel id (advertised)
+        self.types_by_topic: dict[str, str] = {}
+        self.qos_by_topic: dict[str, QoSProfile] = {}
+        self.subscriptions_by_topic: dict[str, object] = {}  # the topics some client watches now
+        self.forwarding_timers: list = []
+
+    def configure(self, values: dict) -> None:
+        self.wanted = [t for t in values["topics"] if t]
+        self.excluded = set(values["exclude"]) | set(ALWAYS_EXCLUDED)
+        self.discovery_period, self.poll_period = values["discovery_period"], values["poll_period"]
+        self.server = LiveServer(values["host"], values["port"], name=f"implant ({self.get_fully_qualified_name()})",
+                                 backlog=values["backlog"], log=self._log)
+        try:
+            port = self.server.start()
+        except OSError as error:
+            self.server = None
+            raise ParameterError(f"parameter 'host'/'port': cannot listen on {values['host']}:{values['port']}: "
+                                 f"{error.strerror or error}") from None
+        self.tap = Tap(self)
+        self.url = f"ws://{values['host']}:{port}"
+        self.get_logger().info(f"Foxglove WebSocket server at {self.url} (Foxglove: Open connection -> Foxglove "
+                               "WebSocket)")
+
+    def activate(self) -> None:
+        self.forwarding_timers = [self.create_timer(self.discovery_period, self.discover),
+                       self.create_timer(self.poll_period, self.forward)]
+        self.discover()
+
+    def deactivate(self) -> None:
+        self.destroy_entities(self.forwarding_timers)
+        self.forward()
+        for subscription in self.subscriptions_by_topic.values():
+            self.tap.unsubscribe(subscription)
+        self.subscriptions_by_topic.clear()
+
+    def cleanup(self) -> None:
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+        if self.tap is not None:
+            self.tap.destroy()
+            self.tap = None
+        self.channels.clear()
+        self.types_by_topic.clear()
+        self.qos_by_topic.clear()
+
+    def diagnostics(self) -> tuple[str, dict, bool]:
+        if self.server is None:
+            return "not serving", {}, False
+        totals = self.server.totals()
+        values = {"url": self.url, "clients": totals["clients"], "channels": len(self.channels),
+                  "topics_watched": len(self.subscriptions_by_topic), "messages_sent": totals["sent"],
+                  "messages_dropped": totals["dropped"], "requests_refused": totals["refused"]}
+        for n, client in enumerate(self.server.client_stats()):
+            values[f"client_{n}"] = (f"{client.address}: {client.subscriptions} subscriptions, {client.sent} sent, "
+                                     f"{client.dropped} dropped, {client.refused} refused")
+        return f"serving {self.url}", values, bool(totals["dropped"] or totals["refused"])
+
+    def discover(self) -> None:
+        """Advertise the topics that appeared; subscribe to those a client now watches, unsubscribe the others."""
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.channels or topic in self.excluded or (self.wanted and topic not in self.wanted):
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue
+            try:
+                schema = ros2msg_schema(types[0])
+            except ValueError as error:
+                self.get_logger().warning(f"not serving {topic}: {error}")
+                self.excluded.add(topic)
+                continue
+            offered = [p.qos_profile for p in publishers]
+            reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+            latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+            self.qos_by_topic[topic] = QoSProfile(
+                depth=1000, history=HistoryPolicy.KEEP_LAST,
+                reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+            self.channels[topic] = self.server.add_channel(topic, "cdr", types[0], schema, "ros2msg")
+            self.types_by_topic[topic] = types[0]
+        watched = self.server.subscribed_channels()
+        for topic, channel in self.channels.items():
+            subscribed = topic in self.subscriptions_by_topic
+            if channel in watched and not subscribed:
+                self.subscriptions_by_topic[topic] = self.tap.subscribe(
+                    message_class(self.types_by_topic[topic]), topic, self.qos_by_topic[topic], raw=True)
+            elif channel not in watched and subscribed:
+                self.tap.unsubscribe(self.subscriptions_by_topic.pop(topic))
+
+    def forward(self) -> None:
+        """Hand what waits in the subscriptions to the server, in receive-time order."""
+        batch = []
+        for topic, subscription in self.subscriptions_by_topic.items():
+            channel = self.channels[topic]
+            batch += [(received, channel, data) for data, received, _ in Tap.take(subscription, raw=True)]
+        batch.sort(key=lambda m: m[0])
+        self.server.publish([(channel, received, data) for received, channel, data in batch])
+
+    def _log(self, level: str, text: str) -> None:
+        if level == "warning":  # a client's refused requests: counted on /diagnostics, logged once a second
+            self.get_logger().warning(text, throttle_duration_sec=1.0)
+        else:
+            self.get_logger().info(text)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(FoxgloveBridgeNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

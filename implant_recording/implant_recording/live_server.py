@@ -1,0 +1,326 @@
+"""A server of the Foxglove WebSocket protocol (v1) for watching a running stack: read-only, bounded, counted.
+
+What Foxglove's *Open connection -> Foxglove WebSocket* speaks (https://github.com/foxglove/ws-protocol,
+docs/spec.md): the server says who it is (``serverInfo``), advertises its channels (topic, encoding, schema),
+clients subscribe to channels, and every message of a subscribed channel goes to them as a binary frame (opcode
+1, the subscription id, the log time in ns, the payload as it came off the wire). No ROS here: the bridge node
+(implant_recording.bridge) feeds it CDR payloads and their ``ros2msg`` schemas.
+
+Why not foxglove-sdk's server: it refuses what a client may not do, and drops the oldest messages of a client that
+falls behind, inside its Rust core, with nothing a caller can count; the stack reports both on /diagnostics. The
+WebSocket layer is the ``websockets`` library, on an asyncio loop of its own thread, so a client never runs on
+the caller's thread.
+
+Clients watch and nothing more: the server advertises no capability, and a client that advertises a channel,
+publishes, asks for parameters, calls a service or fetches an asset gets an error status and is counted
+(``refused``). Each client has a bounded queue of data frames (``backlog``): a slow or vanished client loses its
+oldest messages (``dropped``, per client) and never holds up :meth:`LiveServer.publish`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import struct
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import websockets
+from websockets.asyncio.server import ServerConnection, serve
+
+SUBPROTOCOLS = ("foxglove.websocket.v1", "foxglove.sdk.v1")  # the spec's name first; the SDK's is the same v1
+MESSAGE_DATA = 1  # binary opcode, server -> client and client -> server
+STATUS_INFO, STATUS_WARNING, STATUS_ERROR = 0, 1, 2
+# Requests of the spec that need a capability this server does not advertise.
+REFUSED_OPS = ("advertise", "unadvertise", "getParameters", "setParameters", "subscribeParameterUpdates",
+               "unsubscribeParameterUpdates", "subscribeConnectionGraph", "unsubscribeConnectionGraph", "fetchAsset")
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One advertised channel (a topic with its encoding and schema)."""
+
+    id: int
+    topic: str
+    encoding: str
+    schema_name: str
+    schema: str
+    schema_encoding: str
+
+    def advertisement(self) -> dict:
+        return {"id": self.id, "topic": self.topic, "encoding": self.encoding, "schemaName": self.schema_name,
+                "schema": self.schema, "schemaEncoding": self.schema_encoding}
+
+
+@dataclass
+class ClientStats:
+    """What one connected client got, lost and was refused."""
+
+    address: str
+    sent: int = 0
+    dropped: int = 0
+    refused: int = 0
+    subscriptions: int = 0
+
+
+@dataclass
+class _Client:
+    connection: ServerConnection
+    stats: ClientStats
+    backlog: int
+    subscriptions: dict[int, int] = field(default_factory=dict)  # subscription id -> channel id
+    control: deque = field(default_factory=deque)  # advertisements and statuses: never dropped
+    data: deque = field(default_factory=deque)
+    wake: asyncio.Event = field(default_factory=asyncio.Event)
+
+    def queue_data(self, frame: bytes) -> None:
+        if len(self.data) >= self.backlog:
+            self.data.popleft()
+            self.stats.dropped += 1
+        self.data.append(frame)
+        self.wake.set()
+
+    def queue_control(self, message: dict) -> None:
+        self.control.append(json.dumps(message))
+        self.wake.set()
+
+
+class LiveServer:
+    """A read-only Foxglove WebSocket server on its own thread.
+
+    :param host: the address to listen on (127.0.0.1: this machine only).
+    :param port: the TCP port (0: one the system picks; :attr:`port` says which).
+    :param name: the server's name in ``serverInfo`` (Foxglove shows it).
+    :param backlog: data frames queued per client before its oldest are dropped.
+    :param log: ``log(level, text)`` for what a user should see (a client came or went, a refused request).
+    """
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765, name: str = "implant", backlog: int = 1024,
+                 log: Callable[[str, str], None] | None = None) -> None:
+        self.host, self.requested_port, self.name, self.backlog = host, port, name, backlog
+        self.log = log or (lambda level, text: None)
+        self.port = 0
+        self.session_id = str(time.time_ns())
+        self.channels: dict[int, Channel] = {}
+        self.clients: dict[int, _Client] = {}  # by id(connection); touched on the loop's thread only
+        self.lock = threading.Lock()  # guards what other threads read: the subscribed channels, the counters
+        self._subscribed: dict[int, int] = {}  # channel id -> subscriptions, over every client
+        self._finished: list[ClientStats] = []  # clients that left (their counts stay in the totals)
+        self._next_channel = 1
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._server = None
+        self._stopped: asyncio.Event | None = None
+
+    # ------------------------------------------------------------------ the caller's side (any thread)
+    def start(self) -> int:
+        """Listen (the thread starts here); returns the port.
+
+        :raises OSError: when the address cannot be bound (a port in use, an address not of this machine)."""
+        started = threading.Event()
+        failure: list[BaseException] = []
+
+        def run() -> None:
+            self._loop = asyncio.new_event_loop()
+            try:
+                self._loop.run_until_complete(self._serve(started))
+            except BaseException as error:  # noqa: BLE001 - handed to start()'s caller
+                failure.append(error)
+                started.set()
+            finally:
+                self._loop.close()
+
+        self._thread = threading.Thread(target=run, name="implant-foxglove-server", daemon=True)
+        self._thread.start()
+        started.wait()
+        if failure:
+            self._thread.join()
+            raise failure[0] if isinstance(failure[0], OSError) else OSError(str(failure[0]))
+        return self.port
+
+    def stop(self) -> None:
+        """Close every connection and stop listening; stopping twice does nothing."""
+        if self._loop is not None and self._thread is not None and self._thread.is_alive():
+            self._loop.call_soon_threadsafe(self._stopped.set)
+            self._thread.join(timeout=10)
+        self._thread = None
+
+    def add_channel(self, topic: str, encoding: str, schema_name: str, schema: str,
+                    schema_encoding: str) -> int:
+        """Advertise a channel to every client (now and later); returns its id."""
+        with self.lock:
+            channel = Channel(self._next_channel, topic, encoding, schema_name, schema, schema_encoding)
+            self._next_channel += 1
+        self._call(self._advertise, channel)
+        return channel.id
+
+    def publish(self, messages: list[tuple[int, int, bytes]]) -> None:
+        """Send ``(channel id, log time ns, payload)`` messages to the clients subscribed to their channels. Never
+        blocks: the frames are queued on the server's thread."""
+        if messages:
+            self._call(self._fan_out, messages)
+
+    def subscribed_channels(self) -> set[int]:
+        """The channels at least one client subscribes to now."""
+        with self.lock:
+            return {channel for channel, count in self._subscribed.items() if count > 0}
+
+    def client_stats(self) -> list[ClientStats]:
+        """A copy of each connected client's counts."""
+        with self.lock:
+            return [ClientStats(**vars(c.stats)) for c in self.clients.values()]
+
+    def totals(self) -> dict[str, int]:
+        """Messages sent, dropped and requests refused over every client since the start; clients now."""
+        with self.lock:
+            every = [c.stats for c in self.clients.values()] + self._finished
+            return {"clients": len(self.clients), "sent": sum(s.sent for s in every),
+                    "dropped": sum(s.dropped for s in every), "refused": sum(s.refused for s in every)}
+
+    def _call(self, function, *args) -> None:
+        if self._loop is not None and not self._loop.is_closed():
+            try:
+                self._loop.call_soon_threadsafe(function, *args)
+            except RuntimeError:  # the loop closed in between: the server is stopping
+                pass
+
+    # ------------------------------------------------------------------ the server's thread
+    async def _serve(self, started: threading.Event) -> None:
+        self._stopped = asyncio.Event()
+        # A vanished client stops answering pings and is closed after ping_timeout; a frame of any size is taken
+        # from a client (it may only send requests, which are refused or small).
+        async with serve(self._handle, self.host, self.requested_port, subprotocols=list(SUBPROTOCOLS),
+                         select_subprotocol=_select_subprotocol, compression=None, max_size=2**20,
+                         ping_interval=5, ping_timeout=10) as server:
+            self._server = server
+            self.port = next(iter(server.sockets)).getsockname()[1]
+            started.set()
+            await self._stopped.wait()
+            server.close()
+            await server.wait_closed()
+
+    async def _handle(self, connection: ServerConnection) -> None:
+        host, port = connection.remote_address[:2]
+        address = f"{host}:{port}"
+        client = _Client(connection, ClientStats(address), self.backlog)
+        with self.lock:
+            self.clients[id(connection)] = client
+        self.log("info", f"Foxglove client {address} connected")
+        client.queue_control({"op": "serverInfo", "name": self.name, "capabilities": [], "supportedEncodings": [],
+                              "metadata": {}, "sessionId": self.session_id})
+        if self.channels:
+            client.queue_control({"op": "advertise",
+                                  "channels": [c.advertisement() for c in self.channels.values()]})
+        sender = asyncio.create_task(self._send(client))
+        try:
+            async for message in connection:
+                self._on_request(client, message)
+        except websockets.ConnectionClosed:
+            pass
+        finally:
+            sender.cancel()
+            with self.lock:
+                for channel in client.subscriptions.values():
+                    self._subscribed[channel] -= 1
+                del self.clients[id(connection)]
+                client.stats.subscriptions = 0
+                self._finished.append(client.stats)
+            self.log("info", f"Foxglove client {address} left ({client.stats.sent} messages sent, "
+                             f"{client.stats.dropped} dropped, {client.stats.refused} requests refused)")
+
+    async def _send(self, client: _Client) -> None:
+        try:
+            while True:
+                await client.wake.wait()
+                client.wake.clear()
+                while client.control or client.data:
+                    if client.control:
+                        await client.connection.send(client.control.popleft())
+                    else:
+                        await client.connection.send(client.data.popleft())
+                        client.stats.sent += 1
+        except websockets.ConnectionClosed:
+            pass
+
+    def _advertise(self, channel: Channel) -> None:
+        self.channels[channel.id] = channel
+        for client in self.clients.values():
+            client.queue_control({"op": "advertise", "channels": [channel.advertisement()]})
+
+    def _fan_out(self, messages: list[tuple[int, int, bytes]]) -> None:
+        clients = [c for c in self.clients.values() if c.subscriptions]
+        for client in clients:
+            by_channel: dict[int, list[int]] = {}
+            for subscription, channel in client.subscriptions.items():
+                by_channel.setdefault(channel, []).append(subscription)
+            for channel, log_time, payload in messages:
+                for subscription in by_channel.get(channel, ()):
+                    client.queue_data(struct.pack("<BIQ", MESSAGE_DATA, subscription, log_time) + payload)
+
+    def _on_request(self, client: _Client, message: str | bytes) -> None:
+        if isinstance(message, bytes):
+            what = {1: "publishing", 2: "a service call"}.get(message[:1][0] if message else -1, "a binary message")
+            self._refuse(client, f"{what} (this server is read-only)")
+            return
+        try:
+            request = json.loads(message)
+            op = request["op"]
+        except (ValueError, KeyError, TypeError):
+            self._refuse(client, "a message that is not a JSON object with an 'op'")
+            return
+        if op == "subscribe":
+            self._subscribe(client, request.get("subscriptions"))
+        elif op == "unsubscribe":
+            self._unsubscribe(client, request.get("subscriptionIds"))
+        elif op in REFUSED_OPS:
+            self._refuse(client, f"{op!r} (this server is read-only: it advertises no capability)")
+        else:
+            self._refuse(client, f"unknown op {op!r}")
+
+    def _subscribe(self, client: _Client, subscriptions) -> None:
+        if not isinstance(subscriptions, list):
+            self._refuse(client, "subscribe without a list of subscriptions")
+            return
+        for entry in subscriptions:
+            try:
+                subscription, channel = int(entry["id"]), int(entry["channelId"])
+            except (KeyError, TypeError, ValueError):
+                self._refuse(client, f"subscription {entry!r} (needs id and channelId)")
+                continue
+            if channel not in self.channels:
+                self._status(client, STATUS_WARNING, f"no channel {channel}")
+                continue
+            if subscription in client.subscriptions:
+                self._status(client, STATUS_WARNING, f"subscription {subscription} exists already")
+                continue
+            with self.lock:
+                client.subscriptions[subscription] = channel
+                client.stats.subscriptions = len(client.subscriptions)
+                self._subscribed[channel] = self._subscribed.get(channel, 0) + 1
+
+    def _unsubscribe(self, client: _Client, subscription_ids) -> None:
+        for subscription in subscription_ids if isinstance(subscription_ids, list) else []:
+            with self.lock:
+                channel = client.subscriptions.pop(subscription, None)
+                client.stats.subscriptions = len(client.subscriptions)
+                if channel is not None:
+                    self._subscribed[channel] -= 1
+
+    def _refuse(self, client: _Client, what: str) -> None:
+        with self.lock:
+            client.stats.refused += 1
+        self._status(client, STATUS_ERROR, f"refused {what}")
+        self.log("warning", f"Foxglove client {client.stats.address}: refused {what}")
+
+    @staticmethod
+    def _status(client: _Client, level: int, text: str) -> None:
+        client.queue_control({"op": "status", "level": level, "message": text})
+
+
+def _select_subprotocol(connection: ServerConnection, offered) -> str | None:
+    """The spec's subprotocol where the client offers it, else the SDK's; a client that offers none (a plain
+    WebSocket tool) is served without one."""
+    return next((p for p in SUBPROTOCOLS if p in offered), None)

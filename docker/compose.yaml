@@ -11,6 +11,12 @@
 # (owned by uid 1000, the containers' user). Settings: IMPLANT_CONFIG (a file of implant_bringup/config or a path
 # inside the image), IMPLANT_STEPS, and ROS_DOMAIN_ID here, in one place.
 #
+# The live view (Foxglove, ws://127.0.0.1:8765 on the host): the `live` profile adds the bridge node, and
+# IMPLANT_FOXGLOVE=true tells `run` to bring it up with the others (IMPLANT_WAIT_FOR_VIEWER=true: the episodes
+# start once Foxglove watches):
+#   IMPLANT_FOXGLOVE=true podman-compose -f docker/compose.yaml --profile live up --abort-on-container-exit \
+#     --exit-code-from run
+#
 # DDS discovery stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST), so the services share the host's
 # network and IPC namespaces (Fast DDS uses shared memory between processes).
 x-node: &node
@@ -40,12 +46,17 @@ services:
   recorder:
     <<: *node
     command: ["recorder", "--ros-args", "-p", "autostart:=false"]
+  bridge:
+    <<: *node
+    profiles: [live]
+    command: ["bridge", "--ros-args", "-p", "autostart:=false"]
   run:
     <<: *node
     depends_on: [sim, perturbation, planner, recorder]
     working_dir: /home/implant
     command: ["stack", "--attach", "--config", "${IMPLANT_CONFIG:-hopper_implant_motor}",
-              "--steps", "${IMPLANT_STEPS:-1000}", "--no-progress"]
+              "--steps", "${IMPLANT_STEPS:-1000}", "--no-progress", "--set", "foxglove=${IMPLANT_FOXGLOVE:-false}",
+              "--set", "wait_for_viewer=${IMPLANT_WAIT_FOR_VIEWER:-false}"]
 
 volumes:
   runs:

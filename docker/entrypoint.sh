@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Start one node of the IMPLANT stack, or the whole stack, from the project's venv.
-#   entrypoint.sh sim|planner|perturbation|recorder [--ros-args ...]
+#   entrypoint.sh sim|planner|perturbation|recorder|bridge [--ros-args ...]
 #   entrypoint.sh stack [implant-run options]     (the whole stack, then the report)
 #   entrypoint.sh bag info|report|play FILE       (analysis of a recording)
 set -euo pipefail
@@ -13,6 +13,7 @@ usage() {
   cat <<USAGE
 usage: entrypoint.sh COMMAND [ARGS...]
   sim | planner | perturbation | recorder   start one node (ROS arguments follow)
+  bridge                                    start the Foxglove bridge node (the live view, WebSocket)
   stack                                     run the whole stack (implant-run options follow)
   bag                                       implant-bag info|report|play FILE
   train | eval                              implant-train / implant-eval SUBCOMMAND ... (full image)
@@ -37,6 +38,7 @@ case "$command" in
   planner)      run implant_planner_node "$@" ;;
   perturbation) run implant_perturbation_node "$@" ;;
   recorder)     run implant_recorder "$@" ;;
+  bridge)       run implant_foxglove_bridge "$@" ;;
   stack)        run implant-run "$@" ;;
   bag)          run implant-bag "$@" ;;
   train)        run implant-train "$@" ;;

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 
@@ -79,3 +80,24 @@ def hopper_bundle(tmp_path):
     from implant_core.bundle import ModelBundle
 
     return ModelBundle.random("Hopper", seed=7, kind="gail").save(tmp_path / "hopper")
+
+
+FOXGLOVE = Path(__file__).resolve().parent / "foxglove"
+
+
+def foxglove_scripts() -> Path:
+    """tests/foxglove (Foxglove's readers and WebSocket client: decode.mjs, live.mjs) with its pinned npm packages
+    installed (npm ci, once per lock file); the test is skipped where Node.js or npm is absent."""
+    import shutil
+    import subprocess
+
+    if shutil.which("node") is None or shutil.which("npm") is None:
+        pytest.skip("Node.js and npm are not installed: Foxglove's readers (npm packages) cannot run")
+    stamp = FOXGLOVE / "node_modules" / ".lock-installed"
+    lock = (FOXGLOVE / "package-lock.json").read_text()
+    if not stamp.is_file() or stamp.read_text() != lock:
+        result = subprocess.run(["npm", "ci", "--no-audit", "--no-fund", "--ignore-scripts"], cwd=FOXGLOVE,
+                                capture_output=True, text=True, timeout=600)
+        assert result.returncode == 0, result.stdout + result.stderr
+        stamp.write_text(lock)
+    return FOXGLOVE

@@ -47,8 +47,9 @@ def test_every_parameter_of_every_node_is_settable_from_a_run_and_shown_by_dry_r
             value = a_valid_value(role, spec)
             if spec.name == "environment" and role == "planner":
                 value = "Walker2d"  # '' (the bundle's) is the planner's alone; the run names its environment
-            code, params, err = dry_run(capsys, "--set", f"{role}.{spec.name}={yaml.safe_dump(value).strip()}"
-                                        .replace("\n...", ""))
+            with_bridge = ["--foxglove"] if role == "bridge" else []  # a run serves a live view when asked
+            code, params, err = dry_run(capsys, *with_bridge, "--set",
+                                        f"{role}.{spec.name}={yaml.safe_dump(value).strip()}".replace("\n...", ""))
             if (role, spec.name) in SET_BY_RUN or ("*", spec.name) in SET_BY_RUN:
                 assert code == 2 and f"{role}.{spec.name} is set by the run" in err, (role, spec.name, err)
                 refused.append(f"{role}.{spec.name}")
@@ -58,7 +59,7 @@ def test_every_parameter_of_every_node_is_settable_from_a_run_and_shown_by_dry_r
             assert shown == value, (role, spec.name, value, shown)
     # What the run keeps for itself is a short list, each with its reason.
     assert sorted(refused) == sorted(["sim.autostart", "perturbation.autostart", "planner.autostart",
-                                      "recorder.autostart", "sim.auto_reset", "recorder.output",
+                                      "recorder.autostart", "bridge.autostart", "sim.auto_reset", "recorder.output",
                                       "recorder.run_metadata"])
 
 
@@ -128,12 +129,14 @@ def test_a_parameter_added_to_a_spec_reaches_set_config_files_and_dry_run_with_n
 
 def test_dry_run_starts_nothing_and_its_output_is_a_params_file_the_nodes_read(tmp_path):
     out = tmp_path / "run"
-    result = subprocess.run([RUN, "--dry-run", "--output", str(out), "--set", "planner.mixture_prob=0.3"],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run([RUN, "--dry-run", "--output", str(out), "--set", "planner.mixture_prob=0.3",
+                             "--foxglove", "9000"], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert not out.exists()
     params = yaml.safe_load(result.stdout)
-    assert set(params) == {"implant_sim", "implant_perturbation", "implant_planner", "implant_recorder"}
+    assert set(params) == {"implant_sim", "implant_perturbation", "implant_planner", "implant_recorder",
+                           "implant_foxglove_bridge"}
+    assert params["implant_foxglove_bridge"]["ros__parameters"]["port"] == 9000
     assert params["implant_recorder"]["ros__parameters"]["output"] == str(out / "run.mcap")
     # Every parameter of every node, each of the type its spec declares (what ROS checks when a node reads it).
     for role, specs in node_specs().items():

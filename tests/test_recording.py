@@ -25,7 +25,7 @@ from implant_recording.summary import info
 from implant_ros import topics
 from implant_ros.managed import bring_up
 from implant_ros.qos import LOOP_QOS
-from tests.conftest import call_service, spin_until
+from tests.conftest import call_service, foxglove_scripts, spin_until
 from tests.test_stack_nodes import params, start_stack
 
 STACK_TOPICS = ["/joint_states", "/sim/episode_step", "/sim/action", "/sim/state_perturbation", "/planner/action",
@@ -311,23 +311,6 @@ def test_play_republishes_at_recorded_timing(recorded_run, executor, ros_context
 
 
 # ------------------------------------------------------------------------------------ Foxglove's own readers
-FOXGLOVE = Path(__file__).resolve().parent / "foxglove"
-
-
-def _foxglove_reader() -> Path:
-    """tests/foxglove with its pinned npm packages installed (npm ci, once per lock file)."""
-    import shutil
-
-    if shutil.which("node") is None or shutil.which("npm") is None:
-        pytest.skip("Node.js and npm are not installed: Foxglove's readers (npm packages) cannot run")
-    stamp = FOXGLOVE / "node_modules" / ".lock-installed"
-    lock = (FOXGLOVE / "package-lock.json").read_text()
-    if not stamp.is_file() or stamp.read_text() != lock:
-        result = subprocess.run(["npm", "ci", "--no-audit", "--no-fund", "--ignore-scripts"], cwd=FOXGLOVE,
-                                capture_output=True, text=True, timeout=600)
-        assert result.returncode == 0, result.stdout + result.stderr
-        stamp.write_text(lock)
-    return FOXGLOVE / "decode.mjs"
 
 
 def _plain(value):
@@ -376,7 +359,7 @@ def test_every_recorded_message_decodes_in_foxglove_readers(recorded_run):
     from rosbags.typesys.msg import get_types_from_msg
 
     path, *_ = recorded_run
-    script = _foxglove_reader()
+    script = foxglove_scripts() / "decode.mjs"
     result = subprocess.run(["node", str(script), str(path)], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     foxglove = [json.loads(line) for line in result.stdout.splitlines()]

@@ -28,7 +28,7 @@ import yaml
 from implant_bringup.container import ROLE_CLASSES
 from implant_bringup.lifecycle_manager import LifecycleError, LifecycleManager
 from implant_bringup.run_config import RunConfig, describe, run_domain_id
-from implant_bringup.schema import params_yaml
+from implant_bringup.schema import node_specs, params_yaml
 from implant_bringup.stack import NODE_NAMES, NodeSilent, node_parameters
 from implant_recording.bridge import DEFAULT_PORT
 
@@ -224,6 +224,12 @@ class Launcher:
 
         print(f"implant-run: {describe(self.config)}\n  output {self.output} (ROS_DOMAIN_ID {self.domain_id})",
               flush=True)
+        if self.config.foxglove:
+            defaults = {spec.name: spec.default for spec in node_specs()["bridge"]}
+            bridge = defaults | node_parameters(self.config)["bridge"]
+            wait = "; the episodes start once a client watches" if self.config.wait_for_viewer else ""
+            print(f"  live view ws://{bridge['host']}:{bridge['port']} (Foxglove: Open connection -> Foxglove "
+                  f"WebSocket){wait}", flush=True)
         os.environ.update(ROS_DOMAIN_ID=str(self.domain_id))
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         context = Context()
@@ -340,10 +346,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--output", help="run folder (default runs/<timestamp>)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the recording an --output folder holds (refused otherwise)")
-    parser.add_argument("--foxglove", nargs="?", type=int, const=DEFAULT_PORT, metavar="PORT",
+    parser.add_argument("--foxglove", nargs="?", type=int, const=True, metavar="PORT",
                         help=f"watch the run live in Foxglove: a WebSocket server on 127.0.0.1:PORT (default "
                              f"{DEFAULT_PORT}; another address with --set bridge.host=...); Foxglove: Open connection "
                              "-> Foxglove WebSocket")
+    parser.add_argument("--wait-for-viewer", action="store_true",
+                        help="with --foxglove: start the episodes once a Foxglove client watches the joint states "
+                             "and the robot markers")
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument("--dry-run", action="store_true",
                         help="print every node's parameters for this run as a params file (the one the run would "
@@ -371,8 +380,10 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
         overrides.append(f"perturbation.kind={args.perturbation}")
     if args.sigma is not None:
         overrides.append(f"perturbation.sigma={args.sigma}")
-    if args.foxglove is not None:
-        overrides += ["foxglove=true", f"bridge.port={args.foxglove}"]
+    if args.foxglove is not None:  # bare: the port bridge.port says (8765 unless set)
+        overrides += ["foxglove=true"] + ([] if args.foxglove is True else [f"bridge.port={args.foxglove}"])
+    if args.wait_for_viewer:
+        overrides.append("wait_for_viewer=true")
     return RunConfig.load(resolve_config_path(args.config), overrides)
 
 

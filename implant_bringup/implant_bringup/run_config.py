@@ -81,6 +81,9 @@ class RunConfig:
     :param markers: the robot (sim/robot_markers) and the planner's candidates (planner/candidates) as markers.
     :param foxglove: serve the run's topics live to Foxglove (the bridge node, implant_recording.bridge): on
         ws://127.0.0.1:8765 unless ``bridge.host``/``bridge.port`` say otherwise (``implant-run --foxglove [PORT]``).
+    :param wait_for_viewer: with ``foxglove``, the episodes start only once a Foxglove client watches the joint
+        states and (with ``markers``) the robot markers, at most ``startup_timeout_s``, so that the viewer sees the
+        run from its first state.
     :param output: run folder ('' = runs/<timestamp> in the working directory); the recording is <output>/run.mcap.
     :param domain_id: ROS_DOMAIN_ID of the run's nodes (-1 = the environment's ROS_DOMAIN_ID, else a free one).
     :param heartbeat_timeout_s: a node whose /diagnostics (once a second) fall silent this long during the episodes
@@ -116,6 +119,7 @@ class RunConfig:
     numerics: str = "auto"
     markers: bool = True
     foxglove: bool = False
+    wait_for_viewer: bool = False
     compression: str = "zstd"
     output: str = ""
     domain_id: int = -1
@@ -142,13 +146,15 @@ class RunConfig:
             raise ValueError(f"gamma must be in [0, 1] or -1 (the bundle's), got {self.gamma}")
         for name, (kind, low, high, note) in _RUN_RANGES.items():
             _check(self, name, kind, low=low, high=high, note=note)
-        for name in ("record", "report", "recorder_yields", "foxglove"):
+        for name in ("record", "report", "recorder_yields", "foxglove", "wait_for_viewer"):
             _check(self, name, bool)
         _check(self, "composition", str, choices=("auto", "loop", "none"))
         _check(self, "models", str)
         _check(self, "output", str)
         _check(self, "startup_timeout_s", float, low=0.0, strict=True)
         _check(self, "heartbeat_timeout_s", float, low=0.0, note="0 = off")
+        if self.wait_for_viewer and not self.foxglove:
+            raise ValueError("wait_for_viewer needs foxglove (implant-run --foxglove --wait-for-viewer)")
         check_node_overrides(self.nodes)
         if not isinstance(self.perturbation, PerturbationConfig):
             raise ValueError(f"perturbation must be a mapping of {_PERTURBATION_FIELDS}")

@@ -101,6 +101,9 @@ def expected_connections(config: RunConfig) -> dict[str, set[str]]:
         for topic in (topics.JOINT_STATES, topics.PLANNER_ACTION, topics.SIM_ACTION, topics.STATE_PERTURBATION,
                       topics.EPISODE_STEP, topics.PLANNER_DIAGNOSTICS, topics.APPLIED_PERTURBATION, topics.CLOCK):
             expected.setdefault(topic, set()).add(NODE_NAMES["recorder"] + TAP_SUFFIX)
+    if config.foxglove and config.wait_for_viewer:  # the bridge subscribes to what a client watches
+        for topic in (topics.JOINT_STATES, topics.ROBOT_MARKERS) if config.markers else (topics.JOINT_STATES,):
+            expected.setdefault(topic, set()).add(NODE_NAMES["bridge"] + TAP_SUFFIX)
     return expected
 
 
@@ -154,7 +157,8 @@ class RunMonitor(Node):
         missing = []
         for topic, nodes in self.expected.items():
             present = {info.node_name for info in self.get_subscriptions_info_by_topic(self.resolve_topic_name(topic))}
-            missing += [f"{node} on {topic}" for node in sorted(nodes - present)]
+            missing += [f"a Foxglove client watching {topic} (wait_for_viewer)" if node.startswith(NODE_NAMES["bridge"])
+                        else f"{node} on {topic}" for node in sorted(nodes - present)]
         if not self.reset_client.service_is_ready():
             missing.append("service sim/reset")
         return missing

@@ -67,3 +67,14 @@ implant_recorder:
     run_metadata: "{}"  # JSON object stored as the MCAP metadata record implant_run
     autostart: true  # configure and activate at start (false: wait for a lifecycle manager)
     diagnostics_period: 1.0  # seconds between /diagnostics messages (>= 0.01)
+implant_foxglove_bridge:
+  ros__parameters:
+    host: "127.0.0.1"  # address to listen on (127.0.0.1: this machine only; 0.0.0.0: every interface, e.g. in a container whose port is published)
+    port: 8765  # TCP port of the WebSocket server (0: one the system picks, logged) (>= 0, <= 65535)
+    topics: [""]  # topics to serve ([''] = every topic)
+    exclude: [""]  # topics not to serve
+    backlog: 1024  # messages queued per client before its oldest are dropped (a slow client) (>= 1, <= 1e+06)
+    discovery_period: 0.25  # seconds between looks for new topics and client subscriptions (>= 0.01)
+    poll_period: 0.02  # seconds between takes of what waits in the subscriptions (>= 0.001, <= 1)
+    autostart: true  # configure and activate at start (false: wait for a lifecycle manager)
+    diagnostics_period: 1.0  # seconds between /diagnostics messages (>= 0.01)

@@ -114,6 +114,7 @@ class FoxgloveBridgeNode(ManagedNode):
 
     def discover(self) -> None:
         """Advertise the topics that appeared; subscribe to those a client now watches, unsubscribe the others."""
+        new = []
         for topic, types in self.get_topic_names_and_types():
             if topic in self.channels or topic in self.excluded or (self.wanted and topic not in self.wanted):
                 continue
@@ -133,8 +134,9 @@ class FoxgloveBridgeNode(ManagedNode):
                 depth=1000, history=HistoryPolicy.KEEP_LAST,
                 reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-            self.channels[topic] = self.server.add_channel(topic, "cdr", types[0], schema, "ros2msg")
+            new.append((topic, "cdr", types[0], schema, "ros2msg"))
             self.types_by_topic[topic] = types[0]
+        self.channels.update(zip((fields[0] for fields in new), self.server.add_channels(new)))
         watched = self.server.subscribed_channels()
         for topic, channel in self.channels.items():
             subscribed = topic in self.subscriptions_by_topic

@@ -151,11 +151,17 @@ class LiveServer:
     def add_channel(self, topic: str, encoding: str, schema_name: str, schema: str,
                     schema_encoding: str) -> int:
         """Advertise a channel to every client (now and later); returns its id."""
+        return self.add_channels([(topic, encoding, schema_name, schema, schema_encoding)])[0]
+
+    def add_channels(self, channels: list[tuple[str, str, str, str, str]]) -> list[int]:
+        """Advertise channels ``(topic, encoding, schema name, schema, schema encoding)`` in one message (a client
+        that watches everything subscribes to them at once); returns their ids."""
         with self.lock:
-            channel = Channel(self._next_channel, topic, encoding, schema_name, schema, schema_encoding)
-            self._next_channel += 1
-        self._call(self._advertise, channel)
-        return channel.id
+            made = [Channel(self._next_channel + n, *fields) for n, fields in enumerate(channels)]
+            self._next_channel += len(made)
+        if made:
+            self._call(self._advertise, made)
+        return [channel.id for channel in made]
 
     def publish(self, messages: list[tuple[int, int, bytes]]) -> None:
         """Send ``(channel id, log time ns, payload)`` messages to the clients subscribed to their channels. Never
@@ -245,10 +251,10 @@ class LiveServer:
         except websockets.ConnectionClosed:
             pass
 
-    def _advertise(self, channel: Channel) -> None:
-        self.channels[channel.id] = channel
+    def _advertise(self, channels: list[Channel]) -> None:
+        self.channels.update((channel.id, channel) for channel in channels)
         for client in self.clients.values():
-            client.queue_control({"op": "advertise", "channels": [channel.advertisement()]})
+            client.queue_control({"op": "advertise", "channels": [channel.advertisement() for channel in channels]})
 
     def _fan_out(self, messages: list[tuple[int, int, bytes]]) -> None:
         clients = [c for c in self.clients.values() if c.subscriptions]

@@ -2,9 +2,10 @@
 // package: Node 20 has no WebSocket of its own) reads the server's info and advertisements and subscribes to every
 // channel; each message is decoded by @foxglove/rosmsg (the channel's ros2msg schema) and
 // @foxglove/rosmsg2-serialization (its CDR payload), the readers the Foxglove app uses.
-//   node live.mjs ws://127.0.0.1:PORT [--reconnect-after N] [--try-forbidden]
+//   node live.mjs ws://127.0.0.1:PORT [--reconnect-after N] [--try-forbidden] [--retry SECONDS]
 // One JSON line per event on stdout: serverInfo, advertise, subscribed (every channel advertised so far has a
-// subscription), message ({topic, log_time (a decimal string), message: a digest of the decoded message}), status,
+// subscription), message ({connection (1, 2 after a reconnection), topic, log_time (a decimal string), message: a
+// digest of the decoded message}), status,
 // reconnected; "end" when stdin closes (the client disconnects then). --reconnect-after N: after N joint states,
 // disconnect, connect again and subscribe to everything again. --try-forbidden: once subscribed, try what a
 // read-only server refuses (advertise a channel and publish on it, get and set parameters, call a service).
@@ -21,6 +22,10 @@ const reconnectAfter = process.argv.includes("--reconnect-after")
   ? Number(process.argv[process.argv.indexOf("--reconnect-after") + 1])
   : 0;
 const tryForbidden = process.argv.includes("--try-forbidden");
+// --retry SECONDS: a server that is not listening yet is tried again every 0.2 s for that long.
+const retryUntil = process.argv.includes("--retry")
+  ? Date.now() + 1000 * Number(process.argv[process.argv.indexOf("--retry") + 1])
+  : 0;
 
 function emit(event) {
   process.stdout.write(JSON.stringify(event, (_, v) => (typeof v === "bigint" ? v.toString() : v)) + "\n");
@@ -48,14 +53,25 @@ function digest(topic, schemaName, message) {
 }
 
 let jointStates = 0;
+let connections = 0;
 let ended = false;
 let client;
 
 function connect(reconnected) {
   const channels = new Map(); // id -> {topic, schemaName, reader}
   let forbiddenTried = false;
+  let opened = false;
+  let closed = false; // what arrives after close() belongs to a connection this client has left
+  const connection = ++connections;
   client = new FoxgloveClient({ ws: new WebSocket(url, [FoxgloveClient.SUPPORTED_SUBPROTOCOL]) });
-  client.on("error", (error) => emit({ event: "error", message: String(error?.message ?? error) }));
+  client.on("open", () => { opened = true; });
+  client.on("error", (error) => {
+    if (!opened && Date.now() < retryUntil && !ended) {
+      setTimeout(() => connect(reconnected), 200);
+      return;
+    }
+    emit({ event: "error", message: String(error?.message ?? error) });
+  });
   client.on("serverInfo", (info) => emit({ event: "serverInfo", info }));
   client.on("status", (status) => emit({ event: "status", level: status.level, message: status.message }));
   client.on("advertise", (advertised) => {
@@ -87,7 +103,7 @@ function connect(reconnected) {
   });
   client.on("message", ({ subscriptionId, timestamp, data }) => {
     const channel = channels.get(subscriptionId);
-    if (channel === undefined) return; // a subscription of the connection before
+    if (channel === undefined || closed) return;
     let message;
     try {
       message = channel.reader.readMessage(new Uint8Array(data.buffer, data.byteOffset, data.byteLength));
@@ -95,10 +111,12 @@ function connect(reconnected) {
       console.error(`a message of ${channel.topic} does not decode: ${error.message}`);
       process.exit(1);
     }
-    emit({ event: "message", topic: channel.topic, log_time: timestamp, message: digest(channel.topic, channel.schemaName, message) });
+    emit({ event: "message", connection, topic: channel.topic, log_time: timestamp,
+           message: digest(channel.topic, channel.schemaName, message) });
     if (channel.schemaName.endsWith("JointState")) {
       jointStates += 1;
       if (reconnectAfter && jointStates === reconnectAfter && !reconnected) {
+        closed = true;
         client.close();
         emit({ event: "disconnected", joint_states: jointStates });
         setTimeout(() => { if (!ended) connect(true); }, 300);

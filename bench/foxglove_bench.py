@@ -177,6 +177,8 @@ def main() -> None:
     on, off = [r for r in rows if r["bridge"]], [r for r in rows if not r["bridge"]]
     step_ratio = float(np.mean([r["step_ms"] for r in on]) / np.mean([r["step_ms"] for r in off]))
     planning_ratio = float(np.mean([r["planning_ms"] for r in on]) / np.mean([r["planning_ms"] for r in off]))
+    # Each pair's own ratio too: one pair that a burst of other work hit shows as such, not as a mean that moved.
+    pair_ratios = [on[i]["step_ms"] / off[i]["step_ms"] for i in range(len(on))]
     same = len({r["return"] for r in rows}) == 1
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                             text=True).stdout.strip()
@@ -184,8 +186,10 @@ def main() -> None:
                f"--realtime-pairs {args.realtime_pairs}")
     summary = {"command": command, "commit": commit, "machine": f"{platform.machine()}, {os.cpu_count()} cores",
                "lockstep": rows, "realtime": realtime_rows, "step_time_ratio_on_over_off": step_ratio,
-               "planning_time_ratio_on_over_off": planning_ratio, "lockstep_returns_identical": same}
-    print(f"lockstep step time on/off {step_ratio:.3f} ({100 * (step_ratio - 1):+.1f} %), planning time on/off "
+               "planning_time_ratio_on_over_off": planning_ratio, "step_time_ratio_per_pair": pair_ratios,
+               "step_time_ratio_median_of_pairs": float(np.median(pair_ratios)), "lockstep_returns_identical": same}
+    print(f"lockstep step time on/off {step_ratio:.3f} ({100 * (step_ratio - 1):+.1f} %; per pair "
+          f"{', '.join(f'{r:.3f}' for r in pair_ratios)}, median {np.median(pair_ratios):.3f}), planning time on/off "
           f"{planning_ratio:.3f}; returns identical with and without the bridge: {same}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -196,8 +200,10 @@ def main() -> None:
              "|---|---|---|---|---|---|---|"]
     lines += [f"| {'on' if r['bridge'] else 'off'} | {r['step_ms']:.2f} | {r['planning_ms']:.2f} | {r['return']:.1f} | "
               f"{r['viewer_messages']} | {r['viewer_mb']:.1f} | {r['dropped']} |" for r in rows]
-    lines += ["", f"Step time on/off: **{step_ratio:.3f}** ({100 * (step_ratio - 1):+.1f} %); planning time on/off: "
-              f"{planning_ratio:.3f}; returns identical: {same}."]
+    lines += ["", f"Step time on/off: **{step_ratio:.3f}** ({100 * (step_ratio - 1):+.1f} %; per pair "
+              f"{', '.join(f'{r:.3f}' for r in pair_ratios)}, median {np.median(pair_ratios):.3f}); planning time "
+              f"on/off: {planning_ratio:.3f} (the bridge does not touch planning: it moves only with the machine); "
+              f"returns identical: {same}."]
     if realtime_rows:
         lines += ["", "Real-time Hopper IMPLANT, motor 0.2 (`implant-run --mode realtime`):", "",
                   "| seed | bridge | on time | action age p50 / p95 | missed ticks | return | steal % | viewer msgs |",

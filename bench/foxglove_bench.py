@@ -202,8 +202,8 @@ def main() -> None:
               f"{r['viewer_messages']} | {r['viewer_mb']:.1f} | {r['dropped']} |" for r in rows]
     lines += ["", f"Step time on/off: **{step_ratio:.3f}** ({100 * (step_ratio - 1):+.1f} %; per pair "
               f"{', '.join(f'{r:.3f}' for r in pair_ratios)}, median {np.median(pair_ratios):.3f}); planning time "
-              f"on/off: {planning_ratio:.3f} (the bridge does not touch planning: it moves only with the machine); "
-              f"returns identical: {same}."]
+              f"on/off: {planning_ratio:.3f} (the planner shares the two cores with the bridge and the viewer, and "
+              f"the process with the bridge); returns identical: {same}."]
     if realtime_rows:
         lines += ["", "Real-time Hopper IMPLANT, motor 0.2 (`implant-run --mode realtime`):", "",
                   "| seed | bridge | on time | action age p50 / p95 | missed ticks | return | steal % | viewer msgs |",

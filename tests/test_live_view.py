@@ -24,7 +24,7 @@ from implant_bringup.run_config import RunConfig
 from implant_bringup.schema import NODE_NAMES
 from implant_bringup.stack import InProcessStack, LifecycleError
 from implant_recording.reader import read_recording
-from tests.conftest import foxglove_scripts, next_domain_id
+from tests.conftest import foxglove_scripts, next_domain_id, spin_until
 
 RUN = str(Path(sys.prefix) / "bin" / "implant-run")
 # What a run publishes on every step (the topics a viewer must see all of).
@@ -105,7 +105,8 @@ def test_a_viewer_decodes_every_message_the_recording_holds_and_may_only_watch(t
         diagnostics = bridge.diagnostics()[1]
         events = viewer.finish()
         # Nothing a client sent reached ROS: the channel it advertised has no publisher.
-        assert bridge.get_publishers_info_by_topic("/sim/commands") == []
+        assert bridge.get_publishers_info_by_topic("/sim/action") == [] or all(
+            i.node_name != "implant_foxglove_bridge" for i in bridge.get_publishers_info_by_topic("/sim/action"))
     info = next(e["info"] for e in events if e["event"] == "serverInfo")
     assert info["capabilities"] == [] and info["name"].startswith("implant")
     advertised = {t: s for e in events if e["event"] == "advertise" for t, s in zip(e["topics"], e["schemas"])}
@@ -287,3 +288,41 @@ def test_live_view_mistakes_are_refused_with_the_reason(tmp_path, hopper_bundle)
     result = subprocess.run([RUN, "--foxglove", "--set", "bridge.port=70000", "--dry-run"], capture_output=True,
                             text=True, timeout=60)
     assert result.returncode == 2 and "bridge.port must be in [0, 65535], got 70000" in result.stderr
+
+
+def test_clients_publish_only_where_the_user_allows_it(executor, ros_context, tmp_path):
+    """client_publish on: Foxglove's client writes a Float64MultiArray as CDR and publishes it on sim/commands (the
+    default client_publish_topics), and a ROS subscriber gets it; a channel on another topic, parameters and service
+    calls are still refused."""
+    from rclpy.node import Node
+    from std_msgs.msg import Float64MultiArray
+
+    from implant_recording.bridge import FoxgloveBridgeNode
+    from implant_recording.interfaces import ros2msg_schema
+    from implant_ros.managed import bring_up
+    from tests.test_stack_nodes import params
+
+    bridge = bring_up(FoxgloveBridgeNode(context=ros_context, parameter_overrides=params(port=0,
+                                                                                        client_publish=True)))
+    listener = Node("commands_listener", context=ros_context)
+    got = []
+    listener.create_subscription(Float64MultiArray, "/sim/commands", got.append, 10)
+    executor.add_node(bridge)
+    executor.add_node(listener)
+    schema = tmp_path / "Float64MultiArray.msg"
+    schema.write_text(ros2msg_schema("std_msgs/msg/Float64MultiArray"))
+    message = {"layout": {"dim": [], "data_offset": 0}, "data": [0.25, -0.5, 0.75]}
+    viewer = Viewer(f"ws://127.0.0.1:{bridge.server.port}", "--publish", "/sim/commands",
+                    "std_msgs/msg/Float64MultiArray", str(schema), json.dumps(message), "--try-forbidden")
+    # Sent every 0.1 s: the first, published as soon as the bridge made its publisher, may precede the DDS match.
+    assert spin_until(executor, lambda: len(got) >= 3 or viewer.process.poll() is not None, timeout=30)
+    assert spin_until(executor, lambda: sum(e["event"] == "status" for e in viewer.events) >= 5, timeout=30)
+    events = viewer.finish()
+    diagnostics = bridge.diagnostics()[1]
+    info = next(e["info"] for e in events if e["event"] == "serverInfo")
+    assert info["capabilities"] == ["clientPublish"] and info["supportedEncodings"] == ["cdr"]
+    assert len(got) >= 3 and all(list(m.data) == [0.25, -0.5, 0.75] for m in got)
+    refused = [e["message"] for e in events if e["event"] == "status"]
+    assert any("publishing on /sim/action: not one of client_publish_topics ['/sim/commands']" in r for r in refused)
+    assert len(refused) == 5 and diagnostics["requests_refused"] == 5
+    assert diagnostics["messages_from_clients"] >= len(got)

@@ -176,7 +176,8 @@ def test_node_parameters_of_every_run_setting_pass_the_node_specs(tmp_path):
 def test_compose_file_parameters_pass_the_node_specs():
     compose = yaml.safe_load((ROOT / "docker" / "compose.yaml").read_text())
     specs = node_specs()
-    commands = {"sim": "sim", "perturbation": "perturbation", "planner": "planner", "recorder": "recorder"}
+    commands = {"sim": "sim", "perturbation": "perturbation", "planner": "planner", "recorder": "recorder",
+                "bridge": "bridge"}
     checked = 0
     for service in compose["services"].values():
         command = service.get("command")
@@ -191,15 +192,16 @@ def test_compose_file_parameters_pass_the_node_specs():
         values = {k: v for k, v in values.items() if v is not None}
         assert check_parameters(specs[commands[command[0]]], values) == [], command
         checked += 1
-    assert checked == 4
+    assert checked == 5
 
 
 def test_the_defaults_params_file_is_the_specs():
     from implant_bringup.params import PATH, defaults_yaml
 
     assert PATH.read_text() == defaults_yaml(), "regenerate: python -m implant_bringup.params"
-    specs, names = node_specs(), {"implant_sim": "sim", "implant_perturbation": "perturbation",
-                                  "implant_planner": "planner", "implant_recorder": "recorder"}
+    from implant_bringup.schema import NODE_NAMES
+
+    specs, names = node_specs(), {name: role for role, name in NODE_NAMES.items()}
     for node, section in yaml.safe_load(PATH.read_text()).items():
         assert check_parameters(specs[names[node]], section["ros__parameters"]) == []
 

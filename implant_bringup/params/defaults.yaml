@@ -76,5 +76,7 @@ implant_foxglove_bridge:
     backlog: 1024  # messages queued per client before its oldest are dropped (a slow client) (>= 1, <= 1e+06)
     discovery_period: 0.25  # seconds between looks for new topics and client subscriptions (>= 0.01)
     poll_period: 0.02  # seconds between takes of what waits in the subscriptions (>= 0.001, <= 1)
+    client_publish: false  # let clients publish (CDR) on the client_publish_topics, e.g. a joystick or Foxglove's Publish panel on sim/commands (false: read-only)
+    client_publish_topics: ["sim/commands"]  # the topics clients may publish on, with client_publish
     autostart: true  # configure and activate at start (false: wait for a lifecycle manager)
     diagnostics_period: 1.0  # seconds between /diagnostics messages (>= 0.01)

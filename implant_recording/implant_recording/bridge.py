@@ -9,6 +9,10 @@ to its channel (a viewer that watches the joint states costs the simulator no ma
 own thread and queues at most ``backlog`` messages per client, so a slow or vanished client never holds up the
 stack: it loses its oldest messages, counted on /diagnostics with the requests refused.
 
+Clients may publish only where the user allows it (``client_publish``, on ``client_publish_topics``: by default
+``sim/commands``, the untagged actions a teleoperator or a Foxglove Publish panel sends); parameters and services
+are always refused.
+
 Managed: configure checks the parameters and starts listening (a port in use is a configure failure naming it);
 activate discovers the topics and forwards what clients subscribe to; deactivate stops forwarding (clients stay
 connected); cleanup closes every connection.
@@ -40,6 +44,10 @@ PARAMETERS = [
                   low=0.01),
     ParameterSpec("poll_period", 0.02, "seconds between takes of what waits in the subscriptions", low=0.001,
                   high=1.0),
+    ParameterSpec("client_publish", False, "let clients publish (CDR) on the client_publish_topics, e.g. a joystick "
+                  "or Foxglove's Publish panel on sim/commands (false: read-only)"),
+    ParameterSpec("client_publish_topics", ["sim/commands"], "the topics clients may publish on, with "
+                  "client_publish"),
 ]
 
 ALWAYS_EXCLUDED = ("/parameter_events", "/rosout")
@@ -64,8 +72,12 @@ class FoxgloveBridgeNode(ManagedNode):
         self.wanted = [t for t in values["topics"] if t]
         self.excluded = set(values["exclude"]) | set(ALWAYS_EXCLUDED)
         self.discovery_period, self.poll_period = values["discovery_period"], values["poll_period"]
+        # Resolved here (the ROS thread): the server's thread only compares names.
+        self.publish_topics = {self.resolve_topic_name(t) for t in values["client_publish_topics"] if t}
+        self.client_publishers: dict[str, object] = {}
         self.server = LiveServer(values["host"], values["port"], name=f"implant ({self.get_fully_qualified_name()})",
-                                 backlog=values["backlog"], log=self._log)
+                                 backlog=values["backlog"], log=self._log,
+                                 accept_publish=self._accept_publish if values["client_publish"] else None)
         try:
             port = self.server.start()
         except OSError as error:
@@ -90,6 +102,8 @@ class FoxgloveBridgeNode(ManagedNode):
         self.subscriptions_by_topic.clear()
 
     def cleanup(self) -> None:
+        for publisher in getattr(self, "client_publishers", {}).values():
+            self.destroy_publisher(publisher)
         if self.server is not None:
             self.server.stop()
             self.server = None
@@ -106,7 +120,8 @@ class FoxgloveBridgeNode(ManagedNode):
         totals = self.server.totals()
         values = {"url": self.url, "clients": totals["clients"], "channels": len(self.channels),
                   "topics_watched": len(self.subscriptions_by_topic), "messages_sent": totals["sent"],
-                  "messages_dropped": totals["dropped"], "requests_refused": totals["refused"]}
+                  "messages_dropped": totals["dropped"], "requests_refused": totals["refused"],
+                  "messages_from_clients": totals["published"]}
         for n, client in enumerate(self.server.client_stats()):
             values[f"client_{n}"] = (f"{client.address}: {client.subscriptions} subscriptions, {client.sent} sent, "
                                      f"{client.dropped} dropped, {client.refused} refused")
@@ -154,6 +169,26 @@ class FoxgloveBridgeNode(ManagedNode):
             batch += [(received, channel, data) for data, received, _ in Tap.take(subscription, raw=True)]
         batch.sort(key=lambda m: m[0])
         self.server.publish([(channel, received, data) for received, channel, data in batch])
+        for topic, schema_name, data in self.server.take_published():
+            publisher = self.client_publishers.get(topic)
+            if publisher is None:
+                publisher = self.client_publishers[topic] = self.create_publisher(
+                    message_class(schema_name), topic, QoSProfile(depth=10))
+            publisher.publish(data)  # the CDR bytes as the client wrote them
+
+    def _accept_publish(self, topic: str, schema_name: str) -> str | None:
+        """Why a client may not publish ``schema_name`` on ``topic`` (None: it may)."""
+        name = topic if topic.startswith("/") else "/" + topic
+        if name not in self.publish_topics:
+            return f"not one of client_publish_topics {sorted(self.publish_topics)}"
+        try:
+            message_class(schema_name)
+        except ValueError as error:
+            return str(error)
+        known = self.types_by_topic.get(name)
+        if known is not None and known != schema_name:
+            return f"{name} carries {known}, not {schema_name}"
+        return None
 
     def _log(self, level: str, text: str) -> None:
         if level == "warning":  # a client's refused requests: counted on /diagnostics, logged once a second

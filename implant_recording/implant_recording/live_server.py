@@ -11,10 +11,12 @@ falls behind, inside its Rust core, with nothing a caller can count; the stack r
 WebSocket layer is the ``websockets`` library, on an asyncio loop of its own thread, so a client never runs on
 the caller's thread.
 
-Clients watch and nothing more: the server advertises no capability, and a client that advertises a channel,
-publishes, asks for parameters, calls a service or fetches an asset gets an error status and is counted
-(``refused``). Each client has a bounded queue of data frames (``backlog``): a slow or vanished client loses its
-oldest messages (``dropped``, per client) and never holds up :meth:`LiveServer.publish`.
+Clients watch and nothing more, unless the caller allows publishing (``accept_publish``): the server then
+advertises ``clientPublish`` (CDR only) and what a client publishes on a channel it advertised, on a topic the
+caller accepts, waits for :meth:`LiveServer.take_published`. A client that asks for anything else (parameters, a
+service, an asset, or publishing where it is not allowed) gets an error status and is counted (``refused``). Each
+client has a bounded queue of data frames (``backlog``): a slow or vanished client loses its oldest messages
+(``dropped``, per client) and never holds up :meth:`LiveServer.publish`.
 """
 
 from __future__ import annotations
@@ -35,8 +37,9 @@ SUBPROTOCOLS = ("foxglove.websocket.v1", "foxglove.sdk.v1")  # the spec's name f
 MESSAGE_DATA = 1  # binary opcode, server -> client and client -> server
 STATUS_INFO, STATUS_WARNING, STATUS_ERROR = 0, 1, 2
 # Requests of the spec that need a capability this server does not advertise.
-REFUSED_OPS = ("advertise", "unadvertise", "getParameters", "setParameters", "subscribeParameterUpdates",
-               "unsubscribeParameterUpdates", "subscribeConnectionGraph", "unsubscribeConnectionGraph", "fetchAsset")
+REFUSED_OPS = ("getParameters", "setParameters", "subscribeParameterUpdates", "unsubscribeParameterUpdates",
+               "subscribeConnectionGraph", "unsubscribeConnectionGraph", "fetchAsset")
+PUBLISH_OPS = ("advertise", "unadvertise")  # refused too, unless publishing is allowed
 
 
 @dataclass(frozen=True)
@@ -64,6 +67,7 @@ class ClientStats:
     dropped: int = 0
     refused: int = 0
     subscriptions: int = 0
+    published: int = 0
 
 
 @dataclass
@@ -72,6 +76,7 @@ class _Client:
     stats: ClientStats
     backlog: int
     subscriptions: dict[int, int] = field(default_factory=dict)  # subscription id -> channel id
+    advertised: dict[int, tuple[str, str]] = field(default_factory=dict)  # its channel id -> (topic, schema name)
     control: deque = field(default_factory=deque)  # advertisements and statuses: never dropped
     data: deque = field(default_factory=deque)
     wake: asyncio.Event = field(default_factory=asyncio.Event)
@@ -96,11 +101,16 @@ class LiveServer:
     :param name: the server's name in ``serverInfo`` (Foxglove shows it).
     :param backlog: data frames queued per client before its oldest are dropped.
     :param log: ``log(level, text)`` for what a user should see (a client came or went, a refused request).
+    :param accept_publish: ``accept_publish(topic, schema_name)`` -> why a client may not publish there, or None
+        when it may (None: no client publishes at all). Called on the server's thread.
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8765, name: str = "implant", backlog: int = 1024,
-                 log: Callable[[str, str], None] | None = None) -> None:
+                 log: Callable[[str, str], None] | None = None,
+                 accept_publish: Callable[[str, str], str | None] | None = None) -> None:
         self.host, self.requested_port, self.name, self.backlog = host, port, name, backlog
+        self.accept_publish = accept_publish
+        self._published: deque[tuple[str, str, bytes]] = deque(maxlen=backlog)  # clients' messages, not taken yet
         self.log = log or (lambda level, text: None)
         self.port = 0
         self.session_id = str(time.time_ns())
@@ -169,6 +179,13 @@ class LiveServer:
         if messages:
             self._call(self._fan_out, messages)
 
+    def take_published(self) -> list[tuple[str, str, bytes]]:
+        """What clients published since the last call, oldest first: ``(topic, schema name, CDR payload)``."""
+        with self.lock:
+            taken = list(self._published)
+            self._published.clear()
+        return taken
+
     def subscribed_channels(self) -> set[int]:
         """The channels at least one client subscribes to now."""
         with self.lock:
@@ -184,7 +201,8 @@ class LiveServer:
         with self.lock:
             every = [c.stats for c in self.clients.values()] + self._finished
             return {"clients": len(self.clients), "sent": sum(s.sent for s in every),
-                    "dropped": sum(s.dropped for s in every), "refused": sum(s.refused for s in every)}
+                    "dropped": sum(s.dropped for s in every), "refused": sum(s.refused for s in every),
+                    "published": sum(s.published for s in every)}
 
     def _call(self, function, *args) -> None:
         if self._loop is not None and not self._loop.is_closed():
@@ -215,8 +233,11 @@ class LiveServer:
         with self.lock:
             self.clients[id(connection)] = client
         self.log("info", f"Foxglove client {address} connected")
-        client.queue_control({"op": "serverInfo", "name": self.name, "capabilities": [], "supportedEncodings": [],
-                              "metadata": {}, "sessionId": self.session_id})
+        publishing = self.accept_publish is not None
+        client.queue_control({"op": "serverInfo", "name": self.name,
+                              "capabilities": ["clientPublish"] if publishing else [],
+                              "supportedEncodings": ["cdr"] if publishing else [], "metadata": {},
+                              "sessionId": self.session_id})
         if self.channels:
             client.queue_control({"op": "advertise",
                                   "channels": [c.advertisement() for c in self.channels.values()]})
@@ -268,6 +289,9 @@ class LiveServer:
 
     def _on_request(self, client: _Client, message: str | bytes) -> None:
         if isinstance(message, bytes):
+            if message[:1] == bytes([MESSAGE_DATA]) and len(message) >= 5 and self.accept_publish is not None:
+                self._client_message(client, struct.unpack_from("<I", message, 1)[0], message[5:])
+                return
             what = {1: "publishing", 2: "a service call"}.get(message[:1][0] if message else -1, "a binary message")
             self._refuse(client, f"{what} (this server is read-only)")
             return
@@ -281,8 +305,13 @@ class LiveServer:
             self._subscribe(client, request.get("subscriptions"))
         elif op == "unsubscribe":
             self._unsubscribe(client, request.get("subscriptionIds"))
-        elif op in REFUSED_OPS:
-            self._refuse(client, f"{op!r} (this server is read-only: it advertises no capability)")
+        elif op == "advertise" and self.accept_publish is not None:
+            self._client_advertise(client, request.get("channels"))
+        elif op == "unadvertise" and self.accept_publish is not None:
+            for channel in request.get("channelIds") or []:
+                client.advertised.pop(channel, None)
+        elif op in REFUSED_OPS or op in PUBLISH_OPS:
+            self._refuse(client, f"{op!r} (this server is read-only: it advertises no capability for it)")
         else:
             self._refuse(client, f"unknown op {op!r}")
 
@@ -306,6 +335,30 @@ class LiveServer:
                 client.subscriptions[subscription] = channel
                 client.stats.subscriptions = len(client.subscriptions)
                 self._subscribed[channel] = self._subscribed.get(channel, 0) + 1
+
+    def _client_advertise(self, client: _Client, channels) -> None:
+        for channel in channels if isinstance(channels, list) else []:
+            try:
+                channel_id, topic = int(channel["id"]), str(channel["topic"])
+                encoding, schema_name = str(channel["encoding"]), str(channel.get("schemaName", ""))
+            except (KeyError, TypeError, ValueError):
+                self._refuse(client, f"client channel {channel!r} (needs id, topic, encoding, schemaName)")
+                continue
+            reason = f"encoding {encoding!r} (cdr only)" if encoding != "cdr" else \
+                self.accept_publish(topic, schema_name)
+            if reason:
+                self._refuse(client, f"publishing on {topic}: {reason}")
+                continue
+            client.advertised[channel_id] = (topic, schema_name)
+
+    def _client_message(self, client: _Client, channel_id: int, payload: bytes) -> None:
+        target = client.advertised.get(channel_id)
+        if target is None:
+            self._refuse(client, f"a message on client channel {channel_id}, which it has not advertised")
+            return
+        with self.lock:
+            self._published.append((*target, payload))
+            client.stats.published += 1
 
     def _unsubscribe(self, client: _Client, subscription_ids) -> None:
         for subscription in subscription_ids if isinstance(subscription_ids, list) else []:

@@ -12,7 +12,8 @@
 // Exits 1 on a schema or message that does not decode.
 import wsProtocol from "@foxglove/ws-protocol"; // CommonJS: no named exports
 import { parse } from "@foxglove/rosmsg";
-import { MessageReader } from "@foxglove/rosmsg2-serialization";
+import { MessageReader, MessageWriter } from "@foxglove/rosmsg2-serialization";
+import { readFileSync } from "node:fs";
 import WebSocket from "ws";
 
 const { FoxgloveClient } = wsProtocol;
@@ -22,6 +23,10 @@ const reconnectAfter = process.argv.includes("--reconnect-after")
   ? Number(process.argv[process.argv.indexOf("--reconnect-after") + 1])
   : 0;
 const tryForbidden = process.argv.includes("--try-forbidden");
+// --publish TOPIC TYPE SCHEMA_FILE MESSAGE_JSON: once the server has said who it is, advertise TOPIC and publish
+// MESSAGE_JSON on it every 0.1 s (as a joystick would), written as CDR by @foxglove/rosmsg2-serialization from the
+// ros2msg schema in SCHEMA_FILE.
+const publish = process.argv.includes("--publish") ? process.argv.slice(process.argv.indexOf("--publish") + 1) : null;
 // --retry SECONDS: a server that is not listening yet is tried again every 0.2 s for that long.
 const retryUntil = process.argv.includes("--retry")
   ? Date.now() + 1000 * Number(process.argv[process.argv.indexOf("--retry") + 1])
@@ -72,7 +77,17 @@ function connect(reconnected) {
     }
     emit({ event: "error", message: String(error?.message ?? error) });
   });
-  client.on("serverInfo", (info) => emit({ event: "serverInfo", info }));
+  client.on("serverInfo", (info) => {
+    emit({ event: "serverInfo", info });
+    if (publish && !reconnected) {
+      const [topic, schemaName, schemaFile, json] = publish;
+      const writer = new MessageWriter(parse(readFileSync(schemaFile, "utf8"), { ros2: true }));
+      const channel = client.advertise({ topic, encoding: "cdr", schemaName });
+      const data = writer.writeMessage(JSON.parse(json));
+      setInterval(() => { if (!ended) client.sendMessage(channel, data); }, 100);
+      emit({ event: "publishing", topic });
+    }
+  });
   client.on("status", (status) => emit({ event: "status", level: status.level, message: status.message }));
   client.on("advertise", (advertised) => {
     for (const channel of advertised) {
@@ -93,7 +108,7 @@ function connect(reconnected) {
     emit({ event: "subscribed", channels: channels.size, reconnected });
     if (tryForbidden && !forbiddenTried) {
       forbiddenTried = true;
-      const mine = client.advertise({ topic: "/sim/commands", encoding: "cdr", schemaName: "std_msgs/msg/Float64MultiArray" });
+      const mine = client.advertise({ topic: "/sim/action", encoding: "cdr", schemaName: "implant_msgs/msg/ActionCommand" });
       client.sendMessage(mine, new Uint8Array([0, 1, 0, 0]));
       client.getParameters(["/implant_planner.budget"], "get");
       client.setParameters([{ name: "/implant_planner.budget", value: 1 }], "set");

@@ -17,7 +17,7 @@
   <exec_depend>implant_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-websockets</exec_depend>
+  <exec_depend version_gte="13.0">python3-websockets</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -36,9 +36,12 @@ class Viewer:
     """tests/foxglove/live.mjs watching ``url``: its JSON lines are read on a thread until it ends."""
 
     def __init__(self, url: str, *options: str) -> None:
+        import tempfile
+
         script = foxglove_scripts() / "live.mjs"
+        self.stderr = tempfile.TemporaryFile(mode="w+")  # a file, not a pipe nobody drains
         self.process = subprocess.Popen(["node", str(script), url, *options], stdin=subprocess.PIPE,
-                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                        stdout=subprocess.PIPE, stderr=self.stderr, text=True)
         self.events: list[dict] = []
         self.reader = threading.Thread(target=self._read, daemon=True)
         self.reader.start()
@@ -50,9 +53,15 @@ class Viewer:
     def wait_for(self, event: str, timeout: float = 60.0, count: int = 1) -> None:
         deadline = time.monotonic() + timeout
         while sum(e["event"] == event for e in self.events) < count:
-            assert self.process.poll() is None or any(e["event"] == event for e in self.events), \
-                self.process.stderr.read()
+            assert self.process.poll() is None or any(e["event"] == event for e in self.events), self.errors()
             assert time.monotonic() < deadline, f"no {event!r} from the viewer in {timeout} s: {self.events[-5:]}"
+            time.sleep(0.05)
+
+    def wait_until(self, predicate, timeout: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not any(predicate(e) for e in list(self.events)):
+            assert self.process.poll() is None, self.errors()
+            assert time.monotonic() < deadline, f"not seen in {timeout} s: {self.events[-5:]}"
             time.sleep(0.05)
 
     def finish(self) -> list[dict]:
@@ -60,15 +69,39 @@ class Viewer:
         self.process.stdin.close()
         code = self.process.wait(timeout=30)
         self.reader.join(timeout=10)
-        assert code == 0, self.process.stderr.read()
+        assert code == 0, self.errors()
         return self.events
+
+    def errors(self) -> str:
+        self.stderr.seek(0)
+        return self.stderr.read()
 
     def messages(self, topic: str) -> list[dict]:
         return [e for e in self.events if e["event"] == "message" and e["topic"] == topic]
 
+    def kill(self) -> None:
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
+
+
+@pytest.fixture
+def viewer_of():
+    """Viewer(url, *options), each killed after the test whatever happened."""
+    made: list[Viewer] = []
+
+    def make(url: str, *options: str) -> Viewer:
+        made.append(Viewer(url, *options))
+        return made[-1]
+
+    yield make
+    for viewer in made:
+        viewer.kill()
+
 
 def bridge_watches(stack: InProcessStack, topics: tuple[str, ...], timeout: float = 10.0) -> None:
-    """Until the bridge's ROS subscriptions to ``topics`` exist and have matched their publishers."""
+    """Until the bridge's ROS subscriptions to ``topics`` exist and the graph shows them (the publishers see them
+    then; the lockstep loop re-sends a state that a late match missed)."""
     bridge = stack.nodes["bridge"]
     deadline = time.monotonic() + timeout
     while True:
@@ -90,11 +123,11 @@ def live_config(tmp_path: Path, bundle, **settings) -> RunConfig:
                      nodes={"bridge": {"port": 0}}, **settings)
 
 
-def test_a_viewer_decodes_every_message_the_recording_holds_and_may_only_watch(tmp_path, hopper_bundle):
+def test_a_viewer_decodes_every_message_the_recording_holds_and_may_only_watch(tmp_path, hopper_bundle, viewer_of):
     config = live_config(tmp_path, hopper_bundle, method="implant", budget=4, horizon=5, max_episode_steps=40)
     with InProcessStack(config, domain_id=next_domain_id()) as stack:
         bridge = stack.nodes["bridge"]
-        viewer = Viewer(f"ws://127.0.0.1:{bridge.server.port}", "--try-forbidden")
+        viewer = viewer_of(f"ws://127.0.0.1:{bridge.server.port}", "--try-forbidden")
         viewer.wait_for("subscribed")
         bridge_watches(stack, EVERY_STEP)
         result = stack.run_episodes(1)[0]
@@ -104,9 +137,6 @@ def test_a_viewer_decodes_every_message_the_recording_holds_and_may_only_watch(t
             time.sleep(0.05)
         diagnostics = bridge.diagnostics()[1]
         events = viewer.finish()
-        # Nothing a client sent reached ROS: the channel it advertised has no publisher.
-        assert bridge.get_publishers_info_by_topic("/sim/action") == [] or all(
-            i.node_name != "implant_foxglove_bridge" for i in bridge.get_publishers_info_by_topic("/sim/action"))
     info = next(e["info"] for e in events if e["event"] == "serverInfo")
     assert info["capabilities"] == [] and info["name"].startswith("implant")
     advertised = {t: s for e in events if e["event"] == "advertise" for t, s in zip(e["topics"], e["schemas"])}
@@ -134,9 +164,10 @@ def test_a_viewer_decodes_every_message_the_recording_holds_and_may_only_watch(t
     assert len(statuses) == 5 and all(s["level"] == 2 and "refused" in s["message"] for s in statuses)
     assert diagnostics["requests_refused"] == 5 and diagnostics["messages_dropped"] == 0
     assert diagnostics["clients"] == 1 and diagnostics["messages_sent"] >= sum(seen.values())
+    assert diagnostics["messages_from_clients"] == 0  # nothing a client sent reached ROS
 
 
-def test_a_viewer_that_reconnects_sees_the_rest_and_the_run_is_undisturbed(tmp_path):
+def test_a_viewer_that_reconnects_sees_the_rest_and_the_run_is_undisturbed(tmp_path, viewer_of):
     # The shipped policy keeps Hopper up for the whole episode: long enough (about 2 s) to reconnect during it.
     steps = 1000
     unwatched = RunConfig(environment="Hopper", method="policy", max_episode_steps=steps,
@@ -146,12 +177,12 @@ def test_a_viewer_that_reconnects_sees_the_rest_and_the_run_is_undisturbed(tmp_p
     config = live_config(tmp_path, "", method="policy", max_episode_steps=steps)
     with InProcessStack(config, domain_id=next_domain_id()) as stack:
         bridge = stack.nodes["bridge"]
-        viewer = Viewer(f"ws://127.0.0.1:{bridge.server.port}", "--reconnect-after", "20")
+        viewer = viewer_of(f"ws://127.0.0.1:{bridge.server.port}", "--reconnect-after", "20")
         viewer.wait_for("subscribed")
         bridge_watches(stack, ("/joint_states",))
         # Lockstep runs as fast as it can: the viewer's reconnection happens while the run goes on.
         watched = stack.run_episodes(1)[0]
-        viewer.wait_for("subscribed", count=2)
+        viewer.wait_until(lambda e: e["event"] == "subscribed" and e["reconnected"])
         last = list(stack.nodes["sim"].joint_state().position)  # the state the simulator published last
         deadline = time.monotonic() + 30
         while not any(m["message"]["position"] == last for m in viewer.messages("/joint_states")[-3:]):
@@ -179,7 +210,7 @@ def test_a_viewer_that_reconnects_sees_the_rest_and_the_run_is_undisturbed(tmp_p
     recorded, rest = once(recorded), once(rest)
     start = recorded.index(rest[0])
     assert start > 20 and rest == recorded[start:]
-    assert diagnostics["clients"] == 1
+    assert diagnostics["clients"] == 1 and diagnostics["messages_dropped"] == 0, diagnostics
 
 
 def test_a_slow_client_loses_only_its_own_oldest_messages_and_never_blocks_the_server():
@@ -216,7 +247,12 @@ def test_a_slow_client_loses_only_its_own_oldest_messages_and_never_blocks_the_s
             await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 9, "channelId": channel}]}))
             await ws.send(json.dumps({"op": "advertise", "channels": []}))
             await ws.send(b"\x01\x00\x00\x00\x00")
-            while len(statuses) < 2:
+            # Ids that are not uint32 (they would break every client's frames later): refused, the client stays.
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": -1, "channelId": channel}, {"id": 2**40, "channelId": channel},
+                {"id": 1.5, "channelId": channel}, {"id": float("inf"), "channelId": channel}]}))
+            await ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [[1], {"a": 2}]}))  # ignored
+            while len(statuses) < 6:
                 statuses.append(json.loads(await ws.recv())["message"])
             deadline = time.monotonic() + 10
             while server.subscribed_channels() != {channel} or server.totals()["clients"] < 2 or \
@@ -238,25 +274,30 @@ def test_a_slow_client_loses_only_its_own_oldest_messages_and_never_blocks_the_s
         statuses, longest = asyncio.run(reader())
         stats = {c.address: c for c in server.client_stats()}
         totals = server.totals()
+        # Stopping does not wait for the stalled client (its socket full, its connection still open).
+        began = time.monotonic()
+        server.stop()
+        stop_s = time.monotonic() - began
     finally:
         stalled.close()
         server.stop()
     assert received == list(range(total))
-    assert all("refused" in s for s in statuses)
+    assert len(statuses) == 6 and all("refused" in s for s in statuses), statuses
+    assert totals["refused"] == 6 and totals["dropped"] > 0
+    # The stalled client lost its oldest messages, nothing else: at most the backlog queued, one frame on its way.
+    # (Were it still stalled SEND_TIMEOUT_S later, it would have been disconnected: then it is no longer listed.)
     stalled_stats = [c for c in stats.values() if c.sent < total]
-    assert len(stalled_stats) == 1 and stalled_stats[0].dropped > 0
-    # Nothing else lost: at most the backlog still queued, and one frame on its way.
-    assert stalled_stats[0].sent + stalled_stats[0].dropped >= total - 16 - 1
-    assert totals["refused"] == 2 and totals["dropped"] == stalled_stats[0].dropped
+    assert all(c.sent + c.dropped >= total - 16 - 1 and c.dropped > 0 for c in stalled_stats)
+    assert stop_s < 3.0, stop_s
     # publish() queues and returns: the stalled client's full socket never made it wait (it would for seconds).
     assert longest < 0.5, longest
 
 
-def test_implant_run_foxglove_serves_the_whole_run_to_a_viewer_it_waits_for(tmp_path):
+def test_implant_run_foxglove_serves_the_whole_run_to_a_viewer_it_waits_for(tmp_path, viewer_of):
     with socket.socket() as probe:  # a free port for the run's server
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    viewer = Viewer(f"ws://127.0.0.1:{port}", "--retry", "60")
+    viewer = viewer_of(f"ws://127.0.0.1:{port}", "--retry", "60")
     out = tmp_path / "run"
     result = subprocess.run([RUN, "--method", "policy", "--steps", "40",
                              "--foxglove", str(port), "--wait-for-viewer", "--set", f"domain_id={next_domain_id()}",
@@ -290,7 +331,7 @@ def test_live_view_mistakes_are_refused_with_the_reason(tmp_path, hopper_bundle)
     assert result.returncode == 2 and "bridge.port must be in [0, 65535], got 70000" in result.stderr
 
 
-def test_clients_publish_only_where_the_user_allows_it(executor, ros_context, tmp_path):
+def test_clients_publish_only_where_the_user_allows_it(executor, ros_context, tmp_path, viewer_of):
     """client_publish on: Foxglove's client writes a Float64MultiArray as CDR and publishes it on sim/commands (the
     default client_publish_topics), and a ROS subscriber gets it; a channel on another topic, parameters and service
     calls are still refused."""
@@ -312,7 +353,7 @@ def test_clients_publish_only_where_the_user_allows_it(executor, ros_context, tm
     schema = tmp_path / "Float64MultiArray.msg"
     schema.write_text(ros2msg_schema("std_msgs/msg/Float64MultiArray"))
     message = {"layout": {"dim": [], "data_offset": 0}, "data": [0.25, -0.5, 0.75]}
-    viewer = Viewer(f"ws://127.0.0.1:{bridge.server.port}", "--publish", "/sim/commands",
+    viewer = viewer_of(f"ws://127.0.0.1:{bridge.server.port}", "--publish", "/sim/commands",
                     "std_msgs/msg/Float64MultiArray", str(schema), json.dumps(message), "--try-forbidden")
     # Sent every 0.1 s: the first, published as soon as the bridge made its publisher, may precede the DDS match.
     assert spin_until(executor, lambda: len(got) >= 3 or viewer.process.poll() is not None, timeout=30)

@@ -228,8 +228,9 @@ class Launcher:
             defaults = {spec.name: spec.default for spec in node_specs()["bridge"]}
             bridge = defaults | node_parameters(self.config)["bridge"]
             wait = "; the episodes start once a client watches" if self.config.wait_for_viewer else ""
-            print(f"  live view ws://{bridge['host']}:{bridge['port']} (Foxglove: Open connection -> Foxglove "
-                  f"WebSocket){wait}", flush=True)
+            port = bridge["port"] or "<a port the system picks: see logs/bridge.log>"
+            print(f"  live view ws://{bridge['host']}:{port} (Foxglove: Open connection -> Foxglove WebSocket){wait}",
+                  flush=True)
         os.environ.update(ROS_DOMAIN_ID=str(self.domain_id))
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         context = Context()

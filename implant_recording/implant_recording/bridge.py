@@ -21,6 +21,7 @@ connected); cleanup closes every connection.
 from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 
 from implant_recording.interfaces import message_class, ros2msg_schema
 from implant_recording.live_server import LiveServer
@@ -69,12 +70,15 @@ class FoxgloveBridgeNode(ManagedNode):
         self.forwarding_timers: list = []
 
     def configure(self, values: dict) -> None:
-        self.wanted = [t for t in values["topics"] if t]
-        self.excluded = set(values["exclude"]) | set(ALWAYS_EXCLUDED)
+        # Names as the graph has them ("sim/robot_markers" under the node's namespace is "/sim/robot_markers").
+        self.wanted = [self.resolve_topic_name(t) for t in values["topics"] if t]
+        self.excluded = {self.resolve_topic_name(t) for t in values["exclude"] if t} | set(ALWAYS_EXCLUDED)
         self.discovery_period, self.poll_period = values["discovery_period"], values["poll_period"]
         # Resolved here (the ROS thread): the server's thread only compares names.
         self.publish_topics = {self.resolve_topic_name(t) for t in values["client_publish_topics"] if t}
-        self.client_publishers: dict[str, object] = {}
+        self.client_publishers: dict[tuple[str, str], object] = {}  # (topic, type) -> publisher
+        self.client_messages_refused = 0
+        self._warned_at = (0, 0)  # drops and refusals already reported as a warning
         self.server = LiveServer(values["host"], values["port"], name=f"implant ({self.get_fully_qualified_name()})",
                                  backlog=values["backlog"], log=self._log,
                                  accept_publish=self._accept_publish if values["client_publish"] else None)
@@ -90,6 +94,8 @@ class FoxgloveBridgeNode(ManagedNode):
                                "WebSocket)")
 
     def activate(self) -> None:
+        # What clients sent while the node was inactive is stale (a teleoperator's old commands): not published.
+        self.client_messages_refused += len(self.server.take_published())
         self.forwarding_timers = [self.create_timer(self.discovery_period, self.discover),
                        self.create_timer(self.poll_period, self.forward)]
         self.discover()
@@ -97,6 +103,7 @@ class FoxgloveBridgeNode(ManagedNode):
     def deactivate(self) -> None:
         self.destroy_entities(self.forwarding_timers)
         self.forward()
+        self.client_messages_refused += len(self.server.take_published())
         for subscription in self.subscriptions_by_topic.values():
             self.tap.unsubscribe(subscription)
         self.subscriptions_by_topic.clear()
@@ -121,11 +128,15 @@ class FoxgloveBridgeNode(ManagedNode):
         values = {"url": self.url, "clients": totals["clients"], "channels": len(self.channels),
                   "topics_watched": len(self.subscriptions_by_topic), "messages_sent": totals["sent"],
                   "messages_dropped": totals["dropped"], "requests_refused": totals["refused"],
-                  "messages_from_clients": totals["published"]}
+                  "messages_from_clients": totals["published"],
+                  "messages_from_clients_dropped": totals["published_dropped"] + self.client_messages_refused}
         for n, client in enumerate(self.server.client_stats()):
             values[f"client_{n}"] = (f"{client.address}: {client.subscriptions} subscriptions, {client.sent} sent, "
                                      f"{client.dropped} dropped, {client.refused} refused")
-        return f"serving {self.url}", values, bool(totals["dropped"] or totals["refused"])
+        # WARN while clients lose messages or are refused, not for the rest of the run after one such event.
+        now = (totals["dropped"], totals["refused"])
+        warn, self._warned_at = now != self._warned_at, now
+        return f"serving {self.url}", values, warn
 
     def discover(self) -> None:
         """Advertise the topics that appeared; subscribe to those a client now watches, unsubscribe the others."""
@@ -170,11 +181,31 @@ class FoxgloveBridgeNode(ManagedNode):
         batch.sort(key=lambda m: m[0])
         self.server.publish([(channel, received, data) for received, channel, data in batch])
         for topic, schema_name, data in self.server.take_published():
-            publisher = self.client_publishers.get(topic)
-            if publisher is None:
-                publisher = self.client_publishers[topic] = self.create_publisher(
-                    message_class(schema_name), topic, QoSProfile(depth=10))
-            publisher.publish(data)  # the CDR bytes as the client wrote them
+            self.publish_for_client(topic, schema_name, data)
+
+    def publish_for_client(self, topic: str, schema_name: str, data: bytes) -> None:
+        """Publish what a client sent, if it is a well-formed message of the type the topic carries (a subscriber's
+        executor is spared bytes that do not deserialize)."""
+        name = topic if topic.startswith("/") else "/" + topic
+        kind = message_class(schema_name)
+        try:
+            deserialize_message(data, kind)
+        except Exception as error:  # noqa: BLE001 - rclpy raises its own errors for bad CDR
+            self.client_messages_refused += 1
+            self.get_logger().warning(f"a Foxglove client's message on {name} is not a {schema_name}: {error}",
+                                      throttle_duration_sec=1.0)
+            return
+        publisher = self.client_publishers.get((name, schema_name))
+        if publisher is None:
+            carried = {t for topic_name, types in self.get_topic_names_and_types() if topic_name == name for t in types}
+            if carried and schema_name not in carried:
+                self.client_messages_refused += 1
+                self.get_logger().warning(f"a Foxglove client publishes {schema_name} on {name}, which carries "
+                                          f"{', '.join(sorted(carried))}: not published", throttle_duration_sec=1.0)
+                return
+            publisher = self.client_publishers[(name, schema_name)] = self.create_publisher(
+                kind, name, QoSProfile(depth=10))
+        publisher.publish(data)  # the CDR bytes as the client wrote them
 
     def _accept_publish(self, topic: str, schema_name: str) -> str | None:
         """Why a client may not publish ``schema_name`` on ``topic`` (None: it may)."""

@@ -15,13 +15,15 @@ Clients watch and nothing more, unless the caller allows publishing (``accept_pu
 advertises ``clientPublish`` (CDR only) and what a client publishes on a channel it advertised, on a topic the
 caller accepts, waits for :meth:`LiveServer.take_published`. A client that asks for anything else (parameters, a
 service, an asset, or publishing where it is not allowed) gets an error status and is counted (``refused``). Each
-client has a bounded queue of data frames (``backlog``): a slow or vanished client loses its oldest messages
-(``dropped``, per client) and never holds up :meth:`LiveServer.publish`.
+client has a bounded queue of data frames (``backlog``): a slow client loses its oldest messages (``dropped``, per
+client) and never holds up :meth:`LiveServer.publish`; one whose frames cannot be written for ``SEND_TIMEOUT_S``
+(it stopped reading, or vanished) is disconnected.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import struct
 import threading
@@ -40,6 +42,10 @@ STATUS_INFO, STATUS_WARNING, STATUS_ERROR = 0, 1, 2
 REFUSED_OPS = ("getParameters", "setParameters", "subscribeParameterUpdates", "unsubscribeParameterUpdates",
                "subscribeConnectionGraph", "unsubscribeConnectionGraph", "fetchAsset")
 PUBLISH_OPS = ("advertise", "unadvertise")  # refused too, unless publishing is allowed
+SEND_TIMEOUT_S = 5.0  # a frame not written in this long: the client stopped reading, and is disconnected
+MAX_SUBSCRIPTIONS = 4096  # per client (each costs a copy of every message of its channel)
+MAX_CONTROL_QUEUE = 1000  # statuses and advertisements waiting for a client that does not read them
+MAX_ID = 2**32  # subscription and channel ids are uint32 on the wire
 
 
 @dataclass(frozen=True)
@@ -89,8 +95,21 @@ class _Client:
         self.wake.set()
 
     def queue_control(self, message: dict) -> None:
+        if len(self.control) >= MAX_CONTROL_QUEUE:  # it sends requests and reads nothing: let it go
+            self.connection.transport.abort()
+            return
         self.control.append(json.dumps(message))
         self.wake.set()
+
+    def forget_subscription(self, subscription: int) -> None:
+        """Its frames still queued are not sent (a client warns about frames of a subscription it ended)."""
+        prefix = struct.pack("<BI", MESSAGE_DATA, subscription)
+        self.data = deque((f for f in self.data if not f.startswith(prefix)), self.data.maxlen)
+
+
+def _wire_id(value) -> int | None:
+    """A uint32 id as the protocol has them, or None for anything else (a bool, a float, a string, -1, 2**40)."""
+    return value if isinstance(value, int) and not isinstance(value, bool) and 0 <= value < MAX_ID else None
 
 
 class LiveServer:
@@ -110,7 +129,7 @@ class LiveServer:
                  accept_publish: Callable[[str, str], str | None] | None = None) -> None:
         self.host, self.requested_port, self.name, self.backlog = host, port, name, backlog
         self.accept_publish = accept_publish
-        self._published: deque[tuple[str, str, bytes]] = deque(maxlen=backlog)  # clients' messages, not taken yet
+        self._published: deque[tuple[str, str, bytes]] = deque()  # clients' messages, not taken yet (<= backlog)
         self.log = log or (lambda level, text: None)
         self.port = 0
         self.session_id = str(time.time_ns())
@@ -118,7 +137,8 @@ class LiveServer:
         self.clients: dict[int, _Client] = {}  # by id(connection); touched on the loop's thread only
         self.lock = threading.Lock()  # guards what other threads read: the subscribed channels, the counters
         self._subscribed: dict[int, int] = {}  # channel id -> subscriptions, over every client
-        self._finished: list[ClientStats] = []  # clients that left (their counts stay in the totals)
+        self._finished = {"sent": 0, "dropped": 0, "refused": 0, "published": 0}  # of the clients that left
+        self._published_dropped = 0
         self._next_channel = 1
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
@@ -152,10 +172,15 @@ class LiveServer:
         return self.port
 
     def stop(self) -> None:
-        """Close every connection and stop listening; stopping twice does nothing."""
+        """Close every connection and stop listening (within about a second, whatever the clients do); stopping
+        twice does nothing.
+
+        :raises RuntimeError: if the server's thread did not end (a bug: nothing it waits for is unbounded)."""
         if self._loop is not None and self._thread is not None and self._thread.is_alive():
             self._loop.call_soon_threadsafe(self._stopped.set)
             self._thread.join(timeout=10)
+            if self._thread.is_alive():
+                raise RuntimeError("the Foxglove server's thread did not stop in 10 s")
         self._thread = None
 
     def add_channel(self, topic: str, encoding: str, schema_name: str, schema: str,
@@ -180,7 +205,8 @@ class LiveServer:
             self._call(self._fan_out, messages)
 
     def take_published(self) -> list[tuple[str, str, bytes]]:
-        """What clients published since the last call, oldest first: ``(topic, schema name, CDR payload)``."""
+        """What clients published since the last call, oldest first: ``(topic, schema name, CDR payload)``; at most
+        ``backlog`` wait, the oldest beyond that are dropped (counted in :meth:`totals` as ``published_dropped``)."""
         with self.lock:
             taken = list(self._published)
             self._published.clear()
@@ -197,12 +223,12 @@ class LiveServer:
             return [ClientStats(**vars(c.stats)) for c in self.clients.values()]
 
     def totals(self) -> dict[str, int]:
-        """Messages sent, dropped and requests refused over every client since the start; clients now."""
+        """Messages sent, dropped, published by clients, and requests refused, over every client since the start;
+        clients now."""
         with self.lock:
-            every = [c.stats for c in self.clients.values()] + self._finished
-            return {"clients": len(self.clients), "sent": sum(s.sent for s in every),
-                    "dropped": sum(s.dropped for s in every), "refused": sum(s.refused for s in every),
-                    "published": sum(s.published for s in every)}
+            totals = {key: count + sum(getattr(c.stats, key) for c in self.clients.values())
+                      for key, count in self._finished.items()}
+            return {"clients": len(self.clients), **totals, "published_dropped": self._published_dropped}
 
     def _call(self, function, *args) -> None:
         if self._loop is not None and not self._loop.is_closed():
@@ -214,8 +240,8 @@ class LiveServer:
     # ------------------------------------------------------------------ the server's thread
     async def _serve(self, started: threading.Event) -> None:
         self._stopped = asyncio.Event()
-        # A vanished client stops answering pings and is closed after ping_timeout; a frame of any size is taken
-        # from a client (it may only send requests, which are refused or small).
+        # A client's frames are at most 1 MiB (requests, or a published message): a bigger one closes it (1009).
+        # Pings find a vanished client that sends nothing; one that stops reading is found by SEND_TIMEOUT_S.
         async with serve(self._handle, self.host, self.requested_port, subprotocols=list(SUBPROTOCOLS),
                          select_subprotocol=_select_subprotocol, compression=None, max_size=2**20,
                          ping_interval=5, ping_timeout=10) as server:
@@ -223,38 +249,51 @@ class LiveServer:
             self.port = next(iter(server.sockets)).getsockname()[1]
             started.set()
             await self._stopped.wait()
-            server.close()
-            await server.wait_closed()
+            # A polite close for the clients that read, then the connection cut for those that do not.
+            server.close(close_connections=False)
+            closing = [asyncio.wait_for(c.connection.close(), 1.0) for c in list(self.clients.values())]
+            await asyncio.gather(*closing, return_exceptions=True)
+            for client in list(self.clients.values()):
+                client.connection.transport.abort()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(server.wait_closed(), 2.0)
 
     async def _handle(self, connection: ServerConnection) -> None:
         host, port = connection.remote_address[:2]
         address = f"{host}:{port}"
         client = _Client(connection, ClientStats(address), self.backlog)
-        with self.lock:
-            self.clients[id(connection)] = client
-        self.log("info", f"Foxglove client {address} connected")
-        publishing = self.accept_publish is not None
-        client.queue_control({"op": "serverInfo", "name": self.name,
-                              "capabilities": ["clientPublish"] if publishing else [],
-                              "supportedEncodings": ["cdr"] if publishing else [], "metadata": {},
-                              "sessionId": self.session_id})
-        if self.channels:
+        sender = None
+        try:
+            with self.lock:
+                self.clients[id(connection)] = client
+            self.log("info", f"Foxglove client {address} connected")
+            info = {"op": "serverInfo", "name": self.name, "capabilities": [], "metadata": {},
+                    "sessionId": self.session_id}
+            if self.accept_publish is not None:
+                info.update(capabilities=["clientPublish"], supportedEncodings=["cdr"])
+            client.queue_control(info)
+            # At least one advertise, as the spec says, even with no channel yet.
             client.queue_control({"op": "advertise",
                                   "channels": [c.advertisement() for c in self.channels.values()]})
-        sender = asyncio.create_task(self._send(client))
-        try:
+            sender = asyncio.create_task(self._send(client))
             async for message in connection:
-                self._on_request(client, message)
+                try:
+                    self._on_request(client, message)
+                except Exception as error:  # noqa: BLE001 - a request no check foresaw: refused, the client stays
+                    self._refuse(client, f"a request that failed ({type(error).__name__}: {error})")
         except websockets.ConnectionClosed:
             pass
         finally:
-            sender.cancel()
+            if sender is not None:
+                sender.cancel()
+                await asyncio.gather(sender, return_exceptions=True)
             with self.lock:
                 for channel in client.subscriptions.values():
                     self._subscribed[channel] -= 1
-                del self.clients[id(connection)]
+                self.clients.pop(id(connection), None)
                 client.stats.subscriptions = 0
-                self._finished.append(client.stats)
+                for key in self._finished:
+                    self._finished[key] += getattr(client.stats, key)
             self.log("info", f"Foxglove client {address} left ({client.stats.sent} messages sent, "
                              f"{client.stats.dropped} dropped, {client.stats.refused} requests refused)")
 
@@ -264,13 +303,16 @@ class LiveServer:
                 await client.wake.wait()
                 client.wake.clear()
                 while client.control or client.data:
-                    if client.control:
-                        await client.connection.send(client.control.popleft())
-                    else:
-                        await client.connection.send(client.data.popleft())
-                        client.stats.sent += 1
+                    is_data = not client.control
+                    frame = client.data.popleft() if is_data else client.control.popleft()
+                    await asyncio.wait_for(client.connection.send(frame), SEND_TIMEOUT_S)
+                    client.stats.sent += is_data
         except websockets.ConnectionClosed:
             pass
+        except TimeoutError:  # it stopped reading (or vanished): its connection is cut, _handle cleans up
+            self.log("warning", f"Foxglove client {client.stats.address} read nothing for {SEND_TIMEOUT_S:g} s: "
+                                "disconnected")
+            client.connection.transport.abort()
 
     def _advertise(self, channels: list[Channel]) -> None:
         self.channels.update((channel.id, channel) for channel in channels)
@@ -278,8 +320,7 @@ class LiveServer:
             client.queue_control({"op": "advertise", "channels": [channel.advertisement() for channel in channels]})
 
     def _fan_out(self, messages: list[tuple[int, int, bytes]]) -> None:
-        clients = [c for c in self.clients.values() if c.subscriptions]
-        for client in clients:
+        for client in [c for c in self.clients.values() if c.subscriptions]:
             by_channel: dict[int, list[int]] = {}
             for subscription, channel in client.subscriptions.items():
                 by_channel.setdefault(channel, []).append(subscription)
@@ -309,7 +350,8 @@ class LiveServer:
             self._client_advertise(client, request.get("channels"))
         elif op == "unadvertise" and self.accept_publish is not None:
             for channel in request.get("channelIds") or []:
-                client.advertised.pop(channel, None)
+                if _wire_id(channel) is not None:
+                    client.advertised.pop(channel, None)
         elif op in REFUSED_OPS or op in PUBLISH_OPS:
             self._refuse(client, f"{op!r} (this server is read-only: it advertises no capability for it)")
         else:
@@ -320,10 +362,10 @@ class LiveServer:
             self._refuse(client, "subscribe without a list of subscriptions")
             return
         for entry in subscriptions:
-            try:
-                subscription, channel = int(entry["id"]), int(entry["channelId"])
-            except (KeyError, TypeError, ValueError):
-                self._refuse(client, f"subscription {entry!r} (needs id and channelId)")
+            subscription = _wire_id(entry.get("id")) if isinstance(entry, dict) else None
+            channel = _wire_id(entry.get("channelId")) if isinstance(entry, dict) else None
+            if subscription is None or channel is None:
+                self._refuse(client, f"subscription {entry!r} (needs id and channelId, each a uint32)")
                 continue
             if channel not in self.channels:
                 self._status(client, STATUS_WARNING, f"no channel {channel}")
@@ -331,19 +373,34 @@ class LiveServer:
             if subscription in client.subscriptions:
                 self._status(client, STATUS_WARNING, f"subscription {subscription} exists already")
                 continue
+            if len(client.subscriptions) >= MAX_SUBSCRIPTIONS:
+                self._refuse(client, f"subscription {subscription} (at most {MAX_SUBSCRIPTIONS} per client)")
+                continue
             with self.lock:
                 client.subscriptions[subscription] = channel
                 client.stats.subscriptions = len(client.subscriptions)
                 self._subscribed[channel] = self._subscribed.get(channel, 0) + 1
 
+    def _unsubscribe(self, client: _Client, subscription_ids) -> None:
+        for subscription in subscription_ids if isinstance(subscription_ids, list) else []:
+            if _wire_id(subscription) is None:
+                continue
+            with self.lock:
+                channel = client.subscriptions.pop(subscription, None)
+                client.stats.subscriptions = len(client.subscriptions)
+                if channel is not None:
+                    self._subscribed[channel] -= 1
+            if channel is not None:
+                client.forget_subscription(subscription)
+
     def _client_advertise(self, client: _Client, channels) -> None:
         for channel in channels if isinstance(channels, list) else []:
-            try:
-                channel_id, topic = int(channel["id"]), str(channel["topic"])
-                encoding, schema_name = str(channel["encoding"]), str(channel.get("schemaName", ""))
-            except (KeyError, TypeError, ValueError):
+            channel_id = _wire_id(channel.get("id")) if isinstance(channel, dict) else None
+            if channel_id is None or not isinstance(channel.get("topic"), str) or \
+                    not isinstance(channel.get("encoding"), str):
                 self._refuse(client, f"client channel {channel!r} (needs id, topic, encoding, schemaName)")
                 continue
+            topic, encoding, schema_name = channel["topic"], channel["encoding"], str(channel.get("schemaName", ""))
             reason = f"encoding {encoding!r} (cdr only)" if encoding != "cdr" else \
                 self.accept_publish(topic, schema_name)
             if reason:
@@ -357,16 +414,11 @@ class LiveServer:
             self._refuse(client, f"a message on client channel {channel_id}, which it has not advertised")
             return
         with self.lock:
+            if len(self._published) >= self.backlog:
+                self._published.popleft()
+                self._published_dropped += 1
             self._published.append((*target, payload))
             client.stats.published += 1
-
-    def _unsubscribe(self, client: _Client, subscription_ids) -> None:
-        for subscription in subscription_ids if isinstance(subscription_ids, list) else []:
-            with self.lock:
-                channel = client.subscriptions.pop(subscription, None)
-                client.stats.subscriptions = len(client.subscriptions)
-                if channel is not None:
-                    self._subscribed[channel] -= 1
 
     def _refuse(self, client: _Client, what: str) -> None:
         with self.lock:

@@ -169,7 +169,8 @@ def test_compose_brings_the_nodes_up_through_a_run_service_with_the_domain_id_in
     text = (ROOT / "docker" / "compose.yaml").read_text()
     compose = yaml.safe_load(text)
     services = compose["services"]
-    assert set(services) == {"sim", "perturbation", "planner", "recorder", "run"}
+    assert set(services) == {"sim", "perturbation", "planner", "recorder", "bridge", "run"}
+    assert services["bridge"]["profiles"] == ["live"]  # the live view only when asked for
     assert sorted(services["run"]["depends_on"]) == ["perturbation", "planner", "recorder", "sim"]
     assert services["run"]["command"][:2] == ["stack", "--attach"]
     for name, service in services.items():

@@ -175,9 +175,13 @@ def test_a_viewer_that_reconnects_sees_the_rest_and_the_run_is_undisturbed(tmp_p
     with InProcessStack(unwatched, domain_id=next_domain_id()) as stack:
         alone = stack.run_episodes(1)[0]
     config = live_config(tmp_path, "", method="policy", max_episode_steps=steps)
+    # The joint states alone, with room to queue all of them: a lockstep run outpaces a viewer decoding everything
+    # (it would lose its oldest messages, as designed; the test of that is the slow client's below).
+    config.nodes["bridge"]["backlog"] = 100_000
     with InProcessStack(config, domain_id=next_domain_id()) as stack:
         bridge = stack.nodes["bridge"]
-        viewer = viewer_of(f"ws://127.0.0.1:{bridge.server.port}", "--reconnect-after", "20")
+        viewer = viewer_of(f"ws://127.0.0.1:{bridge.server.port}", "--reconnect-after", "20", "--only",
+                           "/joint_states")
         viewer.wait_for("subscribed")
         bridge_watches(stack, ("/joint_states",))
         # Lockstep runs as fast as it can: the viewer's reconnection happens while the run goes on.
@@ -191,6 +195,7 @@ def test_a_viewer_that_reconnects_sees_the_rest_and_the_run_is_undisturbed(tmp_p
         diagnostics = bridge.diagnostics()[1]
         events = viewer.finish()
     assert any(e["event"] == "disconnected" for e in events)
+    assert diagnostics["messages_dropped"] == 0, diagnostics
     # The run is the same run, watched or not (lockstep is exact).
     assert (watched.length, watched.episode_return) == (alone.length, alone.episode_return)
     recorded = joint_state_positions(read_recording(tmp_path / "run" / "run.mcap"))
@@ -201,8 +206,9 @@ def test_a_viewer_that_reconnects_sees_the_rest_and_the_run_is_undisturbed(tmp_p
     rest = [position for connection, position in live if connection == 2]
     assert len(first) == 20 and first == recorded[:20]
     # After the reconnection: the recorded states from some step to the last (what was published while away is
+    # gone, the rest all there).
     assert rest, "the viewer reconnected after the run's end: nothing to compare"
-    # gone, the rest all there). The first may be a state the simulator sent twice (resend_after: the loop waited
+    # The first may be a state the simulator sent twice (resend_after: the loop waited
     # while the bridge subscribed again), one copy on each side of that moment: copies in a row count once.
     def once(states):
         return [s for i, s in enumerate(states) if i == 0 or s != states[i - 1]]

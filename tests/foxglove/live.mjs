@@ -2,7 +2,7 @@
 // package: Node 20 has no WebSocket of its own) reads the server's info and advertisements and subscribes to every
 // channel; each message is decoded by @foxglove/rosmsg (the channel's ros2msg schema) and
 // @foxglove/rosmsg2-serialization (its CDR payload), the readers the Foxglove app uses.
-//   node live.mjs ws://127.0.0.1:PORT [--reconnect-after N] [--try-forbidden] [--retry SECONDS]
+//   node live.mjs ws://127.0.0.1:PORT [--reconnect-after N] [--try-forbidden] [--retry SECONDS] [--only TOPIC]
 // One JSON line per event on stdout: serverInfo, advertise, subscribed (every channel advertised so far has a
 // subscription), message ({connection (1, 2 after a reconnection), topic, log_time (a decimal string), message: a
 // digest of the decoded message}), status,
@@ -27,6 +27,8 @@ const tryForbidden = process.argv.includes("--try-forbidden");
 // MESSAGE_JSON on it every 0.1 s (as a joystick would), written as CDR by @foxglove/rosmsg2-serialization from the
 // ros2msg schema in SCHEMA_FILE.
 const publish = process.argv.includes("--publish") ? process.argv.slice(process.argv.indexOf("--publish") + 1) : null;
+// --only TOPIC: subscribe to that channel alone (the others are advertised, not watched).
+const only = process.argv.includes("--only") ? process.argv[process.argv.indexOf("--only") + 1] : null;
 // --retry SECONDS: a server that is not listening yet is tried again every 0.2 s for that long.
 const retryUntil = process.argv.includes("--retry")
   ? Date.now() + 1000 * Number(process.argv[process.argv.indexOf("--retry") + 1])
@@ -91,6 +93,7 @@ function connect(reconnected) {
   client.on("status", (status) => emit({ event: "status", level: status.level, message: status.message }));
   client.on("advertise", (advertised) => {
     for (const channel of advertised) {
+      if (only !== null && channel.topic !== only) continue;
       let reader;
       try {
         if (channel.encoding !== "cdr" || channel.schemaEncoding !== "ros2msg") {

@@ -20,10 +20,10 @@ connected); cleanup closes every connection.
 
 from __future__ import annotations
 
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 
-from implant_recording.interfaces import message_class, ros2msg_schema
+from implant_recording.interfaces import message_class, ros2msg_schema, subscription_qos
 from implant_recording.live_server import LiveServer
 from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec
 from implant_ros.runner import run_node
@@ -153,13 +153,7 @@ class FoxgloveBridgeNode(ManagedNode):
                 self.get_logger().warning(f"not serving {topic}: {error}")
                 self.excluded.add(topic)
                 continue
-            offered = [p.qos_profile for p in publishers]
-            reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
-            latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
-            self.qos_by_topic[topic] = QoSProfile(
-                depth=1000, history=HistoryPolicy.KEEP_LAST,
-                reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+            self.qos_by_topic[topic] = subscription_qos([p.qos_profile for p in publishers])
             new.append((topic, "cdr", types[0], schema, "ros2msg"))
             self.types_by_topic[topic] = types[0]
         self.channels.update(zip((fields[0] for fields in new), self.server.add_channels(new)))

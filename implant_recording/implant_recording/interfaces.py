@@ -13,7 +13,7 @@ import re
 import sys
 from pathlib import Path
 
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 SCHEMA_SEPARATOR = "=" * 80
 
@@ -99,6 +99,16 @@ def type_hash(type_name: str) -> str:
         if entry["type_name"] == type_name:
             return entry["hash_string"]
     raise ValueError(f"no type hash for {type_name}")
+
+
+def subscription_qos(offered: list[QoSProfile], depth: int = 1000) -> QoSProfile:
+    """A subscription that matches every publisher of a topic, as rosbag2 picks one: reliable and transient-local
+    only where every publisher offers it (a reliable subscription does not match a best-effort publisher)."""
+    reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
 def _duration(d) -> dict:

@@ -19,10 +19,8 @@ import json
 import time
 from pathlib import Path
 
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
 from implant_recording.bag_writer import COMPRESSIONS, BagWriter
-from implant_recording.interfaces import message_class, qos_yaml
+from implant_recording.interfaces import message_class, qos_yaml, subscription_qos
 from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec, RateMeter
 from implant_ros.runner import run_node
 from implant_ros.tap import Tap
@@ -130,12 +128,8 @@ class RecorderNode(ManagedNode):
                 self.get_logger().warning(f"not recording {topic}: {error}")
                 self.excluded.add(topic)
                 continue
-            reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
-            latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
-            qos = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
-                             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-            self.subscriptions_by_topic[topic] = self.tap.subscribe(message_class(type_name), topic, qos, raw=True)
+            self.subscriptions_by_topic[topic] = self.tap.subscribe(message_class(type_name), topic,
+                                                                    subscription_qos(offered), raw=True)
 
     def take_waiting(self, everything: bool = False) -> None:
         """Write what waits in the subscriptions, in receive-time order. A message received after the take began

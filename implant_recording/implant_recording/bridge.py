@@ -67,6 +67,7 @@ class FoxgloveBridgeNode(ManagedNode):
         self.types_by_topic: dict[str, str] = {}
         self.qos_by_topic: dict[str, QoSProfile] = {}
         self.subscriptions_by_topic: dict[str, object] = {}  # the topics some client watches now
+        self.client_publishers: dict[tuple[str, str], object] = {}  # (topic, type) -> publisher, made on demand
         self.forwarding_timers: list = []
 
     def configure(self, values: dict) -> None:
@@ -76,7 +77,6 @@ class FoxgloveBridgeNode(ManagedNode):
         self.discovery_period, self.poll_period = values["discovery_period"], values["poll_period"]
         # Resolved here (the ROS thread): the server's thread only compares names.
         self.publish_topics = {self.resolve_topic_name(t) for t in values["client_publish_topics"] if t}
-        self.client_publishers: dict[tuple[str, str], object] = {}  # (topic, type) -> publisher
         self.client_messages_refused = 0
         self._warned_at = (0, 0)  # drops and refusals already reported as a warning
         self.server = LiveServer(values["host"], values["port"], name=f"implant ({self.get_fully_qualified_name()})",
@@ -109,8 +109,9 @@ class FoxgloveBridgeNode(ManagedNode):
         self.subscriptions_by_topic.clear()
 
     def cleanup(self) -> None:
-        for publisher in getattr(self, "client_publishers", {}).values():
+        for publisher in self.client_publishers.values():
             self.destroy_publisher(publisher)
+        self.client_publishers.clear()
         if self.server is not None:
             self.server.stop()
             self.server = None

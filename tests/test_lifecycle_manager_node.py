@@ -109,3 +109,51 @@ def test_a_node_that_stops_answering_is_named_and_the_others_brought_down(stack_
     answer = is_active(caller)
     assert not answer.success and answer.message.startswith("implant_planner stopped answering"), answer.message
     assert states(nodes)["sim"] == "unconfigured" and states(nodes)["perturbation"] == "unconfigured"
+
+
+def test_implant_run_brings_its_nodes_up_through_the_manager_node_which_a_script_can_drive(tmp_path):
+    """implant-run's nodes are brought up by /lifecycle_manager: a script in the run's domain sees it active, pauses
+    the whole stack mid-episode through it (the simulator stops), resumes it, and the run ends as asked."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import rclpy
+    from lifecycle_msgs.srv import GetState
+    from rclpy.context import Context
+
+    from tests.conftest import next_domain_id
+
+    domain = next_domain_id()
+    bundle = ModelBundle.random("HalfCheetah", seed=2, kind="gail").save(tmp_path / "cheetah")
+    run = subprocess.Popen([str(Path(sys.prefix) / "bin" / "implant-run"), "--env", "HalfCheetah", "--bundle",
+                            str(bundle), "--method", "policy", "--mode", "realtime", "--steps", "100", "--episodes",
+                            "1", "--perturbation", "none", "--set", f"domain_id={domain}", "--set", "record=false",
+                            "--output", str(tmp_path / "run"), "--no-progress"],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    caller = Node("a_script", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(caller)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    try:
+        deadline = time.monotonic() + 120
+        while not is_active(caller).success:  # up once the manager has configured and activated every node
+            assert run.poll() is None and time.monotonic() < deadline, "the run's manager never reported active"
+            time.sleep(0.1)
+        assert manage(caller, ManageLifecycleNodes.Request.PAUSE).success
+        sim_state = call(caller, GetState, "/implant_sim/get_state", GetState.Request()).current_state.label
+        assert sim_state == "inactive" and not is_active(caller).success
+        time.sleep(1.0)  # paused for 20 simulator steps' worth of wall time
+        assert manage(caller, ManageLifecycleNodes.Request.RESUME).success and is_active(caller).success
+        output, _ = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+        executor.shutdown()
+        caller.destroy_node()
+        rclpy.shutdown(context=context)
+    assert run.returncode == 0, output[-3000:]
+    assert "episode 1: return" in output and "over 100 steps (time_limit)" in output, output[-3000:]

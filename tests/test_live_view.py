@@ -135,8 +135,9 @@ def test_a_viewer_decodes_every_message_the_recording_holds_and_may_only_watch(t
         while (min(len(viewer.messages(t)) for t in EVERY_STEP) < result.length + 1
                or not viewer.messages("/diagnostics")) and time.monotonic() < deadline:
             time.sleep(0.05)
-        diagnostics = bridge.diagnostics()[1]
+        clients = bridge.diagnostics()[1]["clients"]
         events = viewer.finish()
+        diagnostics = bridge.diagnostics()[1]  # after the viewer's last message (a client that left is in the sums)
     info = next(e["info"] for e in events if e["event"] == "serverInfo")
     assert info["capabilities"] == [] and info["name"].startswith("implant")
     advertised = {t: s for e in events if e["event"] == "advertise" for t, s in zip(e["topics"], e["schemas"])}
@@ -163,7 +164,7 @@ def test_a_viewer_decodes_every_message_the_recording_holds_and_may_only_watch(t
     statuses = [e for e in events if e["event"] == "status"]
     assert len(statuses) == 5 and all(s["level"] == 2 and "refused" in s["message"] for s in statuses)
     assert diagnostics["requests_refused"] == 5 and diagnostics["messages_dropped"] == 0
-    assert diagnostics["clients"] == 1 and diagnostics["messages_sent"] >= sum(seen.values())
+    assert clients == 1 and diagnostics["messages_sent"] >= sum(seen.values())
     assert diagnostics["messages_from_clients"] == 0  # nothing a client sent reached ROS
 
 

@@ -59,7 +59,8 @@ def test_every_parameter_of_every_node_is_settable_from_a_run_and_shown_by_dry_r
             assert shown == value, (role, spec.name, value, shown)
     # What the run keeps for itself is a short list, each with its reason.
     assert sorted(refused) == sorted(["sim.autostart", "perturbation.autostart", "planner.autostart",
-                                      "recorder.autostart", "bridge.autostart", "sim.auto_reset", "recorder.output",
+                                      "recorder.autostart", "bridge.autostart", "sim.auto_reset", "sim.start_on_reset",
+                                          "recorder.output",
                                       "recorder.run_metadata"])
 
 

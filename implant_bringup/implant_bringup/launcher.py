@@ -1,10 +1,11 @@
 """``implant-run``: the whole stack as separate processes from one run configuration.
 
 Starts the simulator, perturbation, planner and recorder nodes as processes (unconfigured; with ``composition:
-loop``, the lockstep default, the first three share one), brings them up in order as their lifecycle manager
-(configure all, activate all; the simulator last), runs the requested episodes, then brings them down (the
-recording finished) and prints the report. A node that refuses its configure stops the run, named with its
-reason. A node that crashes or exits stops the others, and the launcher exits non-zero showing that node's error.
+loop``, the lockstep default, the first three share one), brings them up in order through the run's lifecycle
+manager node (configure all, activate all; the simulator last, holding until the run's seeded reset), runs the
+requested episodes, then brings them down (the recording finished) and prints the report. A node that refuses its
+configure stops the run, named with its reason. A node that crashes or exits stops the others, and the launcher
+exits non-zero showing that node's error.
 Ctrl-C stops everything cleanly and keeps the recording.
 
     implant-run                                   # the README's main job (Hopper, IMPLANT, motor noise 0.1)
@@ -26,7 +27,7 @@ from pathlib import Path
 import yaml
 
 from implant_bringup.container import ROLE_CLASSES
-from implant_bringup.lifecycle_manager import LifecycleError, LifecycleManager
+from implant_bringup.lifecycle_manager import LifecycleError
 from implant_bringup.run_config import RunConfig, describe, run_domain_id
 from implant_bringup.schema import node_specs, params_yaml
 from implant_bringup.stack import NODE_NAMES, NodeSilent, node_parameters
@@ -61,7 +62,6 @@ class Launcher:
         self.processes: dict[str, subprocess.Popen] = {}
         self.groups: dict[str, list[str]] = {}  # process name -> the roles of the nodes it runs
         self.logs: dict[str, Path] = {}
-        self.lifecycle: LifecycleManager | None = None
         self._checked_at = 0.0
         self._attached = False  # attach: every node's services were seen (from then on, one gone is a failure)
 
@@ -179,7 +179,7 @@ class Launcher:
     def check_nodes(self) -> None:
         if self.attach and self._attached and time.monotonic() - self._checked_at > 1.0:
             self._checked_at = time.monotonic()
-            for name, client in self.lifecycle.change_clients.items():
+            for name, client in self.sequence.state_clients.items():
                 if not client.service_is_ready():
                     raise NodeFailed(name, None, "its lifecycle services are gone: the node stopped")
         for name, process in self.processes.items():
@@ -239,7 +239,6 @@ class Launcher:
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(monitor)
         sequence = self.sequence = RunSequence(self.config, monitor, self._idle, explain=self.configure_error)
-        self.lifecycle = sequence.lifecycle
         interrupted = False
         try:
             self.start_nodes()
@@ -250,6 +249,7 @@ class Launcher:
             interrupted = True
             print("\nimplant-run: interrupted; stopping the nodes and keeping the recording", flush=True)
         finally:
+            sequence.close()
             self.stop_nodes()
             self.executor.shutdown()
             monitor.destroy_node()
@@ -263,24 +263,18 @@ class Launcher:
         self.executor.spin_once(timeout_sec=seconds)
 
     def _attach(self) -> None:
-        self._attached = True
-        self._set_parameters(self.sequence.monitor, self.lifecycle)
-
-    def _set_parameters(self, monitor, lifecycle: LifecycleManager) -> None:
-        """Attach: each running node back to unconfigured if a run left it configured, then its parameters."""
-        from lifecycle_msgs.msg import Transition
+        """Attach: every running node back to unconfigured (the manager's RESET) if a run left it configured, then
+        its parameters from the configuration."""
         from rclpy.parameter import Parameter
         from rclpy.parameter_client import AsyncParameterClient
 
+        from implant_msgs.srv import ManageLifecycleNodes
+
+        self._attached = True
+        self.sequence.manage(ManageLifecycleNodes.Request.RESET)
         for role, values in node_parameters(self.config).items():
             name = NODE_NAMES[role]
-            state = lifecycle.state(name)
-            if state == "active":
-                lifecycle.change(name, Transition.TRANSITION_DEACTIVATE)
-                state = "inactive"
-            if state == "inactive":
-                lifecycle.change(name, Transition.TRANSITION_CLEANUP)
-            client = AsyncParameterClient(monitor, name)
+            client = AsyncParameterClient(self.sequence.monitor, name)
             self.sequence.until(client.services_are_ready, 30, f"the parameter services of {name}")
             parameters = [Parameter(k, value=v) for k, v in values.items() if k != "autostart"]
             results = self.sequence.wait(client.set_parameters(parameters), 30, f"the parameters of {name}").results

@@ -3,12 +3,13 @@
 As navigation2's lifecycle_manager: an ordered list of nodes; every node is configured, then every node
 activated, through each node's ``change_state`` service; a transition that fails names the node and stops the
 bring-up with :class:`LifecycleError`. The launcher (nodes in processes) and :class:`InProcessStack` (nodes in one
-process) both use it, with their own way of waiting for a service's answer.
+process) drive it through :class:`~implant_bringup.lifecycle_manager_node.LifecycleManagerNode`'s services.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import time
 from collections.abc import Callable
 from typing import Any
@@ -32,6 +33,16 @@ class LifecycleError(RuntimeError):
     def __init__(self, node: str, transition: str, detail: str = "") -> None:
         self.node, self.transition = node, transition
         super().__init__(f"node {node} failed to {transition}" + (f": {detail}" if detail else ""))
+
+    @classmethod
+    def from_message(cls, message: str, explain: Callable[[str], str] = lambda name: "") -> LifecycleError | None:
+        """The error a lifecycle manager node reported in a service answer (its message is ``str(error)``), with
+        ``explain(node)`` as the detail where the message has none; None if the message names no node."""
+        match = re.fullmatch(r"node (\S+) failed to ([a-z ]+?)(?:: (.*))?", message, re.DOTALL)
+        if match is None:
+            return None
+        node, transition, detail = match.groups()
+        return cls(node, transition, detail or explain(node))
 
 
 Waiter = Callable[[Any, float, str], Any]
@@ -98,10 +109,10 @@ class LifecycleManager:
         for name in names or list(reversed(self.node_names)):
             self.change(name, Transition.TRANSITION_DEACTIVATE)
 
-    def startup(self, activate: list[str] | None = None) -> None:
-        """Configure every node, then activate ``activate`` (default: every node), in bring-up order."""
+    def startup(self) -> None:
+        """Configure every node, then activate every node, in bring-up order."""
         self.configure()
-        self.activate([n for n in self.node_names if activate is None or n in activate])
+        self.activate()
 
     def shutdown(self, skip: tuple[str, ...] | list[str] = ()) -> None:
         """Deactivate the active nodes and clean every configured one up, in reverse order; best effort (a node

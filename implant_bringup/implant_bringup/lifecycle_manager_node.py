@@ -42,6 +42,8 @@ from implant_msgs.srv import ManageLifecycleNodes
 from implant_ros import topics
 from implant_ros.qos import DIAGNOSTICS_QOS
 
+MANAGER_NAME = "lifecycle_manager"
+
 COMMANDS = {ManageLifecycleNodes.Request.STARTUP: "startup", ManageLifecycleNodes.Request.PAUSE: "pause",
             ManageLifecycleNodes.Request.RESUME: "resume", ManageLifecycleNodes.Request.RESET: "reset",
             ManageLifecycleNodes.Request.SHUTDOWN: "shutdown"}
@@ -61,7 +63,7 @@ class LifecycleManagerNode(Node):
     """The stack's lifecycle manager as a node of its own: ``manage_nodes`` and ``is_active`` services, and a
     heartbeat watch over the nodes it brought up."""
 
-    def __init__(self, node_name: str = "lifecycle_manager", **kwargs) -> None:
+    def __init__(self, node_name: str = MANAGER_NAME, **kwargs) -> None:
         super().__init__(node_name, **kwargs)
         default_names = [NODE_NAMES[role] for role in BRINGUP_ORDER if role != "bridge"]  # a viewer's, optional
         self.declare_parameter("node_names", default_names, ParameterDescriptor(
@@ -165,6 +167,34 @@ class LifecycleManagerNode(Node):
                             f"others were brought down")
         finally:
             self._lock.release()
+
+
+class ManagerThread:
+    """A :class:`LifecycleManagerNode` in ``context``, spun on a thread of its own by a multi-threaded executor (its
+    services wait on the managed nodes' answers): how a run (``implant-run``, :class:`InProcessStack`) hosts the
+    manager it drives the nodes through.
+
+    :param heartbeat_timeout: 0 in a run, whose monitor watches the heartbeats itself and stops the run.
+    """
+
+    def __init__(self, context, node_names: list[str], heartbeat_timeout: float = 0.0,
+                 startup_timeout: float = 30.0) -> None:
+        from rclpy.executors import MultiThreadedExecutor
+        from rclpy.parameter import Parameter
+
+        self.node = LifecycleManagerNode(context=context, parameter_overrides=[
+            Parameter("node_names", value=list(node_names)),
+            Parameter("heartbeat_timeout", value=float(heartbeat_timeout)),
+            Parameter("startup_timeout", value=float(startup_timeout))])
+        self.executor = MultiThreadedExecutor(num_threads=3, context=context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True, name="implant-lifecycle-manager")
+        self.thread.start()
+
+    def stop(self) -> None:
+        self.executor.shutdown(timeout_sec=5.0)
+        self.thread.join(timeout=5.0)
+        self.node.destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:

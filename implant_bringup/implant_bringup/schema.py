@@ -47,6 +47,7 @@ PERTURBATION_SETTINGS = ("kind", "sigma", "threshold", "mode", "seed", "enabled"
 SET_BY_RUN: dict[tuple[str, str], str] = {
     ("*", "autostart"): "the run's lifecycle manager configures and activates the nodes in order",
     ("sim", "auto_reset"): "the run resets the simulator between its episodes (set episodes)",
+    ("sim", "start_on_reset"): "the run activates every node, then starts its episodes with a seeded reset",
     ("recorder", "output"): "the recording is <output>/run.mcap (set output)",
     ("recorder", "run_metadata"): "the run writes it from its settings",
 }

@@ -31,7 +31,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from implant_bringup.lifecycle_manager import BRINGUP_ORDER, LifecycleError, LifecycleManager
+from implant_bringup.lifecycle_manager import BRINGUP_ORDER, LifecycleError
 
 __all__ = ["NODE_NAMES", "EpisodeResult", "InProcessStack", "LifecycleError", "NodeSilent", "RunMonitor",
            "RunSequence", "node_parameters", "node_specs"]
@@ -39,7 +39,7 @@ from implant_bringup.run_config import RunConfig, run_domain_id, run_metadata
 from implant_bringup.schema import NODE_NAMES, RUN_SETTINGS, node_specs, run_roles
 from implant_core.bundle import ModelBundle
 from implant_msgs.msg import EpisodeStep, PlannerDiagnostics
-from implant_msgs.srv import ResetEpisode
+from implant_msgs.srv import ManageLifecycleNodes, ResetEpisode
 from implant_ros import topics
 from implant_ros.executor import LeanExecutor, tighten_timer_slack
 from implant_ros.managed import check_parameters
@@ -65,7 +65,8 @@ def node_parameters(config: RunConfig) -> dict[str, dict]:
                                       seed=p.seed, enabled=p.enabled)
     # What the mode implies, unless the run says otherwise: in lockstep the simulator waits for each step's state
     # perturbation (so that runs repeat exactly); in real time transition noise is drawn per state.
-    parameters["sim"].update(auto_reset=True, expect_state_perturbation=config.mode == "lockstep")
+    parameters["sim"].update(auto_reset=True, start_on_reset=True,
+                             expect_state_perturbation=config.mode == "lockstep")
     parameters["perturbation"]["per_state_transition_noise"] = config.mode == "realtime"
     if config.record:
         parameters["recorder"].update(output=str(Path(config.output) / "run.mcap"),
@@ -211,22 +212,37 @@ class NodeSilent(RuntimeError):
 
 class RunSequence:
     """The one run sequence of the stack once its nodes exist: bring them up in order, run seeded episodes, bring
-    them down. ``implant-run`` (nodes in processes; compose's ``run`` service is ``implant-run --attach``) and
-    :class:`InProcessStack` (nodes in this process) differ only in how time passes while the nodes work.
+    them down, every transition asked of the run's lifecycle manager node (``/lifecycle_manager``, hosted here on a
+    thread of its own, so a script or ``ros2 service call`` can drive the same manager). ``implant-run`` (nodes in
+    processes; compose's ``run`` service is ``implant-run --attach``) and :class:`InProcessStack` (nodes in this
+    process) differ only in how time passes while the nodes work.
+
+    The simulator is configured with ``start_on_reset``: the manager activates every node, the simulator holding,
+    and each :meth:`run_episodes` starts the loop with a seeded reset; after its ``episodes`` the simulator holds
+    again.
 
     :param config: the resolved run configuration.
     :param monitor: the run's monitor node (its service clients drive the nodes).
     :param idle: ``idle(seconds)`` lets the nodes work for at most that long and raises if the caller sees a node
         fail: the launcher spins its executor and checks its processes; the in-process stack, whose executors spin
         on their own threads, waits until a service answer wakes it.
-    :param explain: node name -> why it failed, for the lifecycle manager's errors.
+    :param explain: node name -> why it failed, for the lifecycle manager's errors (the manager knows only that a
+        transition failed; the caller can read the node's log or its error).
     """
 
     def __init__(self, config: RunConfig, monitor: RunMonitor, idle: Callable[[float], None],
                  explain: Callable[[str], str] | None = None) -> None:
+        from lifecycle_msgs.srv import GetState
+
+        from implant_bringup.lifecycle_manager_node import MANAGER_NAME, ManagerThread
+
         self.config, self.monitor, self.idle = config, monitor, idle
+        self.explain = explain or (lambda name: "")
         self.woken = threading.Event()  # set when a service answer arrives (idle may wait on it)
-        self.lifecycle = LifecycleManager(monitor, [NODE_NAMES[r] for r in monitor.roles], self.wait, explain=explain)
+        self.node_names = [NODE_NAMES[r] for r in monitor.roles]
+        self.manager = ManagerThread(monitor.context, self.node_names, startup_timeout=config.startup_timeout_s)
+        self.manage_client = monitor.create_client(ManageLifecycleNodes, f"{MANAGER_NAME}/manage_nodes")
+        self.state_clients = {n: monitor.create_client(GetState, f"{n}/get_state") for n in self.node_names}
 
     def until(self, condition: Callable[[], bool], timeout: float, what: str | Callable[[], str]) -> None:
         """Let the nodes work until ``condition()`` holds.
@@ -245,61 +261,85 @@ class RunSequence:
         self.until(future.done, timeout, what)
         return future.result()
 
+    def manage(self, command: int) -> str:
+        """Ask the lifecycle manager for one ManageLifecycleNodes command; what it did.
+
+        :raises LifecycleError: naming the node that refused a transition, with ``explain``'s reason."""
+        from implant_bringup.lifecycle_manager_node import COMMANDS, MANAGER_NAME
+
+        # Each transition has the manager's own time limit; this one only bounds a manager that never answers.
+        timeout = self.config.startup_timeout_s + 120.0 * len(self.node_names)
+        response = self.wait(self.manage_client.call_async(ManageLifecycleNodes.Request(command=command)), timeout,
+                             f"the lifecycle manager to {COMMANDS[command]}")
+        if not response.success:
+            raise LifecycleError.from_message(response.message, self.explain) or \
+                LifecycleError(MANAGER_NAME, COMMANDS[command], response.message)
+        return response.message
+
+    def wait_for_nodes(self) -> None:
+        """Until every node's lifecycle services and the manager's are up (the node processes have started)."""
+        def missing() -> list[str]:
+            return [n for n, c in self.state_clients.items() if not c.service_is_ready()] + \
+                (["the lifecycle manager"] if not self.manage_client.service_is_ready() else [])
+
+        domain = os.environ.get("ROS_DOMAIN_ID", "0")
+        self.until(lambda: not missing(), self.config.startup_timeout_s,
+                   lambda: f"the lifecycle services of {missing()} to come up (looked in ROS_DOMAIN_ID {domain}: "
+                           f"nodes started in another domain are not seen; set ROS_DOMAIN_ID or domain_id to theirs)")
+
     def bring_up(self, before_configure: Callable[[], None] | None = None) -> None:
-        """Wait for the nodes' lifecycle services, configure every node and activate all but the simulator (its
-        activation starts the loop: :meth:`run_episodes`), then wait until they have found each other."""
-        timeout = self.config.startup_timeout_s
-        self.lifecycle.wait_for_nodes(timeout, poll=lambda: self.idle(0.05))
+        """Wait for the nodes' lifecycle services, have the manager configure and activate every node in order (the
+        simulator holds until :meth:`run_episodes` resets it), then wait until they have found each other."""
+        self.wait_for_nodes()
         if before_configure is not None:
             before_configure()
-        self.lifecycle.startup(activate=[NODE_NAMES[r] for r in self.monitor.roles if r != "sim"])
-        self.until(self.monitor.connected, timeout,
+        self.manage(ManageLifecycleNodes.Request.STARTUP)
+        self.until(self.monitor.connected, self.config.startup_timeout_s,
                    lambda: f"the nodes to connect (missing: {', '.join(self.monitor.missing_connections())})")
 
     def run_episodes(self, timeout: float = float("inf"),
                      progress: Callable[[RunMonitor], None] | None = None) -> list[EpisodeResult]:
-        """A seeded reset, the simulator activated, ``config.episodes`` episodes, the simulator deactivated (the
-        others stay active for the next call)."""
+        """A seeded reset (which starts the loop), then ``config.episodes`` episodes, after which the simulator
+        holds (every node stays active for the next call)."""
         response = self.wait(self.monitor.reset_client.call_async(
             ResetEpisode.Request(use_seed=True, seed=self.config.seed)), 30.0, "service sim/reset")
+        if not response.success:
+            raise LifecycleError(NODE_NAMES["sim"], "reset", response.message)
+        # Steps that came before the answer wait in the monitor's tap, read from here on (poll).
         with self.monitor.lock:
             self.monitor.results.clear()
             self.monitor.first_episode = response.episode
-        self.lifecycle.activate([NODE_NAMES["sim"]])
         self.monitor.watch_heartbeats()
-        stopping = False  # Ctrl-C or a silent node: the caller stops every node, no transition is asked for first
-        try:
-            deadline = time.monotonic() + timeout
-            while not self.monitor.done:
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f"{self.config.episodes} episodes did not finish in {timeout:.0f} s")
-                self.idle(0.05)  # the tap is read in batches, a few times a second
-                self.monitor.poll()
-                silent = self.monitor.silent_nodes(self.config.heartbeat_timeout_s) \
-                    if self.config.heartbeat_timeout_s > 0 else []
-                if silent:
-                    raise NodeSilent(silent[0], self.config.heartbeat_timeout_s)
-                if progress is not None:
-                    progress(self.monitor)
-        except (KeyboardInterrupt, NodeSilent):
-            stopping = True
-            raise
-        finally:
-            if not stopping:  # done, or timed out: the others stay active for the next call
-                self.lifecycle.deactivate([NODE_NAMES["sim"]])
+        deadline = time.monotonic() + timeout
+        while not self.monitor.done:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{self.config.episodes} episodes did not finish in {timeout:.0f} s")
+            self.idle(0.05)  # the tap is read in batches, a few times a second
+            self.monitor.poll()
+            silent = self.monitor.silent_nodes(self.config.heartbeat_timeout_s) \
+                if self.config.heartbeat_timeout_s > 0 else []
+            if silent:
+                raise NodeSilent(silent[0], self.config.heartbeat_timeout_s)
+            if progress is not None:
+                progress(self.monitor)
         return list(self.monitor.results[: self.config.episodes])
 
     def bring_down(self) -> None:
-        """Deactivate and clean up every node in reverse order (the recorder finishes its file)."""
-        self.lifecycle.shutdown()
+        """The manager's RESET: deactivate and clean up every node in reverse order (the recorder finishes its
+        file); the nodes are unconfigured, ready for another run."""
+        self.manage(ManageLifecycleNodes.Request.RESET)
+
+    def close(self) -> None:
+        """Stop the lifecycle manager's thread (the nodes stay in whatever state they are)."""
+        self.manager.stop()
 
 
 class InProcessStack:
     """Simulator, perturbation, planner (and recorder) nodes in one process, spun on background threads.
 
-    On entry the nodes are made unconfigured and brought up by the :class:`LifecycleManager` (configured, then
-    activated in order; the simulator stays inactive until :meth:`run_episodes` starts it). A node that refuses
-    its configure stops the entry with :class:`LifecycleError` naming it and its reason.
+    On entry the nodes are made unconfigured and brought up by the run's lifecycle manager node (configured, then
+    activated in order; the simulator holds until :meth:`run_episodes` resets it): :class:`RunSequence`. A node
+    that refuses its configure stops the entry with :class:`LifecycleError` naming it and its reason.
 
     Lockstep: one executor for every node (the loop is sequential anyway). Real time: an executor and a thread per
     node, so that a slow callback of one node (a recorder flush, a planner's bookkeeping) never delays the
@@ -355,7 +395,6 @@ class InProcessStack:
             by_name = {NODE_NAMES[role]: node for role, node in self.nodes.items()}
             self.sequence = RunSequence(self.config, self.monitor, self._idle,
                                         explain=lambda name: by_name[name].configure_error)
-            self.lifecycle = self.sequence.lifecycle
             self.sequence.bring_up()
         except BaseException:
             self.__exit__()
@@ -395,6 +434,8 @@ class InProcessStack:
     def _shutdown(self) -> None:
         import rclpy
 
+        if self.sequence is not None:
+            self.sequence.close()
         for node in self.nodes.values():
             node.destroy_node()  # a managed node deactivates and releases first (the recorder finishes its file)
         if self.monitor is not None:

@@ -13,6 +13,7 @@ implant_sim:
     expect_state_perturbation: false  # lockstep: also wait for each step's state perturbation
     resend_after: 1.0  # lockstep: seconds without a command after which the waiting state is published again (a message lost to a late discovery match costs this much, never the run) (>= 0.05)
     publish_markers: true  # publish the robot as visualization_msgs/MarkerArray on sim/robot_markers every step (only while someone subscribes: a viewer, the recorder)
+    start_on_reset: false  # the first episode starts with a sim/reset request, not at activation: the simulator activates holding, as after a run's last episode (a lifecycle manager may then bring every node up before the run's seeded reset)
     start_on_command: true  # realtime: an episode's clock starts with its first command (the robot waits for its controller) instead of at once with the initial hold of zeros
     autostart: true  # configure and activate at start (false: wait for a lifecycle manager)
     diagnostics_period: 1.0  # seconds between /diagnostics messages (>= 0.01)

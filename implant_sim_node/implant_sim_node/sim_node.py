@@ -311,6 +311,9 @@ PARAMETERS = [
     ParameterSpec("publish_markers", True, "publish the robot as visualization_msgs/MarkerArray on "
                   "sim/robot_markers every step (only while someone subscribes: a viewer, the recorder)",
                   reconfigure=False),
+    ParameterSpec("start_on_reset", False, "the first episode starts with a sim/reset request, not at activation: "
+                  "the simulator activates holding, as after a run's last episode (a lifecycle manager may then "
+                  "bring every node up before the run's seeded reset)", reconfigure=False),
     ParameterSpec("start_on_command", True, "realtime: an episode's clock starts with its first command (the robot "
                   "waits for its controller) instead of at once with the initial hold of zeros", reconfigure=False),
 ]
@@ -343,6 +346,7 @@ class SimNode(ManagedNode):
         self.command_joints: list[str] = values["command_joints"]
         self.expect_state_perturbation: bool = values["expect_state_perturbation"]
         self.start_on_command: bool = values["start_on_command"]
+        self.start_on_reset: bool = values["start_on_reset"]
         self.resend_after: float = values["resend_after"]
         self.publish_markers: bool = values["publish_markers"]
         self.env = Environment(self.environment)
@@ -399,17 +403,18 @@ class SimNode(ManagedNode):
             self.create_service(StepSimulation, topics.STEP_SERVICE, self.on_step_service),
         ]
         self.start_episode(self.seed)
+        self.episode_over = self.start_on_reset  # holding: the first reset request starts the loop
         self.get_logger().info(
             f"{self.env.name} in {self.mode} mode, seed {self.seed}, dt {self.env.dt * 1e3:.1f} ms, "
             f"command order {list(self.env.actuator_names[i] for i in self.command_order)}")
 
     def activate(self) -> None:
-        # The waiting state (and its episode's start) go out now that the publishers are enabled.
-        if self.sim.step_index == 0:
+        # The waiting state (and its episode's start) go out now that the publishers are enabled; a simulator
+        # that holds (start_on_reset, or its episodes are over) publishes nothing until a reset request.
+        if not self.episode_over:
             self.publish_state()
-            self.publish_episode_step(None, reason="reset")
-        else:
-            self.publish_state()
+            if self.sim.step_index == 0:
+                self.publish_episode_step(None, reason="reset")
         self.stepper.start()
 
     def deactivate(self) -> None:

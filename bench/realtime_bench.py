@@ -3,6 +3,7 @@
     .venv/bin/python bench/realtime_bench.py [--envs Hopper Walker2d] [--settings motor:0.2 transition:0.005]
                                              [--seeds 0 1 2 3 4] [--out results/realtime] [--unrecorded]
                                              [--normal-priority] [--contention-seeds 0 1 2 3 4] [--max-steal 2]
+                                             [--beside-training-seeds 0 1 2] [--fallback-seeds 0 1 2]
 
 Every real-time run is the stack as users start it: ``implant-run --mode realtime`` (simulator, perturbation,
 planner and recorder as separate processes, real-time factor 1.0, the shipped GAIL bundle, B and H the paper's),
@@ -17,7 +18,9 @@ IMPLANT on Hopper, motor 0.2, with each thread count. Run it on an idle machine:
 machine the hypervisor may still take CPU time from it (steal, in /proc/stat): each run measures its share, and a
 run above ``--max-steal`` is run again (the table lists the runs it replaced). The loop's nodes run under
 SCHED_FIFO where this user may (``realtime_priority``'s default); ``--normal-priority`` adds real-time IMPLANT with
-them at normal priority, and ``--contention-seeds`` runs Hopper motor 0.2 beside a busy loop, both ways.
+them at normal priority, and ``--contention-seeds`` runs Hopper motor 0.2 beside a busy loop, both ways;
+``--beside-training-seeds`` beside a training job; ``--fallback-seeds`` compares what real-time IMPLANT falls back
+to when its plans cannot be had in time (normal priority beside a busy loop) with the policy it plans with.
 """
 
 from __future__ import annotations
@@ -103,10 +106,67 @@ def _realtime_run(out: Path, env: str, method: str, kind: str, sigma: float, see
 
 
 def lockstep_cell(env: str, kind: str, sigma: float, seed: int) -> dict:
-    path = ROOT / "results" / env.lower() / "cells" / f"{env}__IMPLANT__{kind}_{sigma:g}__seed{seed}.json"
+    """Lockstep IMPLANT's episode for the seed: the grid's cell, else results/realtime/lockstep's (seeds the grid
+    has not: ``implant-eval sweep --envs Hopper --methods IMPLANT --settings "motor 0.2" --seeds 5 6 7 8 9
+    --results results/realtime/lockstep``)."""
+    name = f"{env}__IMPLANT__{kind}_{sigma:g}__seed{seed}.json"
+    path = ROOT / "results" / env.lower() / "cells" / name
+    if not path.exists():
+        path = ROOT / "results" / "realtime" / "lockstep" / "cells" / name
     cell = json.loads(path.read_text())
     return {"env": env, "method": "implant (lockstep)", "setting": f"{kind} {sigma:g}", "seed": seed,
             "return": cell["episode_return"], "length": cell["length"]}
+
+
+BUSY_LOOP = [sys.executable, "-c", "while True: pass"]  # one core's worth of other work
+
+
+def training_job(out: Path) -> list[str]:
+    """A training job as a robot's computer might run one beside the planner: SAC on HalfCheetah, one thread, normal
+    priority (its checkpoints under ``out``/training_job, restarted from scratch each time)."""
+    return [str(Path(sys.prefix) / "bin" / "implant-train"), "expert", "--env", "HalfCheetah", "--algorithm", "sac",
+            "--steps", "1000000", "--threads", "1", "--checkpoint-every", "1000000", "--out",
+            str(out / "training_job")]
+
+
+def beside(load: list[str], seeds: list[int], variants: list[tuple[str, list[str], str]], out: Path,
+           args: argparse.Namespace) -> list[dict]:
+    """Hopper motor 0.2, real time, each (method, settings, label) for each seed, with ``load`` running beside the
+    runs (started once, killed after); the lockstep cells of those seeds first, for the ratio."""
+    if not seeds:
+        return []
+    rows = [lockstep_cell("Hopper", "motor", 0.2, seed) for seed in seeds]
+    (out / "training_job").mkdir(parents=True, exist_ok=True)
+    process = subprocess.Popen(load, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               env=dict(os.environ, OMP_NUM_THREADS="1"))
+    try:
+        time.sleep(5.0)  # the load is under way (a training job has imported torch and started stepping)
+        for seed in seeds:
+            for method, extra, label in variants:
+                row = realtime_run(out, "Hopper", method, "motor", 0.2, seed, args.domain_id, extra,
+                                   max_steal=args.max_steal, label=label)
+                rows.append(row)
+                print(f"{row['method']} seed {seed}: return {row['return']:.0f} ({row['length']} steps), "
+                      f"age p50 {row['age_p50']}, planning p50 {row['planning_p50_ms']:.1f} ms", flush=True)
+    finally:
+        process.kill()
+        process.wait()
+    return rows
+
+
+def against_lockstep(rows: list[dict]) -> str:
+    """Each real-time method's mean return over the seeds as a share of lockstep IMPLANT's on the same seeds, and
+    how many of its episodes held (ran their 1000 steps)."""
+    lockstep = {r["seed"]: r["return"] for r in rows if r["method"] == "implant (lockstep)"}
+    lines = []
+    for method in dict.fromkeys(r["method"] for r in rows if r["method"] != "implant (lockstep)"):
+        group = [r for r in rows if r["method"] == method and r["seed"] in lockstep]
+        if group:
+            share = np.mean([r["return"] for r in group]) / np.mean([lockstep[r["seed"]] for r in group])
+            held = sum(r["length"] == 1000 for r in group)
+            lines.append(f"- {method}: {share:.1%} of lockstep IMPLANT over seeds "
+                         f"{', '.join(str(r['seed']) for r in group)}; {held} of {len(group)} episodes held")
+    return "\n".join(lines)
 
 
 def decision_times(threads: list[int], repeats: int) -> list[tuple[int, float]]:
@@ -217,6 +277,11 @@ def main() -> int:
     parser.add_argument("--contention-seeds", nargs="*", type=int, default=[],
                         help="Hopper motor 0.2 with a busy loop beside the run: real-time IMPLANT as default and at "
                              "normal priority")
+    parser.add_argument("--beside-training-seeds", nargs="*", type=int, default=[],
+                        help="Hopper motor 0.2 with a training job beside the run (SAC, one thread, normal priority)")
+    parser.add_argument("--fallback-seeds", nargs="*", type=int, default=[],
+                        help="Hopper motor 0.2 at normal priority beside a busy loop (plans miss their deadlines): "
+                             "the policy and real-time IMPLANT with each fallback")
     args = parser.parse_args()
     if args.domain_id is None:
         from implant_ros.domain import reserve_domain_id
@@ -250,20 +315,22 @@ def main() -> int:
                     print(f"{env} {setting.label} {row['method']} seed {seed}: return {row['return']:.0f} "
                           f"({row['length']} steps)", flush=True)
 
-    contention_rows = []
-    if args.contention_seeds:
-        hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])  # one core's worth of other work
-        try:
-            for seed in args.contention_seeds:
-                for extra, label in (([], ", beside a busy loop"),
-                                     (["realtime_priority=0"], ", normal priority, beside a busy loop")):
-                    row = realtime_run(out, "Hopper", "implant", "motor", 0.2, seed, args.domain_id, extra,
-                                       max_steal=args.max_steal, label=label)
-                    contention_rows.append(row)
-                    print(f"{row['method']} seed {seed}: return {row['return']:.0f} ({row['length']} steps), "
-                          f"age p50 {row['age_p50']}, planning p50 {row['planning_p50_ms']:.1f} ms", flush=True)
-        finally:
-            hog.kill()
+    normal = ["realtime_priority=0"]
+    contention_rows = beside(BUSY_LOOP, args.contention_seeds, [
+        ("implant", [], ", beside a busy loop"),
+        ("implant", normal, ", normal priority, beside a busy loop")], out, args)
+    training_rows = beside(training_job(out), args.beside_training_seeds, [
+        ("implant", [], ", beside a training job")], out, args)
+    # Plans that cannot be had in time: the loop's nodes at normal priority beside a busy loop. What each fallback
+    # makes of it, against the policy it plans with.
+    fallback_rows = beside(BUSY_LOOP, args.fallback_seeds, [
+        ("policy", normal, ", normal priority, beside a busy loop"),
+        ("implant", [*normal, "planner.degrade_when_late=false"], ", normal priority, beside a busy loop, "
+                                                                    "fallback: the rest of the plan in hand"),
+        ("implant", [*normal, "planner.degrade_when_late=false", "planner.policy_first=true"],
+         ", normal priority, beside a busy loop, fallback: the policy's action for the newest state first"),
+        ("implant", normal, ", normal priority, beside a busy loop, fallback: the policy while plans do not fit "
+                            "(degrade_when_late, the default)")], out, args)
 
     timing = decision_times(list(range(1, cores + 1)), args.repeats)
     thread_rows = []
@@ -280,8 +347,12 @@ def main() -> int:
             f"{time.monotonic() - started:.0f} s)", "",
             "Command: `.venv/bin/python bench/realtime_bench.py " + " ".join(sys.argv[1:]) + "`", "",
             table(rows), "",
-            *(["## Beside a busy loop (one core's worth of other work)", "", table(contention_rows), ""]
-              if contention_rows else []),
+            *(["## Beside a busy loop (one core's worth of other work)", "", table(contention_rows), "",
+               against_lockstep(contention_rows), ""] if contention_rows else []),
+            *(["## Beside a training job (SAC on HalfCheetah, one thread, normal priority)", "", table(training_rows),
+               "", against_lockstep(training_rows), ""] if training_rows else []),
+            *(["## When plans cannot be had in time (normal priority beside a busy loop): the fallbacks", "",
+               table(fallback_rows), "", against_lockstep(fallback_rows), ""] if fallback_rows else []),
             "## Decision time and planner threads (Hopper, B=20, H=50)", "",
             "| threads | one decision (ms, median) | real-time IMPLANT, motor 0.2: returns | age p50 | H reached p50 |"
             " planning p50 (ms) |", "|---|---|---|---|---|---|"]
@@ -293,8 +364,9 @@ def main() -> int:
                     f"{_mean(group, 'planning_p50_ms'):.1f} |")
     report = "\n".join(text) + "\n"
     (out / "realtime.md").write_text(report)
-    (out / "realtime.json").write_text(json.dumps({"rows": rows, "contention": contention_rows, "threads": thread_rows,
-                                                   "decision_ms": timing}, indent=1) + "\n")
+    (out / "realtime.json").write_text(json.dumps(
+        {"rows": rows, "contention": contention_rows, "training": training_rows, "fallback": fallback_rows,
+         "threads": thread_rows, "decision_ms": timing}, indent=1) + "\n")
     plot(rows, out / "realtime.png")
     print(report)
     return 0

@@ -33,11 +33,11 @@ def _stamp(msg) -> int:
 @pytest.mark.timeout(300)
 def test_a_planner_slower_than_the_period_drives_the_simulator_with_its_newest_action(tmp_path):
     # Hopper's period is 8 ms; a 30 ms deadline with the full H=50 (no adaptive horizon, no preemption by newer
-    # states) makes every decision several periods long. An episode can fall within a few dozen steps: several are
-    # pooled so that the counts below do not hang on one short one.
+    # states) makes every decision several periods long (and late: the policy is not asked instead). An episode can
+    # fall within a few dozen steps: several are pooled so that the counts below do not hang on one short one.
     config = RunConfig(environment="Hopper", method="implant", budget=20, horizon=50, mode="realtime",
                        deadline_ms=30.0, adaptive_horizon=False, preempt=False, max_episode_steps=150,
-                       output=str(tmp_path / "run"),
+                       output=str(tmp_path / "run"), nodes={"planner": {"degrade_when_late": False}},
                        perturbation=PerturbationConfig(kind="none"))
     with InProcessStack(config, domain_id=next_domain_id()) as stack:
         results = stack.run_episodes(4, timeout=120)
@@ -199,3 +199,58 @@ def test_resets_interleaved_with_decisions_never_break_the_agent_or_carry_a_plan
     assert not stale, f"{len(stale)} decisions of earlier episodes published after their reset"
     assert len(firsts) == 2000 and not any(f.warm_started for f in firsts[1:]), \
         f"{sum(f.warm_started for f in firsts[1:])} episodes' first plans warm-started from an earlier episode's"
+
+
+def test_an_agent_whose_plans_do_not_fit_answers_with_the_policy_and_probes_again():
+    """degrade_when_late: once most recent plans missed their deadline, states are answered by the policy (its
+    action for the state, at once), one decision in probe_every still plans; plans that fit again end it."""
+    bundle = ModelBundle.random("Hopper", seed=5, kind="gail")
+    planner = Planner(bundle, PlannerConfig(budget=8, horizon=20, threads=1))
+    config = RealtimeConfig(period_s=0.008, deadline_s=1e-6, adaptive_horizon=False, latency_compensation=False,
+                            degrade_when_late=True, probe_every=4, delay_window=10)
+    agent = RealtimeAgent(planner, config, publish=lambda result: None)
+    sim = Simulation("Hopper", seed=3)
+    sim.reset()
+    qpos, qvel = sim.data.qpos.copy(), sim.data.qvel.copy()
+
+    def decide(step: int):
+        return agent.decide(_State(step, qpos, qvel, None, received_at=time.perf_counter())).decision
+
+    kinds = [decide(step).fallback for step in range(30)]
+    # Five late plans (half the window) before the first answer by the policy; then three in four by the policy.
+    assert kinds[:5] == ["best_so_far"] * 5 and kinds[5:8] == ["policy_degraded"] * 3, kinds
+    assert kinds[8] == "best_so_far" and kinds[9:12] == ["policy_degraded"] * 3, kinds
+    degraded = decide(30)
+    assert degraded.fallback == "policy_degraded" and degraded.deadline_met
+    np.testing.assert_array_equal(degraded.action, planner.policy_action(qpos, qvel))
+    assert agent.degraded == kinds.count("policy_degraded") + 1
+    # The machine has time again: the probes meet their deadline and planning resumes.
+    agent.config = RealtimeConfig(period_s=0.008, deadline_s=10.0, adaptive_horizon=False,
+                                  latency_compensation=False, degrade_when_late=True, probe_every=4, delay_window=10)
+    kinds = [decide(step).fallback for step in range(31, 60)]
+    assert kinds[-10:] == [""] * 10, kinds
+    # Off: every decision plans, however late.
+    agent.config = config.__class__(**{**config.__dict__, "degrade_when_late": False})
+    assert all(decide(step).fallback == "best_so_far" for step in range(60, 70))
+
+
+def test_policy_first_sends_the_policys_action_before_the_plan_for_the_same_step():
+    """policy_first: each state is answered twice, the policy's action first (preliminary) and then the plan, both
+    for the same target step (the simulator keeps the later of two commands for one state)."""
+    bundle = ModelBundle.random("Hopper", seed=5, kind="gail")
+    planner = Planner(bundle, PlannerConfig(budget=4, horizon=5, threads=1))
+    sent = []
+    agent = RealtimeAgent(planner, RealtimeConfig(period_s=0.008, deadline_s=10.0, policy_first=True), sent.append)
+    sim = Simulation("Hopper", seed=3)
+    sim.reset()
+    qpos, qvel = sim.data.qpos.copy(), sim.data.qvel.copy()
+    agent.timing.delays.extend([1] * 10)
+    result = agent.decide(_State(7, qpos, qvel, None, received_at=time.perf_counter()))
+    assert len(sent) == 1 and sent[0].preliminary and not result.preliminary
+    assert sent[0].target_step == result.target_step == 8 and sent[0].state_step == 7
+    # The policy's answer is for the state predicted for step 8, as the plan is.
+    ahead = agent.compensator.predict(7, qpos, qvel, 1)
+    np.testing.assert_array_equal(sent[0].decision.action, planner.policy_action(*ahead))
+    assert not np.array_equal(sent[0].decision.action, result.decision.action)
+    # The plan's command, recorded last, is the one the compensator expects to act at step 8.
+    np.testing.assert_array_equal(agent.compensator.held_at(8), result.decision.plan[0])

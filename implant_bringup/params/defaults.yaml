@@ -51,6 +51,8 @@ implant_planner:
     latency_compensation: true  # realtime: plan from the state predicted for when the action acts
     adaptive_horizon: true  # realtime: fit the horizon to the deadline (at most 'horizon')
     preempt: true  # realtime: a newer state stops the plan in progress (its best candidate is sent)
+    policy_first: false  # realtime: send the policy's action for each state before planning (a plan on time supersedes it; a late one leaves the simulator the policy's answer to the newest state instead of the rest of the previous plan)
+    degrade_when_late: true  # realtime: when most recent plans missed their deadline, answer with the policy (planning again one decision in ten to see whether plans fit again)
     publish_candidates: true  # draw decisions' candidate rollouts on planner/candidates
     candidate_markers_period: 0.1  # seconds between two decisions drawn on planner/candidates (0: every decision; published only while someone subscribes) (>= 0)
     transport_ms: 3.0  # realtime: allowance for the state's and the action's trips, until the simulator's measurements come in (>= 0)

@@ -203,10 +203,10 @@ class Planner:
         :param started_at: ``time.perf_counter()`` at which the deadline's clock started (default: now).
         """
         start = time.perf_counter() if started_at is None else started_at
-        obs0 = self.obs_model.observe(qpos, qvel, nuisance)
         if not self.config.plans:
-            action = self.env.clip_action(self.bundle.mean_action(obs0).astype(np.float64))
+            action = self.policy_action(qpos, qvel, nuisance)
             return Decision(action=action, planning_time_s=time.perf_counter() - start, plan=action[None])
+        obs0 = self.obs_model.observe(qpos, qvel, nuisance)
         rng = state_rng(self.config.seed, PLANNER_STREAM, qpos, qvel)
         deadline = None if deadline_s is None else start + deadline_s
         decision = self._plan(qpos, qvel, obs0, rng, deadline, self.config.horizon if horizon is None else horizon,
@@ -216,6 +216,11 @@ class Planner:
         # The last rollout step and the scoring can run past the deadline too.
         decision.deadline_met = decision.deadline_met and (deadline is None or finished <= deadline)
         return decision
+
+    def policy_action(self, qpos: np.ndarray, qvel: np.ndarray, nuisance: np.ndarray | None = None) -> np.ndarray:
+        """The policy's mean action for the state, clipped (what ``policy`` decides; a millisecond, not a plan)."""
+        obs0 = self.obs_model.observe(qpos, qvel, nuisance)
+        return self.env.clip_action(self.bundle.mean_action(obs0).astype(np.float64))
 
     def _first_actions(self, obs0: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         budget = self.config.budget

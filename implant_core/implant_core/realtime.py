@@ -61,6 +61,13 @@ class RealtimeConfig:
     :param adaptive_horizon: fit the horizon to the deadline from the measured time per rollout step.
     :param preempt: a newer state stops the plan in progress (off: a plan runs to its deadline, and the states that
         arrive meanwhile are superseded by the newest).
+    :param policy_first: before planning, send the policy's action for the (predicted) state, which a plan on time
+        supersedes: a plan that comes too late then leaves the simulator the policy's answer to the newest state
+        instead of the rest of the previous plan (the policy costs about a millisecond, a plan most of a period).
+    :param degrade_when_late: when most of the recent plans missed their deadline (the machine cannot give the
+        planner its time: other work at the same priority), answer with the policy instead (a millisecond), planning
+        again every ``probe_every`` decisions to see whether plans fit again.
+    :param probe_every: while degraded, one decision in this many is a plan.
     :param transport_s: allowance for an action's trip to the simulator (through the perturbation node).
     :param delay_window: decisions over which the delay is measured.
     :param max_delay_steps: the longest delay compensated.
@@ -73,6 +80,9 @@ class RealtimeConfig:
     latency_compensation: bool = True
     adaptive_horizon: bool = True
     preempt: bool = True
+    policy_first: bool = False
+    degrade_when_late: bool = True
+    probe_every: int = 10
     transport_s: float = 0.003
     delay_window: int = 20
     max_delay_steps: int = 6
@@ -88,6 +98,8 @@ class RealtimeConfig:
             raise ValueError(f"deadline_fraction must be in [{low:g}, {high:g}], got {self.deadline_fraction}")
         if self.transport_s < 0:
             raise ValueError(f"transport_s must be >= 0, got {self.transport_s}")
+        if self.probe_every < 1:
+            raise ValueError(f"probe_every must be >= 1, got {self.probe_every}")
         if self.delay_window < 1 or self.max_delay_steps < 0:
             raise ValueError("delay_window must be >= 1 and max_delay_steps >= 0")
 
@@ -105,6 +117,7 @@ class RealtimeDecision:
     target_step: int  # the step it was planned for (state_step + compensated_steps)
     horizon: int  # the horizon it was started with (the deadline or a newer state may cut it short)
     warm_started: bool
+    preliminary: bool = False  # policy_first's answer, sent before the plan (which supersedes it)
 
     @property
     def compensated_steps(self) -> int:
@@ -166,6 +179,7 @@ class _Timing:
 
     delays: deque = field(default_factory=lambda: deque(maxlen=20))  # the agent's own answer times, in periods
     applied: deque = field(default_factory=lambda: deque(maxlen=20))  # the simulator's word: when actions acted
+    plans_late: deque = field(default_factory=lambda: deque(maxlen=20))  # recent plans: True if past the deadline
     step_time_s: float | None = None  # seconds per rollout step (all candidates), smoothed
     fixed_time_s: float = 0.0  # seconds a decision costs besides its rollout steps, smoothed
 
@@ -194,7 +208,8 @@ class RealtimeAgent:
         self.config = config
         self.publish = publish
         self.compensator = LatencyCompensator(planner)
-        self.timing = _Timing(delays=deque(maxlen=config.delay_window), applied=deque(maxlen=config.delay_window))
+        self.timing = _Timing(delays=deque(maxlen=config.delay_window), applied=deque(maxlen=config.delay_window),
+                              plans_late=deque(maxlen=config.delay_window))
         # Owned by the thread that decides (the agent's, or a test calling decide): the plan to warm-start from and
         # the compensator's commands in flight. A reset from another thread is queued and applied between decisions.
         self._previous: RealtimeDecision | None = None
@@ -206,6 +221,8 @@ class RealtimeAgent:
         self._thread: threading.Thread | None = None
         self.decisions = 0
         self.superseded = 0  # states never planned for, because a newer one came first
+        self.degraded = 0  # decisions answered with the policy because plans did not fit (degrade_when_late)
+        self._since_probe = 0
 
     # ------------------------------------------------------------------ the caller's side
     # Python hands the GIL between threads every 5 ms by default: a planning thread inside a Python step would make
@@ -317,6 +334,23 @@ class RealtimeAgent:
         if delay:
             qpos, qvel = self.compensator.predict(state.step, qpos, qvel, delay)
         target = state.step + delay
+        if config.policy_first and planner.config.plans:
+            action = planner.policy_action(qpos, qvel, state.nuisance)
+            first = Decision(action=action, planning_time_s=time.perf_counter() - state.received_at,
+                             fallback="policy_first", plan=action[None])
+            self.compensator.record(target, first.plan)
+            if state.episode == self._episode:
+                self.publish(RealtimeDecision(first, state.step, target, 0, False, preliminary=True))
+        if self._degrade():
+            action = planner.policy_action(qpos, qvel, state.nuisance)
+            decision = Decision(action=action, planning_time_s=time.perf_counter() - state.received_at,
+                                fallback="policy_degraded", plan=action[None])
+            self.compensator.record(target, decision.plan)
+            self.timing.delays.append(int((time.perf_counter() - state.received_at + config.transport_s)
+                                          / config.period_s))
+            self.degraded += 1
+            self.decisions += 1
+            return RealtimeDecision(decision, state.step, target, 0, False)
         nominal = self._nominal(target) if config.warm_start else None
         horizon = self._horizon(state.received_at)
         fixed = time.perf_counter() - begin
@@ -325,6 +359,7 @@ class RealtimeAgent:
         published_at = time.perf_counter()
         if planner.config.plans:
             self.timing.observe(fixed, published_at - begin - fixed, decision.horizon_reached)
+            self.timing.plans_late.append(not decision.deadline_met)
         lateness = (published_at - state.received_at + config.transport_s) / config.period_s
         self.timing.delays.append(int(lateness))
         self.compensator.record(target, decision.plan if len(decision.plan) else decision.action)
@@ -333,6 +368,20 @@ class RealtimeAgent:
             self._previous = result
         self.decisions += 1
         return result
+
+    def _degrade(self) -> bool:
+        """Answer this state with the policy (degrade_when_late): most recent plans missed their deadline, and this
+        decision is not the one in ``probe_every`` that plans to see whether plans fit again."""
+        late = self.timing.plans_late
+        if not (self.config.degrade_when_late and self.planner.config.plans) or len(late) < late.maxlen // 2 \
+                or sum(late) * 2 <= len(late):
+            self._since_probe = 0
+            return False
+        self._since_probe += 1
+        if self._since_probe >= self.config.probe_every:
+            self._since_probe = 0
+            return False
+        return True
 
     def _nominal(self, target: int) -> np.ndarray | None:
         previous = self._previous

@@ -78,6 +78,11 @@ PARAMETERS = [
     ParameterSpec("latency_compensation", True, "realtime: plan from the state predicted for when the action acts"),
     ParameterSpec("adaptive_horizon", True, "realtime: fit the horizon to the deadline (at most 'horizon')"),
     ParameterSpec("preempt", True, "realtime: a newer state stops the plan in progress (its best candidate is sent)"),
+    ParameterSpec("policy_first", False, "realtime: send the policy's action for each state before planning (a plan "
+                  "on time supersedes it; a late one leaves the simulator the policy's answer to the newest state "
+                  "instead of the rest of the previous plan)"),
+    ParameterSpec("degrade_when_late", True, "realtime: when most recent plans missed their deadline, answer with "
+                  "the policy (planning again one decision in ten to see whether plans fit again)"),
     ParameterSpec("publish_candidates", True, "draw decisions' candidate rollouts on planner/candidates",
                   reconfigure=False),
     ParameterSpec("candidate_markers_period", 0.1, "seconds between two decisions drawn on planner/candidates "
@@ -169,7 +174,8 @@ class PlannerNode(ManagedNode):
                 period_s=self.env.dt / p["real_time_factor"], deadline_s=self.deadline_s,
                 deadline_fraction=p["deadline_fraction"], warm_start=p["warm_start"],
                 latency_compensation=p["latency_compensation"], adaptive_horizon=p["adaptive_horizon"],
-                preempt=p["preempt"], transport_s=p["transport_ms"] / 1e3)
+                preempt=p["preempt"], policy_first=p["policy_first"], degrade_when_late=p["degrade_when_late"],
+                transport_s=p["transport_ms"] / 1e3)
             agent = RealtimeAgent(self.planner, realtime, self._publish_realtime)
         except ValueError as error:
             raise ParameterError(f"real-time parameter {error}") from None
@@ -301,6 +307,11 @@ class PlannerNode(ManagedNode):
 
     def _publish_realtime(self, result: RealtimeDecision) -> None:
         """The agent's callback, on the agent's thread."""
+        if result.preliminary:  # the command alone: the decision counted and reported is the plan that follows
+            stamp = result.state_step * self.period_ns
+            self.action_pub.publish(make_action_command(result.decision.action, stamp,
+                                                        result.target_step * self.period_ns, None))
+            return
         self._publish(result.decision, result.state_step * self.period_ns, result.target_step * self.period_ns,
                       result)
 

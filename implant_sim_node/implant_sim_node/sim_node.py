@@ -280,8 +280,8 @@ class RealtimeStepper:
                 node.counters["late_perturbations"] += 1
             perturbation = delta if perturbation is None else tuple(a + b for a, b in zip(perturbation, delta))
         due = [c for c in node.scheduled if c.target <= node.stamp_ns]
-        if due:  # the newest command planned for this step or before; later ones keep waiting
-            node.held = max(due, key=lambda c: c.stamp)
+        if due:  # the newest command planned for this step or before (of two for one state, the later); later
+            node.held = max(reversed(due), key=lambda c: c.stamp)  # ones keep waiting
             node.scheduled = [c for c in node.scheduled if c.target > node.stamp_ns and c.stamp > node.held.stamp]
         if node.held.stamp is None and node.held.untagged is False:
             node.counters["initial_hold_steps"] += 1

@@ -81,10 +81,11 @@ def test_a_planner_slower_than_the_period_drives_the_simulator_with_its_newest_a
 @pytest.mark.timeout(300)
 def test_the_realtime_planner_answers_every_state_once_within_its_deadline(tmp_path):
     bundle = ModelBundle.random("HalfCheetah", seed=1, kind="gail").save(tmp_path / "bundle")
-    # HalfCheetah's period is 50 ms: the default deadline is 35 ms, and B=20, H=50 would take about that long on
-    # two cores, so the adaptive horizon has to cut it.
+    # HalfCheetah's period is 50 ms: a deadline of 0.7 of it is 35 ms, and B=20, H=50 would take about that long
+    # on two cores, so the adaptive horizon has to cut it.
     config = RunConfig(environment="HalfCheetah", bundle=str(bundle), method="implant", budget=20, horizon=50,
                        mode="realtime", max_episode_steps=60, output=str(tmp_path / "run"),
+                       nodes={"planner": {"deadline_fraction": 0.7}},
                        perturbation=PerturbationConfig(kind="none"))
     with InProcessStack(config, domain_id=next_domain_id()) as stack:
         results = stack.run_episodes(1, timeout=120)
@@ -202,8 +203,9 @@ def test_resets_interleaved_with_decisions_never_break_the_agent_or_carry_a_plan
 
 
 def test_an_agent_whose_plans_do_not_fit_answers_with_the_policy_and_probes_again():
-    """degrade_when_late: once most recent plans missed their deadline, states are answered by the policy (its
-    action for the state, at once), one decision in probe_every still plans; plans that fit again end it."""
+    """degrade_when_late: once more than half of a full window of plans missed their deadline, states are answered
+    by the policy (its action for the state, at once), one decision in probe_every still plans; the first probe
+    that fits ends it."""
     bundle = ModelBundle.random("Hopper", seed=5, kind="gail")
     planner = Planner(bundle, PlannerConfig(budget=8, horizon=20, threads=1))
     config = RealtimeConfig(period_s=0.008, deadline_s=1e-6, adaptive_horizon=False, latency_compensation=False,
@@ -217,18 +219,19 @@ def test_an_agent_whose_plans_do_not_fit_answers_with_the_policy_and_probes_agai
         return agent.decide(_State(step, qpos, qvel, None, received_at=time.perf_counter())).decision
 
     kinds = [decide(step).fallback for step in range(30)]
-    # Five late plans (half the window) before the first answer by the policy; then three in four by the policy.
-    assert kinds[:5] == ["best_so_far"] * 5 and kinds[5:8] == ["policy_degraded"] * 3, kinds
-    assert kinds[8] == "best_so_far" and kinds[9:12] == ["policy_degraded"] * 3, kinds
+    # A full window of late plans before the first answer by the policy; then three in four by the policy.
+    assert kinds[:10] == ["best_so_far"] * 10 and kinds[10:13] == ["policy_degraded"] * 3, kinds
+    assert kinds[13] == "best_so_far" and kinds[14:17] == ["policy_degraded"] * 3 and kinds[17] == "best_so_far"
     degraded = decide(30)
     assert degraded.fallback == "policy_degraded" and degraded.deadline_met
     np.testing.assert_array_equal(degraded.action, planner.policy_action(qpos, qvel))
     assert agent.degraded == kinds.count("policy_degraded") + 1
-    # The machine has time again: the probes meet their deadline and planning resumes.
+    # The machine has time again: the next probe meets its deadline, and from it on every decision plans.
     agent.config = RealtimeConfig(period_s=0.008, deadline_s=10.0, adaptive_horizon=False,
                                   latency_compensation=False, degrade_when_late=True, probe_every=4, delay_window=10)
     kinds = [decide(step).fallback for step in range(31, 60)]
-    assert kinds[-10:] == [""] * 10, kinds
+    probe = kinds.index("")
+    assert probe < 4 and kinds[:probe] == ["policy_degraded"] * probe and kinds[probe:] == [""] * (29 - probe), kinds
     # Off: every decision plans, however late.
     agent.config = config.__class__(**{**config.__dict__, "degrade_when_late": False})
     assert all(decide(step).fallback == "best_so_far" for step in range(60, 70))

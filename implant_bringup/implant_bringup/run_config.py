@@ -57,7 +57,7 @@ class RunConfig:
     :param max_episode_steps: episode length limit.
     :param mode: lockstep or realtime.
     :param real_time_factor: realtime: sim seconds per wall second.
-    :param deadline_ms: planning deadline per state (0: none in lockstep, 0.7 of the period in real time).
+    :param deadline_ms: planning deadline per state (0: none in lockstep, 0.9 of the period in real time).
     :param warm_start: realtime: candidate 0 is the previous best plan, shifted.
     :param latency_compensation: realtime: plan from the state predicted for when the action acts.
     :param adaptive_horizon: realtime: fit the horizon to the deadline (at most ``horizon``).
@@ -135,7 +135,7 @@ class RunConfig:
         """
         # A setting that is a node parameter is checked by that parameter's spec (its range written once).
         notes = {"budget": "0 = the environment's default", "horizon": "-1 = the environment's default",
-                 "gamma": "-1 = the bundle's", "deadline_ms": "0 = none in lockstep, 0.7 of the period in real time"}
+                 "gamma": "-1 = the bundle's", "deadline_ms": "0 = none in lockstep, 0.9 of the period in real time"}
         for name, targets in RUN_SETTINGS.items():
             if name in _RUN_RANGES:
                 continue

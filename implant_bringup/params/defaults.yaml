@@ -46,7 +46,7 @@ implant_planner:
     deadline_fallback: "best_so_far"  # what a late decision returns (one of policy_mean, best_so_far)
     mode: "lockstep"  # lockstep (one full plan per state) or realtime (anytime, on a thread of its own) (one of lockstep, realtime)
     real_time_factor: 1.0  # realtime: the simulator's real-time factor (the period is dt / factor) (>= 0.001, <= 1000)
-    deadline_fraction: 0.7  # realtime: the default deadline as a fraction of the period (>= 0.01, <= 1)
+    deadline_fraction: 0.9  # realtime: the default deadline as a fraction of the period (>= 0.01, <= 1)
     warm_start: true  # realtime: candidate 0 is the previous best plan, shifted
     latency_compensation: true  # realtime: plan from the state predicted for when the action acts
     adaptive_horizon: true  # realtime: fit the horizon to the deadline (at most 'horizon')

@@ -64,9 +64,10 @@ class RealtimeConfig:
     :param policy_first: before planning, send the policy's action for the (predicted) state, which a plan on time
         supersedes: a plan that comes too late then leaves the simulator the policy's answer to the newest state
         instead of the rest of the previous plan (the policy costs about a millisecond, a plan most of a period).
-    :param degrade_when_late: when most of the recent plans missed their deadline (the machine cannot give the
-        planner its time: other work at the same priority), answer with the policy instead (a millisecond), planning
-        again every ``probe_every`` decisions to see whether plans fit again.
+    :param degrade_when_late: when more than half of the last ``delay_window`` plans missed their deadline (the
+        machine cannot give the planner its time: other work at the same priority), answer with the policy instead
+        (a millisecond), planning one decision in ``probe_every`` to see whether plans fit again: the first probe
+        that meets its deadline ends it.
     :param probe_every: while degraded, one decision in this many is a plan.
     :param transport_s: allowance for an action's trip to the simulator (through the perturbation node).
     :param delay_window: decisions over which the delay is measured.
@@ -75,14 +76,14 @@ class RealtimeConfig:
 
     period_s: float
     deadline_s: float | None = None
-    deadline_fraction: float = 0.7
+    deadline_fraction: float = 0.9
     warm_start: bool = True
     latency_compensation: bool = True
     adaptive_horizon: bool = True
     preempt: bool = True
     policy_first: bool = False
     degrade_when_late: bool = True
-    probe_every: int = 10
+    probe_every: int = 5
     transport_s: float = 0.003
     delay_window: int = 20
     max_delay_steps: int = 6
@@ -222,7 +223,8 @@ class RealtimeAgent:
         self.decisions = 0
         self.superseded = 0  # states never planned for, because a newer one came first
         self.degraded = 0  # decisions answered with the policy because plans did not fit (degrade_when_late)
-        self._since_probe = 0
+        self._since_probe = 0  # decisions since the last plan, while degraded
+        self._degraded_now = False  # degraded (this decision is a probe, if it plans)
 
     # ------------------------------------------------------------------ the caller's side
     # Python hands the GIL between threads every 5 ms by default: a planning thread inside a Python step would make
@@ -359,6 +361,9 @@ class RealtimeAgent:
         published_at = time.perf_counter()
         if planner.config.plans:
             self.timing.observe(fixed, published_at - begin - fixed, decision.horizon_reached)
+            if self._since_probe == 0 and self._degraded_now and decision.deadline_met:
+                self.timing.plans_late.clear()  # a probe that fits: plans fit again
+            self._degraded_now = False
             self.timing.plans_late.append(not decision.deadline_met)
         lateness = (published_at - state.received_at + config.transport_s) / config.period_s
         self.timing.delays.append(int(lateness))
@@ -373,10 +378,11 @@ class RealtimeAgent:
         """Answer this state with the policy (degrade_when_late): most recent plans missed their deadline, and this
         decision is not the one in ``probe_every`` that plans to see whether plans fit again."""
         late = self.timing.plans_late
-        if not (self.config.degrade_when_late and self.planner.config.plans) or len(late) < late.maxlen // 2 \
+        if not (self.config.degrade_when_late and self.planner.config.plans) or len(late) < late.maxlen \
                 or sum(late) * 2 <= len(late):
-            self._since_probe = 0
+            self._since_probe, self._degraded_now = 0, False
             return False
+        self._degraded_now = True
         self._since_probe += 1
         if self._since_probe >= self.config.probe_every:
             self._since_probe = 0

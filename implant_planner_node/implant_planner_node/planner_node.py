@@ -72,7 +72,7 @@ PARAMETERS = [
                   "own)", choices=MODES),
     ParameterSpec("real_time_factor", 1.0, "realtime: the simulator's real-time factor (the period is dt / factor)",
                   *REAL_TIME_FACTOR_RANGE),
-    ParameterSpec("deadline_fraction", 0.7, "realtime: the default deadline as a fraction of the period",
+    ParameterSpec("deadline_fraction", 0.9, "realtime: the default deadline as a fraction of the period",
                   *DEADLINE_FRACTION_RANGE),
     ParameterSpec("warm_start", True, "realtime: candidate 0 is the previous best plan, shifted"),
     ParameterSpec("latency_compensation", True, "realtime: plan from the state predicted for when the action acts"),

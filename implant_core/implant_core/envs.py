@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 from dataclasses import dataclass
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 import mujoco
@@ -32,21 +34,42 @@ _INSTABILITY_WARNINGS = {
 }
 
 
+class TaskFileError(ValueError):
+    """A task file that cannot describe an environment: the message names the file, the key and the reason."""
+
+    def __init__(self, path: str | os.PathLike, key: str, reason: str) -> None:
+        self.path, self.key, self.reason = str(path), key, reason
+        super().__init__(f"{path}: {key}: {reason}")
+
+
+@dataclass(frozen=True)
+class HealthyRange:
+    """One open interval a healthy state keeps: a qpos entry (by joint name), or every entry of
+    ``concat(qpos, qvel)`` from index ``state_from`` on (Gymnasium's ``healthy_state_range``)."""
+
+    low: float
+    high: float
+    qpos: str | None = None
+    state_from: int | None = None
+
+
 @dataclass(frozen=True)
 class EnvSpec:
-    """Constants of one environment, as Gymnasium's v5 constructor defaults.
+    """One environment, as its task file (a YAML file next to the MJCF it names) describes it.
 
     :param name: short name used throughout the stack (``Hopper``, ``HalfCheetah``, ``Walker2d``).
-    :param gym_id: the Gymnasium id this definition reproduces.
-    :param xml_file: MuJoCo model file in ``implant_core/assets``.
+    :param gym_id: the Gymnasium id this definition reproduces, if any.
+    :param task_file: the task file's path.
+    :param xml_file: the MJCF's file name; ``model_path`` is where it is.
+    :param actuators: how many actuators the model has (checked when it is compiled).
     :param frame_skip: MuJoCo steps per environment step.
+    :param exclude_qpos: joints whose qpos entries the observation leaves out (the root's x).
+    :param qvel_clip: the observation clips joint velocities to +-this, or None for no clipping.
+    :param forward_joint: the slide joint whose rate is the forward velocity.
     :param forward_reward_weight: weight of the forward velocity term of the reward.
     :param ctrl_cost_weight: weight of the squared-action cost.
     :param healthy_reward: reward per step while healthy (0 for environments that never terminate).
-    :param healthy_z_range: open interval of root height for a healthy state, or None.
-    :param healthy_angle_range: open interval of root pitch for a healthy state, or None.
-    :param healthy_state_range: open interval every entry of ``concat(qpos, qvel)[2:]`` must lie in, or None.
-    :param qvel_clip: the observation clips joint velocities to +-this, or None for no clipping.
+    :param healthy: the ranges a healthy state keeps; an unhealthy state ends the episode (none: it never does).
     :param reset_noise_scale: scale of the initial-state noise.
     :param qvel_reset_noise: ``uniform`` (U(-s, s)) or ``normal`` (s * N(0, 1)) initial velocity noise.
     :param velocity_threshold: forward velocity above which the state-nuisance flag is 1 (not in Gymnasium;
@@ -54,21 +77,24 @@ class EnvSpec:
     :param default_budget: the paper's planning budget B for this environment.
     :param default_horizon: the paper's planning horizon H for this environment.
     :param total_mass: scale the bodies' masses and inertias to this total after compiling, or None. Gymnasium's
-        XML asks the compiler for it (``settotalmass``, deprecated in MuJoCo, which warns on every load); our copy
-        calls ``mj_setTotalmass`` instead, which compiles to the same model, array for array.
+        HalfCheetah XML asks the compiler for it (``settotalmass``, deprecated in MuJoCo, which warns on every
+        load); our copy calls ``mj_setTotalmass`` instead, which compiles to the same model, array for array.
     """
 
     name: str
-    gym_id: str
+    gym_id: str | None
+    task_file: str
     xml_file: str
+    model_path: str
+    actuators: int
     frame_skip: int
+    exclude_qpos: tuple[str, ...]
+    qvel_clip: float | None
+    forward_joint: str
     forward_reward_weight: float
     ctrl_cost_weight: float
     healthy_reward: float
-    healthy_z_range: tuple[float, float] | None
-    healthy_angle_range: tuple[float, float] | None
-    healthy_state_range: tuple[float, float] | None
-    qvel_clip: float | None
+    healthy: tuple[HealthyRange, ...]
     reset_noise_scale: float
     qvel_reset_noise: str
     velocity_threshold: float
@@ -80,66 +106,161 @@ class EnvSpec:
     @property
     def terminates(self) -> bool:
         """Whether an unhealthy state ends the episode."""
-        return self.healthy_z_range is not None
+        return bool(self.healthy)
 
 
-ENV_SPECS: dict[str, EnvSpec] = {
-    "Hopper": EnvSpec(
-        name="Hopper",
-        gym_id="Hopper-v5",
-        xml_file="hopper.xml",
-        frame_skip=4,
-        forward_reward_weight=1.0,
-        ctrl_cost_weight=1e-3,
-        healthy_reward=1.0,
-        healthy_z_range=(0.7, float("inf")),
-        healthy_angle_range=(-0.2, 0.2),
-        healthy_state_range=(-100.0, 100.0),
-        qvel_clip=10.0,
-        reset_noise_scale=5e-3,
-        qvel_reset_noise="uniform",
-        velocity_threshold=2.0,
-        default_budget=20,
-        default_horizon=50,
-    ),
-    "HalfCheetah": EnvSpec(
-        name="HalfCheetah",
-        gym_id="HalfCheetah-v5",
-        xml_file="half_cheetah.xml",
-        frame_skip=5,
-        forward_reward_weight=1.0,
-        ctrl_cost_weight=0.1,
-        healthy_reward=0.0,
-        healthy_z_range=None,
-        healthy_angle_range=None,
-        healthy_state_range=None,
-        qvel_clip=None,
-        reset_noise_scale=0.1,
-        qvel_reset_noise="normal",
-        velocity_threshold=6.0,
-        default_budget=2,
-        default_horizon=10,
-        total_mass=14.0,
-    ),
-    "Walker2d": EnvSpec(
-        name="Walker2d",
-        gym_id="Walker2d-v5",
-        xml_file="walker2d_v5.xml",
-        frame_skip=4,
-        forward_reward_weight=1.0,
-        ctrl_cost_weight=1e-3,
-        healthy_reward=1.0,
-        healthy_z_range=(0.8, 2.0),
-        healthy_angle_range=(-1.0, 1.0),
-        healthy_state_range=None,
-        qvel_clip=10.0,
-        reset_noise_scale=5e-3,
-        qvel_reset_noise="uniform",
-        velocity_threshold=2.5,
-        default_budget=20,
-        default_horizon=50,
-    ),
+_REQUIRED = object()
+_TASK_KEYS = {
+    "": {"name", "gym_id", "model", "actuators", "frame_skip", "max_episode_steps", "total_mass", "observation",
+         "reward", "termination", "reset", "planning", "nuisance"},
+    "observation": {"exclude_qpos", "qvel_clip"},
+    "reward": {"forward", "forward_weight", "ctrl_cost_weight", "healthy_reward"},
+    "termination": {"healthy"},
+    "reset": {"noise_scale", "qvel_noise"},
+    "planning": {"budget", "horizon"},
+    "nuisance": {"velocity_threshold"},
 }
+
+
+class _TaskReader:
+    """Reads a task file's values, each checked, every refusal naming the file and the key."""
+
+    def __init__(self, path: Path) -> None:
+        import yaml
+
+        self.path = path
+        try:
+            self.data = yaml.safe_load(path.read_text())
+        except OSError as error:
+            raise TaskFileError(path, "(file)", f"cannot be read: {error.strerror or error}") from None
+        except yaml.YAMLError as error:
+            raise TaskFileError(path, "(file)", f"is not YAML: {str(error).splitlines()[0]}") from None
+        if not isinstance(self.data, dict):
+            raise TaskFileError(path, "(file)", "must be a mapping of keys (name, model, frame_skip, ...)")
+        for section, keys in _TASK_KEYS.items():
+            values = self.data if not section else self.data.get(section)
+            if isinstance(values, dict):
+                unknown = sorted(set(map(str, values)) - keys)
+                if unknown:
+                    raise TaskFileError(path, f"{section + '.' if section else ''}{unknown[0]}",
+                                        f"unknown key; the keys here: {', '.join(sorted(keys))}")
+
+    def error(self, key: str, reason: str) -> TaskFileError:
+        return TaskFileError(self.path, key, reason)
+
+    def get(self, key: str, default: Any = _REQUIRED) -> Any:
+        node: Any = self.data
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                if default is _REQUIRED:
+                    raise self.error(key, "missing")
+                return default
+            node = node[part]
+        return node
+
+    def number(self, key: str, default: Any = _REQUIRED, low: float | None = None, integer: bool = False,
+               optional: bool = False) -> Any:
+        value = self.get(key, default)
+        if value is None and optional:
+            return None
+        kind = int if integer else (int, float)
+        if isinstance(value, bool) or not isinstance(value, kind) or (not integer and not np.isfinite(value)):
+            raise self.error(key, f"must be {'a whole number' if integer else 'a finite number'}"
+                                  f"{' or null' if optional else ''}, got {value!r}")
+        if low is not None and value < low:
+            raise self.error(key, f"must be >= {low:g}, got {value!r}")
+        return int(value) if integer else float(value)
+
+    def text(self, key: str, default: Any = _REQUIRED, choices: tuple[str, ...] | None = None) -> Any:
+        value = self.get(key, default)
+        if value is None and default is None:
+            return None
+        if not isinstance(value, str) or not value:
+            raise self.error(key, f"must be a non-empty string, got {value!r}")
+        if choices is not None and value not in choices:
+            raise self.error(key, f"must be one of {', '.join(choices)}, got {value!r}")
+        return value
+
+    def interval(self, key: str, value: Any) -> tuple[float, float]:
+        if not (isinstance(value, list) and len(value) == 2 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+            raise self.error(key, f"must be [low, high], two numbers (.inf for none), got {value!r}")
+        low, high = float(value[0]), float(value[1])
+        if not low < high:
+            raise self.error(key, f"cannot hold: low {low:g} is not below high {high:g}")
+        return low, high
+
+
+def load_task(path: str | os.PathLike) -> EnvSpec:
+    """The environment a task file describes, its values checked (what the model must have is checked when
+    :class:`Environment` compiles it).
+
+    :raises TaskFileError: naming the file, the key and the reason.
+    """
+    path = Path(path)
+    task = _TaskReader(path)
+    model = task.text("model")
+    model_path = (path.parent / model).resolve()
+    if not model_path.is_file():
+        raise task.error("model", f"no such file {model_path}")
+    healthy = []
+    termination = task.get("termination", None)
+    if termination is not None:
+        ranges = task.get("termination.healthy")
+        if not isinstance(ranges, list) or not ranges:
+            raise task.error("termination.healthy", "must be a list of ranges ({qpos: <joint>, range: [low, "
+                                                    "high]} or {state_from: <index>, range: [...]}); "
+                                                    "termination: null for an episode that never ends early")
+        for i, entry in enumerate(ranges):
+            key = f"termination.healthy[{i}]"
+            if not isinstance(entry, dict) or set(entry) not in ({"qpos", "range"}, {"state_from", "range"}):
+                raise task.error(key, f"must be {{qpos: <joint>, range: [low, high]}} or {{state_from: <index>, "
+                                      f"range: [low, high]}}, got {entry!r}")
+            low, high = task.interval(f"{key}.range", entry["range"])
+            if "qpos" in entry:
+                if not isinstance(entry["qpos"], str):
+                    raise task.error(f"{key}.qpos", f"must be a joint name, got {entry['qpos']!r}")
+                healthy.append(HealthyRange(low, high, qpos=entry["qpos"]))
+            else:
+                start = entry["state_from"]
+                if isinstance(start, bool) or not isinstance(start, int) or start < 0:
+                    raise task.error(f"{key}.state_from", f"must be an index >= 0, got {start!r}")
+                healthy.append(HealthyRange(low, high, state_from=start))
+    excluded = task.get("observation.exclude_qpos", [])
+    if not isinstance(excluded, list) or not all(isinstance(j, str) for j in excluded):
+        raise task.error("observation.exclude_qpos", f"must be a list of joint names, got {excluded!r}")
+    return EnvSpec(
+        name=task.text("name"),
+        gym_id=task.text("gym_id", None),
+        task_file=str(path.resolve()),
+        xml_file=model_path.name,
+        model_path=str(model_path),
+        actuators=task.number("actuators", low=1, integer=True),
+        frame_skip=task.number("frame_skip", low=1, integer=True),
+        max_episode_steps=task.number("max_episode_steps", 1000, low=1, integer=True),
+        total_mass=task.number("total_mass", None, low=1e-9, optional=True),
+        exclude_qpos=tuple(excluded),
+        qvel_clip=task.number("observation.qvel_clip", None, low=0.0, optional=True),
+        forward_joint=task.text("reward.forward"),
+        forward_reward_weight=task.number("reward.forward_weight", 1.0),
+        ctrl_cost_weight=task.number("reward.ctrl_cost_weight", low=0.0),
+        healthy_reward=task.number("reward.healthy_reward", 0.0),
+        healthy=tuple(healthy),
+        reset_noise_scale=task.number("reset.noise_scale", low=0.0),
+        qvel_reset_noise=task.text("reset.qvel_noise", "uniform", choices=("uniform", "normal")),
+        velocity_threshold=task.number("nuisance.velocity_threshold"),
+        default_budget=task.number("planning.budget", low=1, integer=True),
+        default_horizon=task.number("planning.horizon", low=0, integer=True),
+    )
+
+
+# The shipped environments: implant_core/assets/<task>.yaml, each next to its MJCF.
+SHIPPED_TASKS = ("hopper.yaml", "half_cheetah.yaml", "walker2d.yaml")
+ENV_SPECS: dict[str, EnvSpec] = {}
+for _task in SHIPPED_TASKS:
+    with resources.as_file(ASSETS / _task) as _path:
+        _spec = load_task(_path)
+    ENV_SPECS[_spec.name] = _spec
 
 ENV_NAMES: tuple[str, ...] = tuple(ENV_SPECS)
 
@@ -163,15 +284,23 @@ def _open_interval(x: np.ndarray, bounds: tuple[float, float]) -> np.ndarray:
 class Environment:
     """An environment's MuJoCo model and the pure functions of its state.
 
-    :param name: one of :data:`ENV_NAMES`.
+    :param name: one of :data:`ENV_NAMES`, or an :class:`EnvSpec` (:func:`load_task`).
+    :raises TaskFileError: when the model does not compile or lacks what the task file names.
     """
 
-    def __init__(self, name: str) -> None:
-        if name not in ENV_SPECS:
+    def __init__(self, name: str | EnvSpec) -> None:
+        if isinstance(name, EnvSpec):
+            self.spec: EnvSpec = name
+        elif name in ENV_SPECS:
+            self.spec = ENV_SPECS[name]
+        else:
             raise ValueError(f"unknown environment {name!r}; expected one of {', '.join(ENV_NAMES)}")
-        self.spec: EnvSpec = ENV_SPECS[name]
-        with resources.as_file(ASSETS / self.spec.xml_file) as path:
-            self.model: mujoco.MjModel = mujoco.MjModel.from_xml_path(str(path))
+        spec = self.spec
+        try:
+            self.model: mujoco.MjModel = mujoco.MjModel.from_xml_path(spec.model_path)
+        except ValueError as error:  # MuJoCo's compiler: the message says where
+            raise TaskFileError(spec.task_file, "model", f"{spec.xml_file} does not compile: "
+                                                         f"{str(error).strip()}") from None
         if self.spec.total_mass is not None:
             mujoco.mj_setTotalmass(self.model, self.spec.total_mass)
             mujoco.mj_setConst(self.model, mujoco.MjData(self.model))
@@ -190,12 +319,42 @@ class Environment:
         self.init_qpos: np.ndarray = data.qpos.copy()
         self.init_qvel: np.ndarray = data.qvel.copy()
         # Every joint is a 1-dof slide or hinge, so joint i owns qpos[i] and qvel[i]; the nodes rely on it.
-        assert self.model.njnt == self.nq == self.nv
-        assert all(int(self.model.jnt_qposadr[i]) == i for i in range(self.model.njnt))
+        if not (self.model.njnt == self.nq == self.nv
+                and all(int(self.model.jnt_qposadr[i]) == i for i in range(self.model.njnt))):
+            raise TaskFileError(spec.task_file, "model", f"{spec.xml_file}: only slide and hinge joints are "
+                                                         "supported (a free or ball joint is not yet)")
+        if self.nu != spec.actuators:
+            raise TaskFileError(spec.task_file, "actuators", f"the task file says {spec.actuators}, "
+                                                             f"{spec.xml_file} has {self.nu}")
+        excluded = [self._joint_index(j, "observation.exclude_qpos") for j in spec.exclude_qpos]
+        kept = [i for i in range(self.nq) if i not in excluded]
+        # A contiguous run is sliced (a view, as Gymnasium's qpos[1:]); otherwise indexed.
+        contiguous = kept == list(range(kept[0], kept[-1] + 1)) if kept else True
+        self._observed_qpos = slice(kept[0], kept[-1] + 1) if kept and contiguous else np.array(kept, dtype=int)
+        self.forward_index: int = self._joint_index(spec.forward_joint, "reward.forward")
+        if self.model.jnt_type[self.forward_index] != mujoco.mjtJoint.mjJNT_SLIDE:
+            raise TaskFileError(spec.task_file, "reward.forward", f"{spec.forward_joint!r} is not a slide joint: "
+                                                                  "its rate is not a velocity")
+        self._healthy_qpos = [(self._joint_index(r.qpos, f"termination.healthy[{i}].qpos"), (r.low, r.high))
+                              for i, r in enumerate(spec.healthy) if r.qpos is not None]
+        self._healthy_state = []
+        for i, r in enumerate(spec.healthy):
+            if r.state_from is not None:
+                if r.state_from >= self.nq + self.nv:
+                    raise TaskFileError(spec.task_file, f"termination.healthy[{i}].state_from",
+                                        f"{r.state_from} is past the state's {self.nq + self.nv} entries")
+                self._healthy_state.append((r.state_from, (r.low, r.high)))
+
+    def _joint_index(self, joint: str, key: str) -> int:
+        """The qpos index of a named joint (1-dof: its qvel index too)."""
+        if joint not in self.joint_names:
+            raise TaskFileError(self.spec.task_file, key, f"no joint {joint!r} in {self.spec.xml_file}; joints: "
+                                                          f"{', '.join(self.joint_names)}")
+        return self.joint_names.index(joint)
 
     @classmethod
     @functools.cache
-    def named(cls, name: str) -> Environment:
+    def named(cls, name: str | EnvSpec) -> Environment:
         """The shared definition of ``name`` (compiled once per process: an MjModel is read-only configuration)."""
         return cls(name)
 
@@ -205,28 +364,26 @@ class Environment:
 
     @property
     def obs_dim(self) -> int:
-        return self.nq - 1 + self.nv
+        return self.nq - len(self.spec.exclude_qpos) + self.nv
 
     def __repr__(self) -> str:
         return f"Environment({self.name!r})"
 
     def observation(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        """The policy's observation of a full state: qpos without root x, then (clipped) qvel."""
+        """The policy's observation of a full state: qpos without the excluded entries (the root's x), then
+        (clipped) qvel."""
         clip = self.spec.qvel_clip
         velocity = qvel if clip is None else np.minimum(np.maximum(qvel, -clip), clip)
-        return np.concatenate((qpos[..., 1:], velocity), axis=-1)
+        return np.concatenate((qpos[..., self._observed_qpos], velocity), axis=-1)
 
     def is_healthy(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        """Gymnasium's health rule; always True for environments that never terminate."""
+        """Gymnasium's health rule (the task file's ranges); always True for environments that never terminate."""
         healthy = np.ones(qpos.shape[:-1], dtype=bool)
-        spec = self.spec
-        if spec.healthy_state_range is not None:
-            state = np.concatenate((qpos, qvel), axis=-1)[..., 2:]
-            healthy &= np.all(_open_interval(state, spec.healthy_state_range), axis=-1)
-        if spec.healthy_z_range is not None:
-            healthy &= _open_interval(qpos[..., 1], spec.healthy_z_range)
-        if spec.healthy_angle_range is not None:
-            healthy &= _open_interval(qpos[..., 2], spec.healthy_angle_range)
+        for start, bounds in self._healthy_state:
+            state = np.concatenate((qpos, qvel), axis=-1)[..., start:]
+            healthy &= np.all(_open_interval(state, bounds), axis=-1)
+        for index, bounds in self._healthy_qpos:
+            healthy &= _open_interval(qpos[..., index], bounds)
         return healthy
 
     def terminated(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
@@ -243,7 +400,7 @@ class Environment:
         :return: the reward and its terms (``reward_forward``, ``reward_ctrl``, ``reward_survive``, ``x_velocity``).
         """
         spec = self.spec
-        x_velocity = (qpos_after[..., 0] - x_before) / self.dt
+        x_velocity = (qpos_after[..., self.forward_index] - x_before) / self.dt
         forward = spec.forward_reward_weight * x_velocity
         ctrl_cost = spec.ctrl_cost_weight * np.sum(np.square(action), axis=-1)
         survive = self.is_healthy(qpos_after, qvel_after) * spec.healthy_reward
@@ -271,7 +428,7 @@ class Environment:
 
     def forward_velocity(self, qvel: np.ndarray) -> np.ndarray:
         """Root forward velocity of a state (what the state-nuisance flag thresholds)."""
-        return qvel[..., 0]
+        return qvel[..., self.forward_index]
 
 
 @dataclass
@@ -357,7 +514,7 @@ class Simulation:
         if action.shape != (self.env.nu,):
             raise ValueError(f"{self.env.name} expects an action of shape ({self.env.nu},), got {action.shape}")
         warnings_before = {k: int(data.warning[w].number) for k, w in _INSTABILITY_WARNINGS.items()}
-        x_before = float(data.qpos[0])
+        x_before = float(data.qpos[self.env.forward_index])
         data.ctrl[:] = action
         mujoco.mj_step(model, data, nstep=self.env.spec.frame_skip)
         mujoco.mj_rnePostConstraint(model, data)

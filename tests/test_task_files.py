@@ -1,0 +1,113 @@
+"""Environments are task files (#30): the three shipped ones load from implant_core/assets/*.yaml, a copy of one
+anywhere behaves the same, and a task file that is wrong is refused with the file, the key and the reason."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+import implant_core
+from implant_core.envs import ENV_NAMES, ENV_SPECS, Environment, Simulation, TaskFileError, load_task
+
+ASSETS = Path(implant_core.__file__).parent / "assets"
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_each_shipped_environment_is_its_task_file(name):
+    spec = ENV_SPECS[name]
+    assert Path(spec.task_file).parent == ASSETS and Path(spec.task_file).suffix == ".yaml"
+    assert load_task(spec.task_file) == spec
+    env = Environment(name)
+    assert env.nu == spec.actuators and env.obs_dim == env.nq - 1 + env.nv  # the root's x left out
+
+
+def user_task(tmp_path: Path, base: str = "hopper.yaml", **changes) -> Path:
+    """A copy of a shipped task file in a folder of the user's, its model given by absolute path, with
+    ``changes`` ('reward.ctrl_cost_weight': 0.5, a value of None deletes the key)."""
+    task = yaml.safe_load((ASSETS / base).read_text())
+    task["model"] = str(ASSETS / task["model"])
+    for key, value in changes.items():
+        *parents, last = key.split(".")
+        node = task
+        for part in parents:
+            node = node[part]
+        if value is None:
+            del node[last]
+        else:
+            node[last] = value
+    path = tmp_path / "my_robot.yaml"
+    path.write_text(yaml.safe_dump(task, sort_keys=False))
+    return path
+
+
+def test_a_task_file_anywhere_makes_the_same_environment(tmp_path):
+    spec = load_task(user_task(tmp_path, name="MyHopper"))
+    ours, shipped = Simulation(Environment(spec), seed=4), Simulation("Hopper", seed=4)
+    assert np.array_equal(ours.reset(), shipped.reset())
+    for action in np.random.default_rng(0).uniform(-1, 1, (60, 3)):
+        a, b = ours.step(action), shipped.step(action)
+        assert np.array_equal(a.observation, b.observation) and a.reward == b.reward
+        assert (a.terminated, a.truncated) == (b.terminated, b.truncated)
+        if a.terminated:
+            break
+    # A value changed in the file changes the environment: the control cost weighs 500 times more.
+    heavier = Simulation(Environment(load_task(user_task(tmp_path, **{"reward.ctrl_cost_weight": 0.5}))), seed=4)
+    heavier.reset()
+    assert heavier.step(np.ones(3)).reward < Simulation("Hopper", seed=4).step(np.ones(3)).reward - 1.0
+
+
+@pytest.mark.parametrize("changes, key, reason", [
+    ({"frame_skip": None}, "frame_skip", "missing"),
+    ({"frame_skip": 0}, "frame_skip", "must be >= 1"),
+    ({"reward.ctrl_cost_weight": "a lot"}, "reward.ctrl_cost_weight", "must be a finite number"),
+    ({"rewrd": {}}, "rewrd", "unknown key"),
+    ({"reset.qvel_noise": "gaussian"}, "reset.qvel_noise", "must be one of uniform, normal"),
+    ({"termination.healthy": [{"qpos": "rootz", "range": [0.7, 0.2]}]}, "termination.healthy[0].range",
+     "cannot hold: low 0.7 is not below high 0.2"),
+    ({"termination.healthy": [{"qpos": "rootz"}]}, "termination.healthy[0]", "must be {qpos: <joint>"),
+    ({"model": "/nowhere/robot.xml"}, "model", "no such file /nowhere/robot.xml"),
+])
+def test_a_wrong_task_file_is_refused_naming_the_file_the_key_and_the_reason(tmp_path, changes, key, reason):
+    path = user_task(tmp_path, **changes)
+    with pytest.raises(TaskFileError) as error:
+        load_task(path)
+    assert error.value.key == key and reason in error.value.reason, str(error.value)
+    assert str(error.value).startswith(f"{path}: {key}: ")
+
+
+@pytest.mark.parametrize("changes, key, reason", [
+    ({"actuators": 4}, "actuators", "the task file says 4, hopper.xml has 3"),
+    ({"reward.forward": "rootq"}, "reward.forward", "no joint 'rootq' in hopper.xml; joints: rootx, rootz"),
+    ({"reward.forward": "rooty"}, "reward.forward", "'rooty' is not a slide joint"),
+    ({"observation.exclude_qpos": ["tail"]}, "observation.exclude_qpos", "no joint 'tail'"),
+    ({"termination.healthy": [{"qpos": "neck", "range": [0, 1]}]}, "termination.healthy[0].qpos", "no joint 'neck'"),
+    ({"termination.healthy": [{"state_from": 40, "range": [0, 1]}]}, "termination.healthy[0].state_from",
+     "40 is past the state's 12 entries"),
+])
+def test_a_task_file_the_model_cannot_hold_is_refused_when_compiled(tmp_path, changes, key, reason):
+    path = user_task(tmp_path, **changes)
+    with pytest.raises(TaskFileError) as error:
+        Environment(load_task(path))
+    assert error.value.key == key and reason in error.value.reason, str(error.value)
+    assert error.value.path == str(path.resolve())
+
+
+def test_a_model_that_does_not_compile_or_is_not_yaml_is_refused(tmp_path):
+    broken = tmp_path / "broken.xml"
+    broken.write_text("<mujoco><worldbody><body><joint type='hinge'/></body></worldbody></mujo>")
+    with pytest.raises(TaskFileError, match=r"model: broken.xml does not compile: "):
+        Environment(load_task(user_task(tmp_path, model=str(broken))))
+    free = tmp_path / "free.xml"
+    free.write_text("<mujoco><worldbody><body><freejoint name='root'/><geom size='0.1'/></body></worldbody>"
+                    "<actuator/></mujoco>")
+    with pytest.raises(TaskFileError, match=r"model: free.xml: only slide and hinge joints"):
+        Environment(load_task(user_task(tmp_path, model=str(free), actuators=1)))
+    not_yaml = tmp_path / "robot.yaml"
+    not_yaml.write_text("name: [unclosed\n")
+    with pytest.raises(TaskFileError, match=r"robot.yaml: \(file\): is not YAML"):
+        load_task(not_yaml)
+    with pytest.raises(TaskFileError, match=r"cannot be read"):
+        load_task(tmp_path / "missing.yaml")

@@ -337,17 +337,11 @@ class RealtimeAgent:
             qpos, qvel = self.compensator.predict(state.step, qpos, qvel, delay)
         target = state.step + delay
         if config.policy_first and planner.config.plans:
-            action = planner.policy_action(qpos, qvel, state.nuisance)
-            first = Decision(action=action, planning_time_s=time.perf_counter() - state.received_at,
-                             fallback="policy_first", plan=action[None])
-            self.compensator.record(target, first.plan)
+            first = self._policy_answer(state, qpos, qvel, target, "policy_first")
             if state.episode == self._episode:
                 self.publish(RealtimeDecision(first, state.step, target, 0, False, preliminary=True))
         if self._degrade():
-            action = planner.policy_action(qpos, qvel, state.nuisance)
-            decision = Decision(action=action, planning_time_s=time.perf_counter() - state.received_at,
-                                fallback="policy_degraded", plan=action[None])
-            self.compensator.record(target, decision.plan)
+            decision = self._policy_answer(state, qpos, qvel, target, "policy_degraded")
             self.timing.delays.append(int((time.perf_counter() - state.received_at + config.transport_s)
                                           / config.period_s))
             self.degraded += 1
@@ -373,6 +367,15 @@ class RealtimeAgent:
             self._previous = result
         self.decisions += 1
         return result
+
+    def _policy_answer(self, state: _State, qpos: np.ndarray, qvel: np.ndarray, target: int,
+                       fallback: str) -> Decision:
+        """The policy's action for the (predicted) state as a decision, recorded as sent for ``target``."""
+        action = self.planner.policy_action(qpos, qvel, state.nuisance)
+        decision = Decision(action=action, planning_time_s=time.perf_counter() - state.received_at,
+                            fallback=fallback, plan=action[None])
+        self.compensator.record(target, decision.plan)
+        return decision
 
     def _degrade(self) -> bool:
         """Answer this state with the policy (degrade_when_late): most recent plans missed their deadline, and this

@@ -254,6 +254,23 @@ def test_realtime_holds_the_newest_stamped_command_reports_its_age_and_never_los
     assert sim.counters["rejected_perturbations"] == 0
 
 
+def test_realtime_of_two_commands_for_one_state_the_later_acts(executor, ros_context):
+    """The planner's policy_first: the policy's action, then the plan, both for the same state and the same later
+    step; the one that came last is what acts at that step (both wait for it)."""
+    sim, client = start(executor, ros_context, environment="HalfCheetah", mode="realtime", seed=0,
+                        start_on_command=False)
+    period = dt_ns(sim.env)
+    assert spin_until(executor, lambda: len(client.steps) >= 3, timeout=5)
+    newest = ns_from_time(client.states[-1].header.stamp)
+    client.send([0.4] * 6, stamp=newest, target=newest + 3 * period)
+    client.send([-0.2] * 6, stamp=newest, target=newest + 3 * period)
+    assert spin_until(executor, lambda: any(m.action and ns_from_time(m.header.stamp) - period == newest + 3 * period
+                                            for m in client.steps), timeout=5)
+    acted = next(m for m in client.steps if ns_from_time(m.header.stamp) - period == newest + 3 * period)
+    assert list(acted.action) == [-0.2] * 6 and acted.action_age == 3
+    assert not any(list(m.action) == [0.4] * 6 for m in client.steps)
+
+
 def test_a_stamped_command_with_a_malformed_plan_is_rejected_and_nothing_else_changes(executor, ros_context):
     from implant_msgs.msg import ActionCommand
 

@@ -45,6 +45,13 @@ class LifecycleError(RuntimeError):
         return cls(node, transition, detail or explain(node))
 
 
+def not_found_hint() -> str:
+    """Why lifecycle services may not be seen: the domain looked in (said wherever a wait for nodes times out)."""
+    domain = os.environ.get("ROS_DOMAIN_ID", "0")
+    return (f"looked in ROS_DOMAIN_ID {domain}: nodes started in another domain are not seen; set ROS_DOMAIN_ID or "
+            "domain_id to theirs")
+
+
 Waiter = Callable[[Any, float, str], Any]
 """wait(future, timeout_s, what) -> the future's result; raises TimeoutError."""
 
@@ -73,10 +80,8 @@ class LifecycleManager:
             if not missing:
                 return
             if time.monotonic() > deadline:
-                domain = os.environ.get("ROS_DOMAIN_ID", "0")
                 raise TimeoutError(f"the lifecycle services of {missing} did not come up in {timeout_s:.0f} s "
-                                   f"(looked in ROS_DOMAIN_ID {domain}: nodes started in another domain are not "
-                                   f"seen; set ROS_DOMAIN_ID or domain_id to theirs)")
+                                   f"({not_found_hint()})")
             poll()
 
     def state(self, name: str) -> str:

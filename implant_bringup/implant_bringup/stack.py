@@ -31,7 +31,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from implant_bringup.lifecycle_manager import BRINGUP_ORDER, LifecycleError
+from implant_bringup.lifecycle_manager import BRINGUP_ORDER, LifecycleError, not_found_hint
+from implant_bringup.lifecycle_manager_node import COMMANDS, MANAGER_NAME, ManagerThread
 
 __all__ = ["NODE_NAMES", "EpisodeResult", "InProcessStack", "LifecycleError", "NodeSilent", "RunMonitor",
            "RunSequence", "node_parameters", "node_specs"]
@@ -234,8 +235,6 @@ class RunSequence:
                  explain: Callable[[str], str] | None = None) -> None:
         from lifecycle_msgs.srv import GetState
 
-        from implant_bringup.lifecycle_manager_node import MANAGER_NAME, ManagerThread
-
         self.config, self.monitor, self.idle = config, monitor, idle
         self.explain = explain or (lambda name: "")
         self.woken = threading.Event()  # set when a service answer arrives (idle may wait on it)
@@ -265,8 +264,6 @@ class RunSequence:
         """Ask the lifecycle manager for one ManageLifecycleNodes command; what it did.
 
         :raises LifecycleError: naming the node that refused a transition, with ``explain``'s reason."""
-        from implant_bringup.lifecycle_manager_node import COMMANDS, MANAGER_NAME
-
         # Each transition has the manager's own time limit; this one only bounds a manager that never answers.
         timeout = self.config.startup_timeout_s + 120.0 * len(self.node_names)
         response = self.wait(self.manage_client.call_async(ManageLifecycleNodes.Request(command=command)), timeout,
@@ -282,10 +279,8 @@ class RunSequence:
             return [n for n, c in self.state_clients.items() if not c.service_is_ready()] + \
                 (["the lifecycle manager"] if not self.manage_client.service_is_ready() else [])
 
-        domain = os.environ.get("ROS_DOMAIN_ID", "0")
         self.until(lambda: not missing(), self.config.startup_timeout_s,
-                   lambda: f"the lifecycle services of {missing()} to come up (looked in ROS_DOMAIN_ID {domain}: "
-                           f"nodes started in another domain are not seen; set ROS_DOMAIN_ID or domain_id to theirs)")
+                   lambda: f"the lifecycle services of {missing()} to come up ({not_found_hint()})")
 
     def bring_up(self, before_configure: Callable[[], None] | None = None) -> None:
         """Wait for the nodes' lifecycle services, have the manager configure and activate every node in order (the

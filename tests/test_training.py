@@ -87,6 +87,31 @@ def test_expert_export_matches_sb3_and_resume_continues(tmp_path, algorithm):
                                   buffer_size=1000, batch_size=32, net_arch=(32, 32)), tmp_path)
 
 
+def test_expert_resumes_from_a_checkpoint_without_its_replay_buffer(tmp_path, capsys):
+    """The few-MB checkpoint kept apart from its buffer (git, another machine) resumes: the restored policy refills
+    the buffer with learning_starts steps of its own, counted, and training goes on from the restored weights."""
+    config = ExpertConfig(env="Hopper", algorithm="tqc", total_steps=300, learning_starts=100, buffer_size=2000,
+                          checkpoint_every=300, eval_every=10_000, batch_size=32, net_arch=(32, 32))
+    trained = train_expert(config, tmp_path)
+    weights = {k: v.clone() for k, v in trained.policy.state_dict().items()}
+    (tmp_path / "replay_buffer.npz").unlink()
+    config.total_steps = 500
+    resumed = train_expert(config, tmp_path)
+    assert "replay_buffer.npz is missing" in capsys.readouterr().out
+    assert resumed.num_timesteps == 500  # 300 restored + 100 refilled + 100 trained
+    buffer = resumed.replay_buffer
+    assert buffer.pos == 200 and not buffer.full
+    # Stored as learn stores transitions: each next observation is the following one's observation, except
+    # where an episode ended (the VecEnv reset it).
+    obs, next_obs, dones = buffer.observations[:100, 0], buffer.next_observations[:100, 0], buffer.dones[:100, 0]
+    chained = np.all(next_obs[:-1] == obs[1:], axis=1)
+    assert np.all(chained | (dones[:-1] == 1)) and chained.sum() > 50
+    assert np.all(np.abs(buffer.actions[:100]) <= 1.0) and np.all(buffer.rewards[:100] != 0)
+    after = resumed.policy.state_dict()
+    assert any(not torch.equal(weights[k], after[k]) for k in weights), "training went on after the refill"
+    assert int(torch.load(tmp_path / "checkpoint.pt", weights_only=True)["num_timesteps"]) == 500
+
+
 def test_export_expert_of_a_run_without_its_checkpoint_says_so(tmp_path):
     from implant_training.cli import UsageError, main
 

@@ -6,6 +6,10 @@ what a 2-core machine needs to reach the paper's experts.
 SB3's own ``save``/``load`` cloudpickles parts of the model; our checkpoints hold only tensors and arrays
 (``torch.save`` of state dicts read back with ``weights_only=True``, and an ``.npz`` replay buffer read with
 ``allow_pickle=False``), so resuming never unpickles arbitrary objects.
+
+A checkpoint without its replay buffer (the buffer is hundreds of MB and stays on the machine that trained; the
+few-MB ``checkpoint.pt`` can be kept elsewhere, in git for instance) still resumes: the restored policy first
+refills the buffer with ``learning_starts`` steps of its own, counted as training steps, then training goes on.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import torch
 from sb3_contrib import TQC
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from tqdm import tqdm
 
 from implant_core.gym_env import ImplantEnv
 from implant_training.common import (
@@ -72,8 +77,9 @@ def save_checkpoint(model: SAC, out: Path, wall_time: float) -> None:
     atomic_save(out / CHECKPOINT, lambda p: torch.save(state, p))
 
 
-def load_checkpoint(model: SAC, out: Path) -> float:
-    """Restore a checkpoint written by :func:`save_checkpoint` into a freshly built model; returns wall time."""
+def load_checkpoint(model: SAC, out: Path) -> tuple[float, bool]:
+    """Restore a checkpoint written by :func:`save_checkpoint` into a freshly built model; returns its wall time
+    and whether its replay buffer was there to restore."""
     state = torch.load(out / CHECKPOINT, weights_only=True)
     model.policy.load_state_dict(state["policy"])
     model.actor.optimizer.load_state_dict(state["actor_optimizer"])
@@ -83,12 +89,34 @@ def load_checkpoint(model: SAC, out: Path) -> float:
     model.ent_coef_optimizer.load_state_dict(state["ent_coef_optimizer"])
     model.num_timesteps = int(state["num_timesteps"])
     model._n_updates = int(state["n_updates"])
+    if not (out / BUFFER).exists():
+        return float(state["wall_time"]), False
     with np.load(out / BUFFER, allow_pickle=False) as saved:
         buffer = model.replay_buffer
         for k in _BUFFER_FIELDS:
             getattr(buffer, k)[: len(saved[k])] = saved[k]
         buffer.pos, buffer.full = int(saved["pos"]), bool(saved["full"])
-    return float(state["wall_time"])
+    return float(state["wall_time"]), True
+
+
+def refill_replay_buffer(model: SAC, steps: int) -> None:
+    """Fill an empty replay buffer with ``steps`` transitions of the model's own (stochastic) policy, stored as
+    SB3's ``learn`` stores them, so that a run restored without its buffer does not update on a handful of
+    transitions (or on random actions, as SB3's warm-up would give it)."""
+    env = model.get_env()
+    assert env is not None
+    obs = env.reset()
+    for _ in tqdm(range(steps), desc="refilling the replay buffer", unit="step", mininterval=5.0):
+        action, _ = model.predict(obs, deterministic=False)
+        next_obs, rewards, dones, infos = env.step(action)
+        stored_next = next_obs.copy()
+        for i, done in enumerate(dones):  # the VecEnv has reset a finished episode: store where it ended
+            if done and infos[i].get("terminal_observation") is not None:
+                stored_next[i] = infos[i]["terminal_observation"]
+        model.replay_buffer.add(obs, stored_next, model.policy.scale_action(action), rewards, dones, infos)
+        obs = next_obs
+    model.num_timesteps += steps * env.num_envs
+    model._last_obs = obs
 
 
 class CheckpointAndEvaluate(BaseCallback):
@@ -128,8 +156,12 @@ def train_expert(config: ExpertConfig, out: Path) -> SAC | TQC:
     model = make_model(config)
     wall = 0.0
     if (out / CHECKPOINT).exists():
-        wall = load_checkpoint(model, out)
+        wall, with_buffer = load_checkpoint(model, out)
         print(f"resuming {out} from step {model.num_timesteps}")
+        if not with_buffer:
+            print(f"{out / BUFFER} is missing: the restored policy refills the replay buffer with "
+                  f"{config.learning_starts} steps (counted as training steps) before training goes on")
+            refill_replay_buffer(model, config.learning_starts)
     stopwatch = Stopwatch(wall)
     remaining = config.total_steps - model.num_timesteps
     if remaining > 0:

@@ -39,8 +39,9 @@ def delayed_episode(bundle: ModelBundle, horizon: int, delay: int, seed: int, ki
     sim = Simulation(planner.env, max_episode_steps=max_steps)
     sim.reset(seed)
     for t in range(max_steps):
-        qpos, qvel = compensator.predict(t, sim.qpos, sim.qvel, delay) if delay else (sim.qpos, sim.qvel)
-        compensator.record(t + delay, planner.decide(qpos, qvel).action)
+        qpos, qvel, features = compensator.predict(t, sim.qpos, sim.qvel, delay) if delay \
+            else (sim.qpos, sim.qvel, sim.data_features())
+        compensator.record(t + delay, planner.decide(qpos, qvel, features=features).action)
         action = compensator.held_at(t)  # zeros until the first decision arrives
         applied, _, dqpos, dqvel = perturber.perturb_step(action, sim.qpos, sim.qvel)
         result = sim.perturbed_step(applied, (dqpos, dqvel))

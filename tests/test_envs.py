@@ -83,16 +83,18 @@ def test_batched_state_functions_match_single_states(name):
     sim.reset()
     states = []
     for action in np.random.default_rng(2).uniform(-1, 1, (40, env.nu)):
-        x_before = sim.data.qpos[0]
+        x_before = env.forward_position(sim.data)
         result = sim.step(action)
-        states.append((x_before, sim.qpos, sim.qvel, action, result.reward, result.terminated))
+        states.append((x_before, env.forward_position(sim.data), sim.qpos, sim.qvel, sim.data.cfrc_ext.copy(),
+                       sim.data_features(), action, result.reward, result.terminated, result.observation))
         if result.terminated:
             break
-    x_before, qpos, qvel, actions, rewards, terminated = map(np.array, zip(*states))
-    reward, _ = env.reward(x_before, qpos, qvel, actions)
+    x_before, x_after, qpos, qvel, forces, features, actions, rewards, terminated, obs = map(np.array, zip(*states))
+    reward, _ = env.reward(x_before, qpos, qvel, actions, x_after=x_after, contact_forces=forces)
     np.testing.assert_allclose(reward, rewards, rtol=0, atol=1e-12)
     assert np.array_equal(env.terminated(qpos, qvel), terminated)
-    assert env.observation(qpos, qvel).shape == (len(states), env.obs_dim)
+    assert np.array_equal(env.observation(qpos, qvel, features), obs)
+    assert env.observation(qpos, qvel, features).shape == (len(states), env.obs_dim)
 
 
 def test_unstable_simulation_ends_the_episode_as_truncated():
@@ -110,7 +112,7 @@ def test_wrong_action_shape_is_an_error():
 
 def test_unknown_environment_is_an_error():
     with pytest.raises(ValueError, match="unknown environment"):
-        Environment("Ant")
+        Environment("Pendulum")
 
 
 @pytest.mark.parametrize("name", ENV_NAMES)

@@ -17,11 +17,16 @@ def linear(weights: np.ndarray, bias: float = 0.0) -> MLP:
     return MLP([np.asarray(weights, dtype=np.float64)[None, :]], [np.array([bias])], "tanh")
 
 
-def some_state(name: str, steps: int = 10, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def some_simulation(name: str, steps: int = 10, seed: int = 0) -> Simulation:
     sim = Simulation(name, seed=seed)
     sim.reset()
     for action in np.random.default_rng(seed).uniform(-0.3, 0.3, (steps, sim.env.nu)):
         sim.step(action)
+    return sim
+
+
+def some_state(name: str, steps: int = 10, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    sim = some_simulation(name, steps, seed)
     return sim.qpos, sim.qvel
 
 
@@ -44,9 +49,10 @@ def test_argmax_follows_a_hand_made_reward():
 def test_returns_match_the_reference_implementation(name, horizon):
     bundle = ModelBundle.random(name, seed=3)
     planner = Planner(bundle, PlannerConfig(budget=6, horizon=horizon, gamma=0.97, threads=2))
-    qpos, qvel = some_state(name)
-    decision = planner.decide(qpos, qvel)
-    expected = reference_returns(bundle, qpos, qvel, decision.candidates, horizon, 0.97)
+    sim = some_simulation(name, steps=30)  # Ant's feet on the ground: its contact forces observed
+    qpos, qvel, features = sim.qpos, sim.qvel, sim.data_features()
+    decision = planner.decide(qpos, qvel, features=features)
+    expected = reference_returns(bundle, qpos, qvel, decision.candidates, horizon, 0.97, features=features)
     np.testing.assert_allclose(decision.returns, expected, rtol=2e-5, atol=2e-5)
     assert decision.chosen_index == int(np.argmax(expected))
 
@@ -209,3 +215,27 @@ def test_confounded_bundle_plans_with_its_own_observation():
     decision = planner.decide(qpos, qvel, nuisance=np.zeros(env.nu))
     expected = reference_returns(bundle, qpos, qvel, decision.candidates, 6, 0.99)
     np.testing.assert_allclose(decision.returns, expected, rtol=2e-5, atol=2e-5)
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_rollouts_observe_what_the_simulator_observes(name):
+    """The planner's batch steps as the simulator steps, and reads the same MjData features after each step
+    (Ant's contact forces: mj_rnePostConstraint on what mj_step left, as Gymnasium reads them)."""
+    from implant_core.planner import RolloutDynamics
+
+    env = Environment(name)
+    start = some_simulation(name, steps=30)
+    dynamics = RolloutDynamics(env, nsim=3, threads=2)
+    dynamics.restore(start.qpos, start.qvel)
+    sim = Simulation(env)
+    sim.reset()
+    sim.set_state(start.qpos, start.qvel)
+    touched = 0
+    for action in np.random.default_rng(5).uniform(-1, 1, (40, env.nu)):
+        dynamics.step(np.broadcast_to(action, (3, env.nu)))
+        sim.step(action)
+        assert np.array_equal(dynamics.qpos[2], sim.qpos) and np.array_equal(dynamics.qvel[1], sim.qvel)
+        assert np.array_equal(dynamics.features[0], sim.data_features())
+        touched += bool(np.any(sim.data_features()))
+    if env.data_dim:
+        assert touched >= 5, "the feet touched the ground: contact forces were compared, not zeros"

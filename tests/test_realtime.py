@@ -35,7 +35,9 @@ def test_a_planner_slower_than_the_period_drives_the_simulator_with_its_newest_a
     # Hopper's period is 8 ms; a 30 ms deadline with the full H=50 (no adaptive horizon, no preemption by newer
     # states) makes every decision several periods long (and late: the policy is not asked instead). An episode can
     # fall within a few dozen steps: several are pooled so that the counts below do not hang on one short one.
-    config = RunConfig(environment="Hopper", method="implant", budget=20, horizon=50, mode="realtime",
+    # B = 5 keeps a rollout step short (about 1.5 ms on a CPU whose mj_step takes 74 us, as one here did) so that a
+    # state that waited for the plan before it still plans several steps ahead within its deadline.
+    config = RunConfig(environment="Hopper", method="implant", budget=5, horizon=50, mode="realtime",
                        deadline_ms=30.0, adaptive_horizon=False, preempt=False, max_episode_steps=150,
                        output=str(tmp_path / "run"), nodes={"planner": {"degrade_when_late": False}},
                        perturbation=PerturbationConfig(kind="none"))
@@ -125,8 +127,8 @@ def test_latency_compensation_predicts_through_the_actions_in_flight():
     ahead = agent.compensator.predict(10, qpos, qvel, 2)
     result = agent.decide(_State(10, qpos, qvel, None, received_at=time.perf_counter()))
     assert result.target_step == 12 and result.compensated_steps == 2 and result.decision.deadline_met
-    np.testing.assert_array_equal(result.decision.action, planner.decide(*ahead).action)
-    assert not np.array_equal(planner.decide(*ahead).action, planner.decide(qpos, qvel).action)
+    np.testing.assert_array_equal(result.decision.action, planner.decide(*ahead[:2]).action)
+    assert not np.array_equal(planner.decide(*ahead[:2]).action, planner.decide(qpos, qvel).action)
     agent.config = RealtimeConfig(period_s=0.008, latency_compensation=False)
     assert agent.delay_steps == 0
 
@@ -253,7 +255,7 @@ def test_policy_first_sends_the_policys_action_before_the_plan_for_the_same_step
     assert sent[0].target_step == result.target_step == 8 and sent[0].state_step == 7
     # The policy's answer is for the state predicted for step 8, as the plan is.
     ahead = agent.compensator.predict(7, qpos, qvel, 1)
-    np.testing.assert_array_equal(sent[0].decision.action, planner.policy_action(*ahead))
+    np.testing.assert_array_equal(sent[0].decision.action, planner.policy_action(*ahead[:2]))
     assert not np.array_equal(sent[0].decision.action, result.decision.action)
     # The plan's command, recorded last, is the one the compensator expects to act at step 8.
     np.testing.assert_array_equal(agent.compensator.held_at(8), result.decision.plan[0])

@@ -21,7 +21,8 @@ def test_each_shipped_environment_is_its_task_file(name):
     assert Path(spec.task_file).parent == ASSETS and Path(spec.task_file).suffix == ".yaml"
     assert load_task(spec.task_file) == spec
     env = Environment(name)
-    assert env.nu == spec.actuators and env.obs_dim == env.nq - 1 + env.nv  # the root's x left out
+    assert env.nu == spec.actuators
+    assert env.obs_dim == env.nq - len(spec.exclude_qpos) + env.nv + env.data_dim  # the root's x (and y) left out
 
 
 def user_task(tmp_path: Path, base: str = "hopper.yaml", **changes) -> Path:
@@ -67,7 +68,7 @@ def test_a_task_file_anywhere_makes_the_same_environment(tmp_path):
     ({"reset.qvel_noise": "gaussian"}, "reset.qvel_noise", "must be one of uniform, normal"),
     ({"termination.healthy": [{"qpos": "rootz", "range": [0.7, 0.2]}]}, "termination.healthy[0].range",
      "cannot hold: low 0.7 is not below high 0.2"),
-    ({"termination.healthy": [{"qpos": "rootz"}]}, "termination.healthy[0]", "must be {qpos: <joint>"),
+    ({"termination.healthy": [{"qpos": "rootz"}]}, "termination.healthy[0]", "must be {qpos: <entry>"),
     ({"model": "/nowhere/robot.xml"}, "model", "no such file /nowhere/robot.xml"),
 ])
 def test_a_wrong_task_file_is_refused_naming_the_file_the_key_and_the_reason(tmp_path, changes, key, reason):
@@ -82,8 +83,10 @@ def test_a_wrong_task_file_is_refused_naming_the_file_the_key_and_the_reason(tmp
     ({"actuators": 4}, "actuators", "the task file says 4, hopper.xml has 3"),
     ({"reward.forward": "rootq"}, "reward.forward", "no joint 'rootq' in hopper.xml; joints: rootx, rootz"),
     ({"reward.forward": "rooty"}, "reward.forward", "'rooty' is not a slide joint"),
-    ({"observation.exclude_qpos": ["tail"]}, "observation.exclude_qpos", "no joint 'tail'"),
-    ({"termination.healthy": [{"qpos": "neck", "range": [0, 1]}]}, "termination.healthy[0].qpos", "no joint 'neck'"),
+    ({"observation.exclude_qpos": ["tail"]}, "observation.exclude_qpos",
+     "no qpos entry 'tail' in hopper.xml; entries: rootx, rootz, rooty, thigh_joint"),
+    ({"termination.healthy": [{"qpos": "neck", "range": [0, 1]}]}, "termination.healthy[0].qpos",
+     "no qpos entry 'neck'"),
     ({"termination.healthy": [{"state_from": 40, "range": [0, 1]}]}, "termination.healthy[0].state_from",
      "40 is past the state's 12 entries"),
 ])
@@ -100,11 +103,6 @@ def test_a_model_that_does_not_compile_or_is_not_yaml_is_refused(tmp_path):
     broken.write_text("<mujoco><worldbody><body><joint type='hinge'/></body></worldbody></mujo>")
     with pytest.raises(TaskFileError, match=r"model: broken.xml does not compile: "):
         Environment(load_task(user_task(tmp_path, model=str(broken))))
-    free = tmp_path / "free.xml"
-    free.write_text("<mujoco><worldbody><body><freejoint name='root'/><geom size='0.1'/></body></worldbody>"
-                    "<actuator/></mujoco>")
-    with pytest.raises(TaskFileError, match=r"model: free.xml: only slide and hinge joints"):
-        Environment(load_task(user_task(tmp_path, model=str(free), actuators=1)))
     not_yaml = tmp_path / "robot.yaml"
     not_yaml.write_text("name: [unclosed\n")
     with pytest.raises(TaskFileError, match=r"robot.yaml: \(file\): is not YAML"):

@@ -51,7 +51,7 @@ def run_episode(bundle: ModelBundle, method: str, perturbation: PerturbationConf
         nuisance = perturber.nuisance(sim.qpos, sim.qvel, previous) if bundle.variant.value != "plain" else None
         if nuisance is not None and nuisance.size == 0:
             raise ValueError(f"a {bundle.variant.value} bundle needs a nuisance setting, not {perturbation.label}")
-        decision = planner.decide(sim.qpos, sim.qvel, nuisance)
+        decision = planner.decide(sim.qpos, sim.qvel, nuisance, features=sim.data_features())
         planning.append(decision.planning_time_s)
         applied, _, dqpos, dqvel = perturber.perturb_step(decision.action, sim.qpos, sim.qvel)
         result = sim.perturbed_step(applied, (dqpos, dqvel))

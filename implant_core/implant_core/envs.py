@@ -1,7 +1,8 @@
 """The one definition of each environment: model, action bounds, observation, reward, termination.
 
-Hopper, HalfCheetah and Walker2d exactly as Gymnasium's ``Hopper-v5``, ``HalfCheetah-v5`` and ``Walker2d-v5``
-define them (the XML files in ``assets/`` are Gymnasium 1.4.0's, unchanged). The simulator node, the planner's
+Hopper, HalfCheetah, Walker2d and Ant exactly as Gymnasium's ``Hopper-v5``, ``HalfCheetah-v5``, ``Walker2d-v5``
+and ``Ant-v5`` define them (the XML files in ``assets/`` are Gymnasium 1.4.0's, unchanged), each described by a
+task file next to its XML (``assets/*.yaml``, :func:`load_task`; ``docs/your-robot.md``). The simulator node, the planner's
 internal dynamics copy, training and offline evaluation all use this module, so they agree by construction;
 ``tests/test_envs.py`` checks it step for step against ``gymnasium.make``.
 
@@ -44,13 +45,40 @@ class TaskFileError(ValueError):
 
 @dataclass(frozen=True)
 class HealthyRange:
-    """One open interval a healthy state keeps: a qpos entry (by joint name), or every entry of
-    ``concat(qpos, qvel)`` from index ``state_from`` on (Gymnasium's ``healthy_state_range``)."""
+    """One interval a healthy state keeps (open unless ``closed``): a qpos entry (by name: the joint's for a
+    1-dof joint, ``<joint>:z`` and so on for a free or ball joint), or every entry of ``concat(qpos, qvel)`` from
+    index ``state_from`` on (Gymnasium's ``healthy_state_range``). ``finite`` alone: every entry of the state is
+    finite (Ant's rule)."""
 
-    low: float
-    high: float
+    low: float = -np.inf
+    high: float = np.inf
     qpos: str | None = None
     state_from: int | None = None
+    closed: bool = False
+    finite: bool = False
+
+
+@dataclass(frozen=True)
+class DataFeature:
+    """MjData rows the observation appends after qpos and qvel, flattened: ``field[from_row:]`` (Gymnasium's
+    ``cfrc_ext[1:]``, ``cinert[1:]``, ``qfrc_actuator[6:]``), clipped to ``clip`` if given. Read after the
+    step as Gymnasium reads them: ``cfrc_ext`` after ``mj_rnePostConstraint``."""
+
+    field: str
+    from_row: int = 0
+    clip: tuple[float, float] | None = None
+
+
+# MjData fields an observation may append (what Gymnasium's MuJoCo tasks observe); the first three are filled
+# only by mj_rnePostConstraint.
+DATA_FEATURE_FIELDS = ("cfrc_ext", "cfrc_int", "cacc", "cinert", "cvel", "qfrc_actuator")
+_POST_CONSTRAINT_FIELDS = {"cfrc_ext", "cfrc_int", "cacc"}
+_AXES = {"x": 0, "y": 1, "z": 2}
+# Names of a free or ball joint's qpos and qvel entries (<joint>:<component>).
+_MULTI_DOF_NAMES = {
+    int(mujoco.mjtJoint.mjJNT_FREE): (("x", "y", "z", "qw", "qx", "qy", "qz"), ("vx", "vy", "vz", "wx", "wy", "wz")),
+    int(mujoco.mjtJoint.mjJNT_BALL): (("qw", "qx", "qy", "qz"), ("wx", "wy", "wz")),
+}
 
 
 @dataclass(frozen=True)
@@ -63,11 +91,16 @@ class EnvSpec:
     :param xml_file: the MJCF's file name; ``model_path`` is where it is.
     :param actuators: how many actuators the model has (checked when it is compiled).
     :param frame_skip: MuJoCo steps per environment step.
-    :param exclude_qpos: joints whose qpos entries the observation leaves out (the root's x).
+    :param exclude_qpos: qpos entries the observation leaves out, by name (the root's x; Ant's x and y).
     :param qvel_clip: the observation clips joint velocities to +-this, or None for no clipping.
-    :param forward_joint: the slide joint whose rate is the forward velocity.
+    :param observed_data: MjData rows the observation appends after qpos and qvel (Ant's contact forces).
+    :param forward_joint: the slide joint whose rate is the forward velocity, or None when ``forward_body`` is.
+    :param forward_body: the body whose frame origin's rate along ``forward_axis`` is the forward velocity.
+    :param forward_axis: 0, 1, 2 for the world's x, y, z.
     :param forward_reward_weight: weight of the forward velocity term of the reward.
     :param ctrl_cost_weight: weight of the squared-action cost.
+    :param contact_cost_weight: weight of the squared external contact forces (``cfrc_ext``), each clipped to
+        ``contact_force_range`` first (Ant), or their cost capped at ``contact_cost_max`` (Humanoid).
     :param healthy_reward: reward per step while healthy (0 for environments that never terminate).
     :param healthy: the ranges a healthy state keeps; an unhealthy state ends the episode (none: it never does).
     :param reset_noise_scale: scale of the initial-state noise.
@@ -90,7 +123,7 @@ class EnvSpec:
     frame_skip: int
     exclude_qpos: tuple[str, ...]
     qvel_clip: float | None
-    forward_joint: str
+    forward_joint: str | None
     forward_reward_weight: float
     ctrl_cost_weight: float
     healthy_reward: float
@@ -102,6 +135,12 @@ class EnvSpec:
     default_horizon: int
     max_episode_steps: int = 1000
     total_mass: float | None = None
+    observed_data: tuple[DataFeature, ...] = ()
+    forward_body: str | None = None
+    forward_axis: int = 0
+    contact_cost_weight: float = 0.0
+    contact_force_range: tuple[float, float] | None = None
+    contact_cost_max: float | None = None
 
     @property
     def terminates(self) -> bool:
@@ -113,8 +152,9 @@ _REQUIRED = object()
 _TASK_KEYS = {
     "": {"name", "gym_id", "model", "actuators", "frame_skip", "max_episode_steps", "total_mass", "observation",
          "reward", "termination", "reset", "planning", "nuisance"},
-    "observation": {"exclude_qpos", "qvel_clip"},
-    "reward": {"forward", "forward_weight", "ctrl_cost_weight", "healthy_reward"},
+    "observation": {"exclude_qpos", "qvel_clip", "data"},
+    "reward": {"forward", "forward_weight", "ctrl_cost_weight", "contact_cost", "healthy_reward"},
+    "reward.contact_cost": {"weight", "force_range", "cost_max"},
     "termination": {"healthy"},
     "reset": {"noise_scale", "qvel_noise"},
     "planning": {"budget", "horizon"},
@@ -138,7 +178,9 @@ class _TaskReader:
         if not isinstance(self.data, dict):
             raise TaskFileError(path, "(file)", "must be a mapping of keys (name, model, frame_skip, ...)")
         for section, keys in _TASK_KEYS.items():
-            values = self.data if not section else self.data.get(section)
+            values: Any = self.data
+            for part in section.split(".") if section else ():
+                values = values.get(part) if isinstance(values, dict) else None
             if isinstance(values, dict):
                 unknown = sorted(set(map(str, values)) - keys)
                 if unknown:
@@ -181,7 +223,9 @@ class _TaskReader:
             raise self.error(key, f"must be one of {', '.join(choices)}, got {value!r}")
         return value
 
-    def interval(self, key: str, value: Any) -> tuple[float, float]:
+    def interval(self, key: str, value: Any = _REQUIRED) -> tuple[float, float]:
+        if value is _REQUIRED:
+            value = self.get(key)
         if not (isinstance(value, list) and len(value) == 2 and all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
             raise self.error(key, f"must be [low, high], two numbers (.inf for none), got {value!r}")
@@ -213,22 +257,59 @@ def load_task(path: str | os.PathLike) -> EnvSpec:
                                                     "termination: null for an episode that never ends early")
         for i, entry in enumerate(ranges):
             key = f"termination.healthy[{i}]"
-            if not isinstance(entry, dict) or set(entry) not in ({"qpos", "range"}, {"state_from", "range"}):
-                raise task.error(key, f"must be {{qpos: <joint>, range: [low, high]}} or {{state_from: <index>, "
-                                      f"range: [low, high]}}, got {entry!r}")
+            if entry == {"finite": "state"}:
+                healthy.append(HealthyRange(finite=True))
+                continue
+            shapes = ({"qpos", "range"}, {"state_from", "range"}, {"qpos", "range", "closed"},
+                      {"state_from", "range", "closed"})
+            if not isinstance(entry, dict) or set(entry) not in shapes:
+                raise task.error(key, f"must be {{qpos: <entry>, range: [low, high]}}, {{state_from: <index>, "
+                                      f"range: [low, high]}} (either with closed: true for a closed interval) or "
+                                      f"{{finite: state}}, got {entry!r}")
             low, high = task.interval(f"{key}.range", entry["range"])
+            closed = entry.get("closed", False)
+            if not isinstance(closed, bool):
+                raise task.error(f"{key}.closed", f"must be true or false, got {closed!r}")
             if "qpos" in entry:
                 if not isinstance(entry["qpos"], str):
                     raise task.error(f"{key}.qpos", f"must be a joint name, got {entry['qpos']!r}")
-                healthy.append(HealthyRange(low, high, qpos=entry["qpos"]))
+                healthy.append(HealthyRange(low, high, qpos=entry["qpos"], closed=closed))
             else:
                 start = entry["state_from"]
                 if isinstance(start, bool) or not isinstance(start, int) or start < 0:
                     raise task.error(f"{key}.state_from", f"must be an index >= 0, got {start!r}")
-                healthy.append(HealthyRange(low, high, state_from=start))
+                healthy.append(HealthyRange(low, high, state_from=start, closed=closed))
     excluded = task.get("observation.exclude_qpos", [])
     if not isinstance(excluded, list) or not all(isinstance(j, str) for j in excluded):
-        raise task.error("observation.exclude_qpos", f"must be a list of joint names, got {excluded!r}")
+        raise task.error("observation.exclude_qpos", f"must be a list of qpos entry names, got {excluded!r}")
+    observed = []
+    for i, entry in enumerate(task.get("observation.data", None) or []):
+        key = f"observation.data[{i}]"
+        if not isinstance(entry, dict) or "field" not in entry or set(entry) - {"field", "from_row", "clip"}:
+            raise task.error(key, f"must be {{field: <MjData field>, from_row: <row>, clip: [low, high]}} "
+                                  f"(from_row and clip optional), got {entry!r}")
+        if entry["field"] not in DATA_FEATURE_FIELDS:
+            raise task.error(f"{key}.field", f"must be one of {', '.join(DATA_FEATURE_FIELDS)}, "
+                                             f"got {entry['field']!r}")
+        row = entry.get("from_row", 0)
+        if isinstance(row, bool) or not isinstance(row, int) or row < 0:
+            raise task.error(f"{key}.from_row", f"must be a row index >= 0, got {row!r}")
+        clip = task.interval(f"{key}.clip", entry["clip"]) if entry.get("clip") is not None else None
+        observed.append(DataFeature(entry["field"], row, clip))
+    forward = task.get("reward.forward")
+    forward_joint, forward_body, forward_axis = None, None, 0
+    if isinstance(forward, dict):
+        if set(forward) - {"body", "axis"} or "body" not in forward:
+            raise task.error("reward.forward", f"must be a slide joint's name or {{body: <body>, axis: x|y|z}}, "
+                                               f"got {forward!r}")
+        forward_body = task.text("reward.forward.body")
+        forward_axis = _AXES[task.text("reward.forward.axis", "x", choices=tuple(_AXES))]
+    else:
+        forward_joint = task.text("reward.forward")
+    contact = task.get("reward.contact_cost", None)
+    if contact is not None and not isinstance(contact, dict):
+        raise task.error("reward.contact_cost", f"must be {{weight: <w>, force_range: [low, high]}} or "
+                                                f"{{weight: <w>, cost_max: <c>}}, got {contact!r}")
     return EnvSpec(
         name=task.text("name"),
         gym_id=task.text("gym_id", None),
@@ -241,7 +322,14 @@ def load_task(path: str | os.PathLike) -> EnvSpec:
         total_mass=task.number("total_mass", None, low=1e-9, optional=True),
         exclude_qpos=tuple(excluded),
         qvel_clip=task.number("observation.qvel_clip", None, low=0.0, optional=True),
-        forward_joint=task.text("reward.forward"),
+        observed_data=tuple(observed),
+        forward_joint=forward_joint,
+        forward_body=forward_body,
+        forward_axis=forward_axis,
+        contact_cost_weight=task.number("reward.contact_cost.weight", low=0.0) if contact else 0.0,
+        contact_force_range=task.interval("reward.contact_cost.force_range")
+        if contact and contact.get("force_range") is not None else None,
+        contact_cost_max=task.number("reward.contact_cost.cost_max", None, optional=True) if contact else None,
         forward_reward_weight=task.number("reward.forward_weight", 1.0),
         ctrl_cost_weight=task.number("reward.ctrl_cost_weight", low=0.0),
         healthy_reward=task.number("reward.healthy_reward", 0.0),
@@ -255,7 +343,7 @@ def load_task(path: str | os.PathLike) -> EnvSpec:
 
 
 # The shipped environments: implant_core/assets/<task>.yaml, each next to its MJCF.
-SHIPPED_TASKS = ("hopper.yaml", "half_cheetah.yaml", "walker2d.yaml")
+SHIPPED_TASKS = ("hopper.yaml", "half_cheetah.yaml", "walker2d.yaml", "ant.yaml")
 ENV_SPECS: dict[str, EnvSpec] = {}
 for _task in SHIPPED_TASKS:
     with resources.as_file(ASSETS / _task) as _path:
@@ -263,6 +351,8 @@ for _task in SHIPPED_TASKS:
     ENV_SPECS[_spec.name] = _spec
 
 ENV_NAMES: tuple[str, ...] = tuple(ENV_SPECS)
+# The paper's three: what the experiments, the shipped models and the benchmarks cover.
+PAPER_ENV_NAMES: tuple[str, ...] = ("Hopper", "HalfCheetah", "Walker2d")
 
 
 def canonical_env_name(name: str) -> str:
@@ -276,8 +366,10 @@ def canonical_env_name(name: str) -> str:
     return by_key[name.lower()]
 
 
-def _open_interval(x: np.ndarray, bounds: tuple[float, float]) -> np.ndarray:
+def _within(x: np.ndarray, bounds: tuple[float, float], closed: bool) -> np.ndarray:
     low, high = bounds
+    if closed:
+        return np.logical_and(low <= x, x <= high)
     return np.logical_and(low < x, x < high)
 
 
@@ -318,39 +410,89 @@ class Environment:
         data = mujoco.MjData(self.model)
         self.init_qpos: np.ndarray = data.qpos.copy()
         self.init_qvel: np.ndarray = data.qvel.copy()
-        # Every joint is a 1-dof slide or hinge, so joint i owns qpos[i] and qvel[i]; the nodes rely on it.
-        if not (self.model.njnt == self.nq == self.nv
-                and all(int(self.model.jnt_qposadr[i]) == i for i in range(self.model.njnt))):
-            raise TaskFileError(spec.task_file, "model", f"{spec.xml_file}: only slide and hinge joints are "
-                                                         "supported (a free or ball joint is not yet)")
+        # Each qpos and qvel entry by name: a 1-dof joint's is the joint's, a free or ball joint's <joint>:<part>.
+        qpos_names, qvel_names = [], []
+        for j in range(self.model.njnt):
+            name, kind = self.joint_names[j], int(self.model.jnt_type[j])
+            if kind in _MULTI_DOF_NAMES:
+                qpos_names += [f"{name}:{part}" for part in _MULTI_DOF_NAMES[kind][0]]
+                qvel_names += [f"{name}:{part}" for part in _MULTI_DOF_NAMES[kind][1]]
+            else:
+                qpos_names.append(name)
+                qvel_names.append(name)
+        self.qpos_names: tuple[str, ...] = tuple(qpos_names)
+        self.qvel_names: tuple[str, ...] = tuple(qvel_names)
+        # Joint i owns qpos[i] and qvel[i] when every joint is a 1-dof slide or hinge: the ROS adapters'
+        # JointState carries such a state whole (a free joint's pose travels on odometry instead).
+        self.one_dof_joints: bool = (self.model.njnt == self.nq == self.nv and all(
+            int(self.model.jnt_qposadr[i]) == i for i in range(self.model.njnt)))
         if self.nu != spec.actuators:
             raise TaskFileError(spec.task_file, "actuators", f"the task file says {spec.actuators}, "
                                                              f"{spec.xml_file} has {self.nu}")
-        excluded = [self._joint_index(j, "observation.exclude_qpos") for j in spec.exclude_qpos]
+        excluded = [self._qpos_index(j, "observation.exclude_qpos") for j in spec.exclude_qpos]
         kept = [i for i in range(self.nq) if i not in excluded]
         # A contiguous run is sliced (a view, as Gymnasium's qpos[1:]); otherwise indexed.
         contiguous = kept == list(range(kept[0], kept[-1] + 1)) if kept else True
         self._observed_qpos = slice(kept[0], kept[-1] + 1) if kept and contiguous else np.array(kept, dtype=int)
-        self.forward_index: int = self._joint_index(spec.forward_joint, "reward.forward")
-        if self.model.jnt_type[self.forward_index] != mujoco.mjtJoint.mjJNT_SLIDE:
-            raise TaskFileError(spec.task_file, "reward.forward", f"{spec.forward_joint!r} is not a slide joint: "
-                                                                  "its rate is not a velocity")
-        self._healthy_qpos = [(self._joint_index(r.qpos, f"termination.healthy[{i}].qpos"), (r.low, r.high))
-                              for i, r in enumerate(spec.healthy) if r.qpos is not None]
+        self._observed_data = []
+        for i, feature in enumerate(spec.observed_data):
+            rows = getattr(data, feature.field).shape[0]
+            if feature.from_row >= rows:
+                raise TaskFileError(spec.task_file, f"observation.data[{i}].from_row",
+                                    f"{feature.from_row} is past {feature.field}'s {rows} rows in {spec.xml_file}")
+            self._observed_data.append(feature)
+        self.data_dim: int = sum(getattr(data, f.field)[f.from_row:].size for f in spec.observed_data)
+        # The fields a stepper must fill after each step (mj_rnePostConstraint's) for the observation and reward.
+        self.needs_post_constraint: bool = spec.contact_cost_weight > 0 or any(
+            f.field in _POST_CONSTRAINT_FIELDS for f in spec.observed_data)
+        # What the forward velocity is the rate of: a qpos entry (a slide joint), or a body's origin in the world.
+        self.forward_index: int | None = None
+        self.forward_body: int | None = None
+        self._forward_qvel: int | None = None  # the qvel entry that is that velocity (the nuisance flag reads it)
+        if spec.forward_joint is not None:
+            if spec.forward_joint not in self.joint_names:
+                raise TaskFileError(spec.task_file, "reward.forward", f"no joint {spec.forward_joint!r} in "
+                                                                      f"{spec.xml_file}; joints: "
+                                                                      f"{', '.join(self.joint_names)}")
+            joint = self.joint_names.index(spec.forward_joint)
+            self.forward_index = int(self.model.jnt_qposadr[joint])
+            if self.model.jnt_type[joint] != mujoco.mjtJoint.mjJNT_SLIDE:
+                raise TaskFileError(spec.task_file, "reward.forward", f"{spec.forward_joint!r} is not a slide "
+                                                                      "joint: its rate is not a velocity")
+            self._forward_qvel = int(self.model.jnt_dofadr[joint])
+        else:
+            body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, spec.forward_body)
+            if body < 0:
+                names = [self.model.body(b).name for b in range(self.model.nbody)]
+                raise TaskFileError(spec.task_file, "reward.forward.body", f"no body {spec.forward_body!r} in "
+                                                                           f"{spec.xml_file}; bodies: "
+                                                                           f"{', '.join(names)}")
+            self.forward_body = body
+            # A free joint on the body moves its origin: the joint's linear velocity along the axis is its rate.
+            for j in range(self.model.njnt):
+                if self.model.jnt_bodyid[j] == body and self.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+                    self._forward_qvel = int(self.model.jnt_dofadr[j]) + spec.forward_axis
+        self._healthy_qpos = [(self._qpos_index(r.qpos, f"termination.healthy[{i}].qpos"), (r.low, r.high),
+                               r.closed) for i, r in enumerate(spec.healthy) if r.qpos is not None]
+        self._healthy_finite = any(r.finite for r in spec.healthy)
         self._healthy_state = []
         for i, r in enumerate(spec.healthy):
             if r.state_from is not None:
                 if r.state_from >= self.nq + self.nv:
                     raise TaskFileError(spec.task_file, f"termination.healthy[{i}].state_from",
                                         f"{r.state_from} is past the state's {self.nq + self.nv} entries")
-                self._healthy_state.append((r.state_from, (r.low, r.high)))
+                self._healthy_state.append((r.state_from, (r.low, r.high), r.closed))
+        # The root's (x, z) in qpos: what the planner's candidate paths and the side views draw.
+        free = [j for j in range(self.model.njnt) if self.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+        first = int(self.model.jnt_qposadr[free[0]]) if free else 0
+        self.root_xz_indices: tuple[int, int] = (first, first + 2) if free else (0, 1)
 
-    def _joint_index(self, joint: str, key: str) -> int:
-        """The qpos index of a named joint (1-dof: its qvel index too)."""
-        if joint not in self.joint_names:
-            raise TaskFileError(self.spec.task_file, key, f"no joint {joint!r} in {self.spec.xml_file}; joints: "
-                                                          f"{', '.join(self.joint_names)}")
-        return self.joint_names.index(joint)
+    def _qpos_index(self, entry: str, key: str) -> int:
+        """The index of a named qpos entry (a 1-dof joint's name, or ``<joint>:<part>``)."""
+        if entry not in self.qpos_names:
+            raise TaskFileError(self.spec.task_file, key, f"no qpos entry {entry!r} in {self.spec.xml_file}; "
+                                                          f"entries: {', '.join(self.qpos_names)}")
+        return self.qpos_names.index(entry)
 
     @classmethod
     @functools.cache
@@ -364,26 +506,45 @@ class Environment:
 
     @property
     def obs_dim(self) -> int:
-        return self.nq - len(self.spec.exclude_qpos) + self.nv
+        return self.nq - len(self.spec.exclude_qpos) + self.nv + self.data_dim
 
     def __repr__(self) -> str:
         return f"Environment({self.name!r})"
 
-    def observation(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        """The policy's observation of a full state: qpos without the excluded entries (the root's x), then
-        (clipped) qvel."""
+    def data_features(self, data: Any) -> np.ndarray:
+        """The MjData rows the observation appends (empty for the planar three), from an ``MjData`` stepped as
+        :meth:`Simulation.step` steps it (post-constraint fields filled)."""
+        parts = []
+        for feature in self._observed_data:
+            rows = np.asarray(getattr(data, feature.field))[feature.from_row:].ravel()
+            if feature.clip is not None:
+                rows = np.minimum(np.maximum(rows, feature.clip[0]), feature.clip[1])  # np.clip's result
+            parts.append(rows)
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    def observation(self, qpos: np.ndarray, qvel: np.ndarray, features: np.ndarray | None = None) -> np.ndarray:
+        """The policy's observation of a state: qpos without the excluded entries (the root's x), then (clipped)
+        qvel, then the MjData features of the step that reached it (:meth:`data_features`; needed when the task
+        observes any, as Ant its contact forces)."""
         clip = self.spec.qvel_clip
         velocity = qvel if clip is None else np.minimum(np.maximum(qvel, -clip), clip)
-        return np.concatenate((qpos[..., self._observed_qpos], velocity), axis=-1)
+        if not self.data_dim:
+            return np.concatenate((qpos[..., self._observed_qpos], velocity), axis=-1)
+        if features is None or np.shape(features)[-1] != self.data_dim:
+            raise ValueError(f"{self.name}'s observation needs the {self.data_dim} MjData features of the state "
+                             f"({', '.join(f.field for f in self.spec.observed_data)}): pass features=")
+        return np.concatenate((qpos[..., self._observed_qpos], velocity, features), axis=-1)
 
     def is_healthy(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """Gymnasium's health rule (the task file's ranges); always True for environments that never terminate."""
         healthy = np.ones(qpos.shape[:-1], dtype=bool)
-        for start, bounds in self._healthy_state:
+        if self._healthy_finite:
+            healthy &= np.isfinite(qpos).all(axis=-1) & np.isfinite(qvel).all(axis=-1)
+        for start, bounds, closed in self._healthy_state:
             state = np.concatenate((qpos, qvel), axis=-1)[..., start:]
-            healthy &= np.all(_open_interval(state, bounds), axis=-1)
-        for index, bounds in self._healthy_qpos:
-            healthy &= _open_interval(qpos[..., index], bounds)
+            healthy &= np.all(_within(state, bounds, closed), axis=-1)
+        for index, bounds, closed in self._healthy_qpos:
+            healthy &= _within(qpos[..., index], bounds, closed)
         return healthy
 
     def terminated(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
@@ -392,25 +553,46 @@ class Environment:
             return np.zeros(qpos.shape[:-1], dtype=bool)
         return ~self.is_healthy(qpos, qvel)
 
-    def reward(
-        self, x_before: np.ndarray, qpos_after: np.ndarray, qvel_after: np.ndarray, action: np.ndarray
-    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """The true reward of one step, from the root x before it and the state after it.
+    def forward_position(self, data: Any) -> float:
+        """Where the forward velocity is measured, in an MjData: the slide joint's qpos, or the body's origin
+        (``xpos``: as Gymnasium reads it after a step, from the last substep's kinematics)."""
+        if self.forward_index is not None:
+            return float(data.qpos[self.forward_index])
+        return float(data.xpos[self.forward_body, self.spec.forward_axis])
 
-        :return: the reward and its terms (``reward_forward``, ``reward_ctrl``, ``reward_survive``, ``x_velocity``).
+    def reward(
+        self, x_before: np.ndarray, qpos_after: np.ndarray, qvel_after: np.ndarray, action: np.ndarray,
+        *, x_after: np.ndarray | None = None, contact_forces: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The true reward of one step, from the forward position before and after it (after: the slide
+        joint's qpos in ``qpos_after`` unless given) and the state after it; ``contact_forces`` (cfrc_ext) when
+        the task has a contact cost.
+
+        :return: the reward and its terms (``reward_forward``, ``reward_ctrl``, ``reward_survive``, ``x_velocity``;
+            ``reward_contact`` with a contact cost).
         """
         spec = self.spec
-        x_velocity = (qpos_after[..., self.forward_index] - x_before) / self.dt
+        if x_after is None:
+            x_after = qpos_after[..., self.forward_index]
+        x_velocity = (x_after - x_before) / self.dt
         forward = spec.forward_reward_weight * x_velocity
         ctrl_cost = spec.ctrl_cost_weight * np.sum(np.square(action), axis=-1)
         survive = self.is_healthy(qpos_after, qvel_after) * spec.healthy_reward
-        reward = forward + survive - ctrl_cost
-        return reward, {
-            "x_velocity": x_velocity,
-            "reward_forward": forward,
-            "reward_ctrl": -ctrl_cost,
-            "reward_survive": survive,
-        }
+        terms = {"x_velocity": x_velocity, "reward_forward": forward, "reward_ctrl": -ctrl_cost,
+                 "reward_survive": survive}
+        if not spec.contact_cost_weight:
+            return forward + survive - ctrl_cost, terms
+        if contact_forces is None:
+            raise ValueError(f"{self.name}'s reward has a contact cost: pass contact_forces= (cfrc_ext)")
+        forces = np.asarray(contact_forces)
+        if spec.contact_force_range is not None:
+            forces = np.minimum(np.maximum(forces, spec.contact_force_range[0]), spec.contact_force_range[1])
+        contact_cost = spec.contact_cost_weight * np.sum(np.square(forces), axis=(-2, -1))
+        if spec.contact_cost_max is not None:
+            contact_cost = np.minimum(contact_cost, spec.contact_cost_max)
+        terms["reward_contact"] = -contact_cost
+        # Gymnasium's order of operations: (forward + healthy) - (ctrl + contact).
+        return (forward + survive) - (ctrl_cost + contact_cost), terms
 
     def initial_state(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Draw an initial state exactly as Gymnasium's ``reset_model`` does with the same generator."""
@@ -427,8 +609,13 @@ class Environment:
         return np.minimum(np.maximum(action, self.action_low), self.action_high)  # np.clip, without its wrapper
 
     def forward_velocity(self, qvel: np.ndarray) -> np.ndarray:
-        """Root forward velocity of a state (what the state-nuisance flag thresholds)."""
-        return qvel[..., self.forward_index]
+        """Root forward velocity of a state (what the state-nuisance flag thresholds).
+
+        :raises ValueError: when no qvel entry is that velocity (a forward body without a free joint)."""
+        if self._forward_qvel is None:
+            raise ValueError(f"{self.name}: the forward body {self.spec.forward_body!r} has no free joint whose "
+                             "velocity is its forward velocity (the state-nuisance flag needs one)")
+        return qvel[..., self._forward_qvel]
 
 
 @dataclass
@@ -466,8 +653,12 @@ class Simulation:
     def qvel(self) -> np.ndarray:
         return self.data.qvel.copy()
 
+    def data_features(self) -> np.ndarray:
+        """The MjData features of the current state the observation appends (:meth:`Environment.data_features`)."""
+        return self.env.data_features(self.data)
+
     def observation(self) -> np.ndarray:
-        return self.env.observation(self.data.qpos, self.data.qvel)
+        return self.env.observation(self.data.qpos, self.data.qvel, self.data_features())
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         """Start a new episode; a seed re-seeds the initial-state generator (Gymnasium semantics)."""
@@ -514,11 +705,13 @@ class Simulation:
         if action.shape != (self.env.nu,):
             raise ValueError(f"{self.env.name} expects an action of shape ({self.env.nu},), got {action.shape}")
         warnings_before = {k: int(data.warning[w].number) for k, w in _INSTABILITY_WARNINGS.items()}
-        x_before = float(data.qpos[self.env.forward_index])
+        x_before = self.env.forward_position(data)
         data.ctrl[:] = action
         mujoco.mj_step(model, data, nstep=self.env.spec.frame_skip)
         mujoco.mj_rnePostConstraint(model, data)
-        reward, terms = self.env.reward(x_before, data.qpos, data.qvel, action)
+        reward, terms = self.env.reward(x_before, data.qpos, data.qvel, action,
+                                        x_after=self.env.forward_position(data),
+                                        contact_forces=data.cfrc_ext if self.env.spec.contact_cost_weight else None)
         reward = float(reward)
         terminated = bool(self.env.terminated(data.qpos, data.qvel))
         self.step_index += 1

@@ -17,7 +17,7 @@ from implant_core.observations import ObservationModel, ObservationVariant
 class ImplantEnv(gym.Env):
     """Gymnasium environment for one of the stack's environments and observation variants.
 
-    :param name: environment name (``Hopper``, ``HalfCheetah``, ``Walker2d``).
+    :param name: environment name (one of :data:`implant_core.envs.ENV_NAMES`).
     :param variant: observation variant (confounded variants append nuisance features).
     :param nuisance_mode: ``train`` (confounded) or ``test`` (confounding removed) for nuisance variants.
     :param max_episode_steps: truncation length (1000 as Gymnasium's registrations).
@@ -43,7 +43,7 @@ class ImplantEnv(gym.Env):
     def _observe(self) -> np.ndarray:
         nuisance = self.obs_model.nuisance(self.sim.data.qvel, self._previous_action, self.nuisance_mode,
                                            self.np_random)
-        return self.obs_model.observe(self.sim.data.qpos, self.sim.data.qvel, nuisance)
+        return self.obs_model.observe(self.sim.data.qpos, self.sim.data.qvel, nuisance, self.sim.data_features())
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)

@@ -89,9 +89,11 @@ class ObservationModel:
             return np.zeros(batch + (self.env.nu,))
         return np.broadcast_to(np.asarray(previous_action, dtype=np.float64), batch + (self.env.nu,)).copy()
 
-    def observe(self, qpos: np.ndarray, qvel: np.ndarray, nuisance: np.ndarray | None = None) -> np.ndarray:
-        """The observation of a full state with the given nuisance features appended."""
-        obs = self.env.observation(qpos, qvel)
+    def observe(self, qpos: np.ndarray, qvel: np.ndarray, nuisance: np.ndarray | None = None,
+                features: np.ndarray | None = None) -> np.ndarray:
+        """The observation of a full state with the given nuisance features appended; ``features``: the state's
+        MjData features, for a task that observes them (:meth:`Environment.data_features`)."""
+        obs = self.env.observation(qpos, qvel, features)
         if self.nuisance_dim == 0:
             return obs
         if nuisance is None or nuisance.shape[-1] != self.nuisance_dim:

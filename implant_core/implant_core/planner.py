@@ -132,9 +132,22 @@ class RolloutDynamics:
 
     def __init__(self, env: Environment, nsim: int, threads: int) -> None:
         self.env = env
-        self.batch = mujoco.batch.Batch(env.model, nsim=nsim, nthread=threads)
+        # A task that observes MjData rows (Ant's contact forces) reads them as Gymnasium does, from each
+        # simulation's MjData after the step (mj_rnePostConstraint on what mj_step left; a sensor would compute
+        # them at the step's first stage, not its last): the batch keeps one MjData per simulation.
+        self.batch = mujoco.batch.Batch(env.model, nsim=nsim, nthread=threads, persistent=env.data_dim > 0)
         self.qpos, self.qvel = self.batch.bind("qpos"), self.batch.bind("qvel")
         self.ctrl = self.batch.bind("ctrl")
+        self._data = [mujoco.MjData(env.model) for _ in range(nsim)] if env.data_dim else []
+        self.features = np.zeros((nsim, env.data_dim))
+
+    def _read_features(self, ids: np.ndarray | None) -> None:
+        for i in range(self.batch.nsim) if ids is None else ids:
+            data = self._data[i]
+            self.batch.get_data(int(i), data)
+            if self.env.needs_post_constraint:
+                mujoco.mj_rnePostConstraint(self.env.model, data)
+            self.features[i] = self.env.data_features(data)
 
     def restore(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
         """Put every simulation in the state (qpos, qvel), as ``Simulation.set_state`` does for one."""
@@ -142,6 +155,7 @@ class RolloutDynamics:
         self.qpos[:] = qpos
         self.qvel[:] = qvel
         self.batch.forward()
+        self.features[:] = 0.0
 
     def step(self, actions: np.ndarray, ids: np.ndarray | None = None) -> np.ndarray:
         """Apply ``actions`` (B, nu) for one environment step to the simulations ``ids`` (None: all); returns
@@ -153,6 +167,8 @@ class RolloutDynamics:
         except mujoco.batch.SimulationError as error:
             unstable[error.ids] = True
         unstable |= ~(np.isfinite(self.qpos).all(axis=1) & np.isfinite(self.qvel).all(axis=1))
+        if self.env.data_dim:
+            self._read_features(ids)
         return unstable
 
 
@@ -185,14 +201,17 @@ class Planner:
 
     # ------------------------------------------------------------------ the decision
     def decide(self, qpos: np.ndarray, qvel: np.ndarray, nuisance: np.ndarray | None = None,
-               deadline_s: float | None = None, *, horizon: int | None = None, nominal: np.ndarray | None = None,
-               should_stop: Callable[[], bool] | None = None, started_at: float | None = None) -> Decision:
+               deadline_s: float | None = None, *, features: np.ndarray | None = None, horizon: int | None = None,
+               nominal: np.ndarray | None = None, should_stop: Callable[[], bool] | None = None,
+               started_at: float | None = None) -> Decision:
         """Choose the action for the full state (qpos, qvel).
 
         With only the first three arguments this is the paper's Algorithm 1 (what lockstep runs and sweeps use);
         the keyword arguments are for planning in real time (:mod:`implant_core.realtime`).
 
         :param nuisance: the current observation's nuisance features (confounded bundles only).
+        :param features: the state's MjData features, for a task that observes them (Ant's contact forces:
+            :meth:`Simulation.data_features`).
         :param deadline_s: seconds the decision may take (from ``started_at``); past it the planner stops and
             falls back.
         :param horizon: rollout steps of this decision (None: the configured H).
@@ -204,9 +223,9 @@ class Planner:
         """
         start = time.perf_counter() if started_at is None else started_at
         if not self.config.plans:
-            action = self.policy_action(qpos, qvel, nuisance)
+            action = self.policy_action(qpos, qvel, nuisance, features)
             return Decision(action=action, planning_time_s=time.perf_counter() - start, plan=action[None])
-        obs0 = self.obs_model.observe(qpos, qvel, nuisance)
+        obs0 = self.obs_model.observe(qpos, qvel, nuisance, features)
         rng = state_rng(self.config.seed, PLANNER_STREAM, qpos, qvel)
         deadline = None if deadline_s is None else start + deadline_s
         decision = self._plan(qpos, qvel, obs0, rng, deadline, self.config.horizon if horizon is None else horizon,
@@ -217,9 +236,10 @@ class Planner:
         decision.deadline_met = decision.deadline_met and (deadline is None or finished <= deadline)
         return decision
 
-    def policy_action(self, qpos: np.ndarray, qvel: np.ndarray, nuisance: np.ndarray | None = None) -> np.ndarray:
+    def policy_action(self, qpos: np.ndarray, qvel: np.ndarray, nuisance: np.ndarray | None = None,
+                      features: np.ndarray | None = None) -> np.ndarray:
         """The policy's mean action for the state, clipped (what ``policy`` decides; a millisecond, not a plan)."""
-        obs0 = self.obs_model.observe(qpos, qvel, nuisance)
+        obs0 = self.obs_model.observe(qpos, qvel, nuisance, features)
         return self.env.clip_action(self.bundle.mean_action(obs0).astype(np.float64))
 
     def _first_actions(self, obs0: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -240,9 +260,10 @@ class Planner:
         use_sample = rng.random(len(obs)) < self.config.mixture_prob
         return np.where(use_sample[:, None], samples, self.bundle.mean_action(obs))
 
-    def _observe(self, qpos: np.ndarray, qvel: np.ndarray, previous_action: np.ndarray) -> np.ndarray:
+    def _observe(self, qpos: np.ndarray, qvel: np.ndarray, previous_action: np.ndarray,
+                 features: np.ndarray) -> np.ndarray:
         nuisance = self.obs_model.nuisance(qvel, previous_action, "train")
-        return self.obs_model.observe(qpos, qvel, nuisance)
+        return self.obs_model.observe(qpos, qvel, nuisance, features)
 
     def _plan(self, qpos: np.ndarray, qvel: np.ndarray, obs0: np.ndarray, rng: np.random.Generator,
               deadline: float | None, horizon: int, nominal: np.ndarray | None,
@@ -260,8 +281,8 @@ class Planner:
         alive = np.ones(budget, dtype=bool)
         # Rewards are scored in one call after the rollouts: keep each step's inputs and who was alive.
         step_obs, step_actions, step_alive = [], [], []
-        # The robots are planar: qpos starts with the root's x and z.
-        roots = [np.broadcast_to(np.asarray(qpos, dtype=np.float64)[:2], (budget, 2))]
+        root = list(env.root_xz_indices)
+        roots = [np.broadcast_to(np.asarray(qpos, dtype=np.float64)[root], (budget, 2))]
         action = candidates
         steps = max(horizon, 1)
         simulated = 0
@@ -277,8 +298,8 @@ class Planner:
             simulated += int(alive.sum())
             unstable = dynamics.step(action, None if alive.all() else np.flatnonzero(alive).astype(np.int32))
             next_qpos, next_qvel = dynamics.qpos.copy(), dynamics.qvel.copy()
-            roots.append(next_qpos[:, :2])
-            obs = self._observe(next_qpos, next_qvel, action)
+            roots.append(next_qpos[:, root])
+            obs = self._observe(next_qpos, next_qvel, action, dynamics.features)
             # The step that reaches a terminal state keeps its reward; nothing is added after it.
             alive &= ~(env.terminated(next_qpos, next_qvel) | unstable)
             if not alive.any():

@@ -17,11 +17,12 @@ from implant_core.observations import ObservationModel
 
 def reference_returns(bundle: ModelBundle, qpos: np.ndarray, qvel: np.ndarray, candidates: np.ndarray,
                       horizon: int, gamma: float, random_rollouts: np.random.Generator | None = None,
-                      nominal: np.ndarray | None = None) -> np.ndarray:
+                      nominal: np.ndarray | None = None, features: np.ndarray | None = None) -> np.ndarray:
     """Estimated return of each candidate first action from the state (qpos, qvel).
 
     :param random_rollouts: when given, later actions are uniform random (GAIL-Reward-Only), else the policy mean.
     :param nominal: when given, later actions follow this (L, nu) sequence while it lasts (a warm start's plan).
+    :param features: the state's MjData features, for a task that observes them (Ant's contact forces).
     """
     sim = Simulation(bundle.environment)
     env = sim.env
@@ -29,7 +30,7 @@ def reference_returns(bundle: ModelBundle, qpos: np.ndarray, qvel: np.ndarray, c
     returns = np.zeros(len(candidates))
     for i, first_action in enumerate(candidates):
         sim.set_state(qpos, qvel)
-        obs = obs_model.observe(qpos, qvel, obs_model.nuisance(qvel, None))
+        obs = obs_model.observe(qpos, qvel, obs_model.nuisance(qvel, None), features)
         total, discount = 0.0, 1.0
         alive = True
         for t in range(max(horizon, 1)):
@@ -44,7 +45,8 @@ def reference_returns(bundle: ModelBundle, qpos: np.ndarray, qvel: np.ndarray, c
             if horizon > 0:
                 total += discount * float(bundle.learned_reward(obs[None], action[None])[0])
             sim.step(action)
-            obs = obs_model.observe(sim.data.qpos, sim.data.qvel, obs_model.nuisance(sim.data.qvel, action))
+            obs = obs_model.observe(sim.data.qpos, sim.data.qvel, obs_model.nuisance(sim.data.qvel, action),
+                                    sim.data_features())
             discount *= gamma
             if env.terminated(sim.data.qpos, sim.data.qvel):
                 alive = False

@@ -133,6 +133,7 @@ class _State:
     nuisance: np.ndarray | None
     received_at: float
     episode: int = 0  # the agent's count of resets when the state arrived
+    features: np.ndarray | None = None  # the state's MjData features (Ant's contact forces), where observed
 
 
 class LatencyCompensator:
@@ -161,14 +162,16 @@ class LatencyCompensator:
                 held = (target, plan)
         return np.zeros(self.env.nu) if held is None else plan_row(held[1], held[0], step)
 
-    def predict(self, step: int, qpos: np.ndarray, qvel: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
-        """The state ``steps`` steps after (qpos, qvel), the state of ``step``: a function of the state and the
-        actions alone (the solver's warm start is cleared, as the planner's rollouts clear theirs)."""
+    def predict(self, step: int, qpos: np.ndarray, qvel: np.ndarray,
+                steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The state ``steps`` steps after (qpos, qvel), the state of ``step``, and its MjData features: a function
+        of the state and the actions alone (the solver's warm start is cleared, as the planner's rollouts clear
+        theirs)."""
         mujoco.mj_resetData(self.env.model, self.sim.data)
         self.sim.set_state(qpos, qvel)
         for k in range(step, step + steps):
             self.sim.step(self.held_at(k))
-        return self.sim.data.qpos.copy(), self.sim.data.qvel.copy()
+        return self.sim.data.qpos.copy(), self.sim.data.qvel.copy(), self.sim.data_features()
 
     def reset(self) -> None:
         self.sent.clear()
@@ -232,13 +235,14 @@ class RealtimeAgent:
     SWITCH_INTERVAL_S = 0.0005
 
     def warm_up(self, qpos: np.ndarray, qvel: np.ndarray, nuisance: np.ndarray | None = None,
-                decisions: int = 5) -> None:
+                decisions: int = 5, features: np.ndarray | None = None) -> None:
         """Throw-away decisions from a state like the ones to come: the first decision of a process is slow
         (first MuJoCo batch steps, first network calls), and it would be the first one a run waits for. It also
         gives the adaptive horizon its first measure of a rollout step."""
         for _ in range(decisions):
             begin = time.perf_counter()
-            decision = self.planner.decide(qpos, qvel, nuisance, horizon=min(self.planner.config.horizon, 5))
+            decision = self.planner.decide(qpos, qvel, nuisance, features=features,
+                                           horizon=min(self.planner.config.horizon, 5))
             if self.planner.config.plans:
                 self.timing.observe(0.0, time.perf_counter() - begin, decision.horizon_reached)
         self.compensator.predict(0, qpos, qvel, 1)
@@ -262,11 +266,13 @@ class RealtimeAgent:
             sys.setswitchinterval(self._switch_interval)
 
     def set_state(self, step: int, qpos: np.ndarray, qvel: np.ndarray, nuisance: np.ndarray | None = None,
-                  received_at: float | None = None) -> None:
-        """A new state (never blocks). A state older than the one waiting is ignored."""
+                  received_at: float | None = None, features: np.ndarray | None = None) -> None:
+        """A new state (never blocks), with its MjData features where the task observes them. A state older than
+        the one waiting is ignored."""
         state = _State(step, np.array(qpos, dtype=np.float64), np.array(qvel, dtype=np.float64),
                        None if nuisance is None else np.array(nuisance, dtype=np.float64),
-                       time.perf_counter() if received_at is None else received_at)
+                       time.perf_counter() if received_at is None else received_at,
+                       features=None if features is None else np.array(features, dtype=np.float64))
         with self._wake:
             state.episode = self._episode
             if self._pending is not None:
@@ -332,16 +338,17 @@ class RealtimeAgent:
             self.compensator.reset()
             self._previous = None
         delay = self.delay_steps
-        qpos, qvel = state.qpos, state.qvel
+        qpos, qvel, features = state.qpos, state.qvel, state.features
         if delay:
-            qpos, qvel = self.compensator.predict(state.step, qpos, qvel, delay)
+            qpos, qvel, predicted = self.compensator.predict(state.step, qpos, qvel, delay)
+            features = predicted if features is not None else None
         target = state.step + delay
         if config.policy_first and planner.config.plans:
-            first = self._policy_answer(state, qpos, qvel, target, "policy_first")
+            first = self._policy_answer(state, qpos, qvel, features, target, "policy_first")
             if state.episode == self._episode:
                 self.publish(RealtimeDecision(first, state.step, target, 0, False, preliminary=True))
         if self._degrade():
-            decision = self._policy_answer(state, qpos, qvel, target, "policy_degraded")
+            decision = self._policy_answer(state, qpos, qvel, features, target, "policy_degraded")
             self.timing.delays.append(int((time.perf_counter() - state.received_at + config.transport_s)
                                           / config.period_s))
             self.degraded += 1
@@ -350,7 +357,8 @@ class RealtimeAgent:
         nominal = self._nominal(target) if config.warm_start else None
         horizon = self._horizon(state.received_at)
         fixed = time.perf_counter() - begin
-        decision = planner.decide(qpos, qvel, state.nuisance, config.deadline, horizon=horizon, nominal=nominal,
+        decision = planner.decide(qpos, qvel, state.nuisance, config.deadline, features=features, horizon=horizon,
+                                  nominal=nominal,
                                   should_stop=self._newer_state_waiting, started_at=state.received_at)
         published_at = time.perf_counter()
         if planner.config.plans:
@@ -368,10 +376,10 @@ class RealtimeAgent:
         self.decisions += 1
         return result
 
-    def _policy_answer(self, state: _State, qpos: np.ndarray, qvel: np.ndarray, target: int,
-                       fallback: str) -> Decision:
+    def _policy_answer(self, state: _State, qpos: np.ndarray, qvel: np.ndarray, features: np.ndarray | None,
+                       target: int, fallback: str) -> Decision:
         """The policy's action for the (predicted) state as a decision, recorded as sent for ``target``."""
-        action = self.planner.policy_action(qpos, qvel, state.nuisance)
+        action = self.planner.policy_action(qpos, qvel, state.nuisance, features)
         decision = Decision(action=action, planning_time_s=time.perf_counter() - state.received_at,
                             fallback=fallback, plan=action[None])
         self.compensator.record(target, decision.plan)

@@ -76,9 +76,12 @@ class Demonstrations:
         if len(slices) < trajectories:
             raise ValueError(f"{trajectories} trajectories requested (--trajectories), and the demonstrations hold "
                              f"{len(slices)}")
-        model = ObservationModel(Environment(self.environment), variant)
+        env = Environment.named(self.environment)
+        model = ObservationModel(env, variant)
         nuisance = model.nuisance(self.qvel, self.previous_actions(), "train")
-        observations = model.observe(self.qpos, self.qvel, nuisance)
+        # The MjData features (Ant's contact forces) are no function of the state alone: the recorded ones.
+        features = self.observations[:, env.obs_dim - env.data_dim:env.obs_dim] if env.data_dim else None
+        observations = model.observe(self.qpos, self.qvel, nuisance, features)
         rng = np.random.default_rng(seed)
         index = np.concatenate([np.arange(sl.start + rng.integers(every), sl.stop, every)
                                 for sl in slices[:trajectories]])

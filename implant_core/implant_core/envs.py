@@ -2,12 +2,13 @@
 
 Hopper, HalfCheetah, Walker2d and Ant exactly as Gymnasium's ``Hopper-v5``, ``HalfCheetah-v5``, ``Walker2d-v5``
 and ``Ant-v5`` define them (the XML files in ``assets/`` are Gymnasium 1.4.0's, unchanged), each described by a
-task file next to its XML (``assets/*.yaml``, :func:`load_task`; ``docs/your-robot.md``). The simulator node, the planner's
-internal dynamics copy, training and offline evaluation all use this module, so they agree by construction;
-``tests/test_envs.py`` checks it step for step against ``gymnasium.make``.
+task file next to its XML (``assets/*.yaml``, :func:`load_task`; ``docs/your-robot.md``). The simulator node,
+the planner's internal dynamics copy, training and offline evaluation all use this module, so they agree by
+construction; ``tests/test_envs.py`` checks it step for step against ``gymnasium.make``.
 
 Following MuJoCo's own split, an :class:`Environment` owns the immutable ``MjModel`` and the pure functions of a
-state (observation, reward, health); whoever steps the physics owns an ``MjData`` (:class:`Simulation` here, the
+state (observation, reward, health; a task that observes MjData rows, as Ant its contact forces, gets them from
+whoever stepped: :meth:`Environment.data_features`); whoever steps the physics owns an ``MjData`` (:class:`Simulation` here, the
 planner's batch elsewhere). The state functions accept arrays with any leading batch shape so the planner can
 score B rollouts in one call.
 """

@@ -9,8 +9,8 @@ construction; ``tests/test_envs.py`` checks it step for step against ``gymnasium
 Following MuJoCo's own split, an :class:`Environment` owns the immutable ``MjModel`` and the pure functions of a
 state (observation, reward, health; a task that observes MjData rows, as Ant its contact forces, gets them from
 whoever stepped: :meth:`Environment.data_features`); whoever steps the physics owns an ``MjData``
-(:class:`Simulation` here, the planner's batch elsewhere). The state functions accept arrays with any leading batch shape so the planner can
-score B rollouts in one call.
+(:class:`Simulation` here, the planner's batch elsewhere). The state functions accept arrays with any leading batch
+shape so the planner can score B rollouts in one call.
 """
 
 from __future__ import annotations

@@ -9,10 +9,10 @@ import pytest
 from rclpy.parameter import Parameter
 from std_srvs.srv import SetBool
 
-from implant_core.envs import ENV_NAMES, Environment, Simulation
+from implant_core.envs import Environment, Simulation
 from implant_msgs.srv import ResetEpisode, StepSimulation
 from implant_ros import topics
-from implant_ros.conversions import dt_ns, ns_from_time, state_from_joint_state
+from implant_ros.conversions import ROS_ENV_NAMES, dt_ns, joint_state_from_state, ns_from_time, state_from_joint_state
 from implant_ros.managed import ParameterError, bring_up
 from implant_sim_node.sim_node import SimNode
 from tests.conftest import call_service, spin_until
@@ -39,7 +39,7 @@ def drive(executor, client, actions, perturb=None) -> None:
         assert spin_until(executor, lambda: len(client.states) > count), f"no state after command {i}"
 
 
-@pytest.mark.parametrize("name", ENV_NAMES)
+@pytest.mark.parametrize("name", ROS_ENV_NAMES)
 def test_lockstep_200_steps_match_the_direct_run_bit_for_bit(executor, ros_context, name):
     sim, client = start(executor, ros_context, environment=name, seed=11, max_episode_steps=150)
     env = Environment(name)
@@ -189,8 +189,9 @@ def test_command_joint_order_parameter(executor, ros_context):
     assert list(client.steps[-1].action) == [0.3, 0.2, 0.1]
 
 
-@pytest.mark.parametrize("parameter,value", [("environment", "Ant"), ("mode", "fast"), ("real_time_factor", 0.0),
-                                             ("max_episode_steps", 0), ("command_joints", ["a", "b", "c"])])
+@pytest.mark.parametrize("parameter,value", [("environment", "Ant"), ("environment", "Pendulum"), ("mode", "fast"),
+                                             ("real_time_factor", 0.0), ("max_episode_steps", 0),
+                                             ("command_joints", ["a", "b", "c"])])
 def test_bad_parameters_stop_the_node_with_a_message_naming_them(ros_context, parameter, value):
     with pytest.raises(ParameterError, match=parameter):
         bring_up(SimNode(context=ros_context, parameter_overrides=[Parameter(parameter, value=value)]))
@@ -286,3 +287,12 @@ def test_a_stamped_command_with_a_malformed_plan_is_rejected_and_nothing_else_ch
     assert sim.counters["steps"] == 0 and sim.waiting_for_command, "a rejected command does not start the clock"
     client.send([0.1, 0.2, 0.3])
     assert spin_until(executor, lambda: sim.counters["steps"] > 0)
+
+
+def test_an_environment_a_joint_state_cannot_carry_is_refused_with_the_reason():
+    """Ant's free joint and contact forces do not fit a JointState: the conversions say so rather than send a
+    message whose names and positions disagree."""
+    ant = Environment("Ant")
+    assert "Ant" not in ROS_ENV_NAMES and set(ROS_ENV_NAMES) == {"Hopper", "HalfCheetah", "Walker2d"}
+    with pytest.raises(ValueError, match="free or ball joint: its pose needs sim/odometry"):
+        joint_state_from_state(ant, ant.init_qpos, ant.init_qvel, None, 0)

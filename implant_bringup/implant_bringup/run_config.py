@@ -23,11 +23,12 @@ import yaml
 from implant_bringup.paths import models_directory
 from implant_bringup.schema import RUN_SETTINGS, check_node_overrides, spec_of, split_sections
 from implant_core.bundle import BundleError, ModelBundle, code_commit, shipped_bundle_path
-from implant_core.envs import ENV_SPECS, canonical_env_name
+from implant_core.envs import ENV_NAMES, ENV_SPECS, Environment, canonical_env_name
 from implant_core.networks import resolve_numerics
 from implant_core.numerics import platform
 from implant_core.perturbations import PerturbationConfig
 from implant_core.planner import METHODS
+from implant_ros.conversions import ROS_ENV_NAMES, carried_by_joint_states
 
 
 def default_bundle(environment: str, method: str, models: str = "") -> str:
@@ -133,6 +134,9 @@ class RunConfig:
 
         :raises ValueError: one line naming the first bad setting and what it accepts.
         """
+        if self.environment in ENV_NAMES and self.environment not in ROS_ENV_NAMES:
+            reason = carried_by_joint_states(Environment.named(self.environment))
+            raise ValueError(f"environment {self.environment}: not through the nodes yet: {reason}")
         # A setting that is a node parameter is checked by that parameter's spec (its range written once).
         notes = {"budget": "0 = the environment's default", "horizon": "-1 = the environment's default",
                  "gamma": "-1 = the bundle's", "deadline_ms": "0 = none in lockstep, 0.9 of the period in real time"}

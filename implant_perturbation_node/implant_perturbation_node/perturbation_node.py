@@ -14,12 +14,13 @@ from __future__ import annotations
 import numpy as np
 from sensor_msgs.msg import JointState
 
-from implant_core.envs import ENV_NAMES, Environment
+from implant_core.envs import Environment
 from implant_core.observations import NUISANCE_MODES
 from implant_core.perturbations import KINDS, PerturbationConfig, Perturber
 from implant_msgs.msg import ActionCommand, AppliedPerturbation, NuisanceFeatures, StatePerturbation
 from implant_ros import topics
 from implant_ros.conversions import (
+    ROS_ENV_NAMES,
     dt_ns,
     make_action_command,
     ns_from_time,
@@ -32,7 +33,7 @@ from implant_ros.qos import LOOP_QOS, STATE_QOS
 from implant_ros.runner import run_node
 
 PARAMETERS = [
-    ParameterSpec("environment", "Hopper", "the environment of the simulator", choices=ENV_NAMES),
+    ParameterSpec("environment", "Hopper", "the environment of the simulator", choices=ROS_ENV_NAMES),
     ParameterSpec("kind", "none", "what to inject (changeable at run time)", choices=KINDS, reconfigure=False),
     ParameterSpec("sigma", 0.0, "noise standard deviation for motor and transition noise", low=0.0,
                   reconfigure=False),

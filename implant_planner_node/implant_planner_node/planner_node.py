@@ -27,7 +27,7 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from implant_core.bundle import BundleError, ModelBundle
-from implant_core.envs import ENV_NAMES, Environment, Simulation
+from implant_core.envs import Environment, Simulation
 from implant_core.networks import NUMERICS, resolve_numerics
 from implant_core.observations import ObservationVariant
 from implant_core.planner import FALLBACKS, METHODS, ROLLOUT_POLICIES, Decision, Planner, PlannerConfig
@@ -40,7 +40,14 @@ from implant_core.realtime import (
 )
 from implant_msgs.msg import ActionCommand, EpisodeStep, NuisanceFeatures, PlannerDiagnostics
 from implant_ros import topics
-from implant_ros.conversions import dt_ns, make_action_command, ns_from_time, state_from_joint_state, time_from_ns
+from implant_ros.conversions import (
+    ROS_ENV_NAMES,
+    dt_ns,
+    make_action_command,
+    ns_from_time,
+    state_from_joint_state,
+    time_from_ns,
+)
 from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec, RateMeter
 from implant_ros.markers import candidate_markers
 from implant_ros.qos import LOOP_QOS, STATE_QOS
@@ -51,8 +58,8 @@ MODES = ("lockstep", "realtime")
 
 PARAMETERS = [
     ParameterSpec("bundle", "", "model bundle folder (models/<env>/<agent>); required"),
-    ParameterSpec("environment", "", f"environment the bundle must be for ({', '.join(ENV_NAMES)}; '' = the "
-                  "bundle's)", choices=("", *ENV_NAMES)),
+    ParameterSpec("environment", "", f"environment the bundle must be for ({', '.join(ROS_ENV_NAMES)}; '' = the "
+                  "bundle's)", choices=("", *ROS_ENV_NAMES)),
     ParameterSpec("method", "implant", "decision method", choices=METHODS),
     ParameterSpec("budget", 0, "B, candidate first actions (0 = the paper's default for the environment)", low=0),
     ParameterSpec("horizon", -1, "H, rollout steps (-1 = the paper's default; 0 = value only)", low=-1),

@@ -16,8 +16,24 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 
-from implant_core.envs import Environment
+from implant_core.envs import ENV_NAMES, Environment
 from implant_msgs.msg import ActionCommand
+
+
+def carried_by_joint_states(env: Environment) -> str | None:
+    """Why a JointState cannot carry ``env``'s state through the nodes, or None when it can (every joint a
+    1-dof slide or hinge, nothing observed beyond qpos and qvel)."""
+    if not env.one_dof_joints:
+        return (f"{env.name} has a free or ball joint: its pose needs sim/odometry, which the nodes do not publish "
+                "yet (offline evaluation and training run it)")
+    if env.data_dim:
+        return (f"{env.name} observes MjData rows ({', '.join(f.field for f in env.spec.observed_data)}) that the "
+                "nodes do not carry yet (offline evaluation and training run it)")
+    return None
+
+
+# The environments the nodes run: those whose whole state a JointState carries.
+ROS_ENV_NAMES: tuple[str, ...] = tuple(n for n in ENV_NAMES if carried_by_joint_states(Environment.named(n)) is None)
 
 
 def time_from_ns(stamp_ns: int) -> Time:
@@ -32,6 +48,9 @@ def joint_state_from_state(
     env: Environment, qpos: np.ndarray, qvel: np.ndarray, effort: np.ndarray | None, stamp_ns: int,
 ) -> JointState:
     """A JointState with every named joint's full (unclipped) position and velocity and its actuator effort."""
+    reason = carried_by_joint_states(env)
+    if reason:
+        raise ValueError(reason)
     msg = JointState()
     msg.header.stamp = time_from_ns(stamp_ns)
     msg.name = list(env.joint_names)
@@ -47,6 +66,9 @@ def state_from_joint_state(env: Environment, msg: JointState) -> tuple[np.ndarra
 
     :raises ValueError: when a joint is missing, the arrays are inconsistent, or a value is not finite.
     """
+    reason = carried_by_joint_states(env)
+    if reason:
+        raise ValueError(reason)
     names = list(msg.name)
     if len(msg.position) != len(names) or len(msg.velocity) != len(names):
         raise ValueError(f"joint_states has {len(names)} names but {len(msg.position)} positions and "

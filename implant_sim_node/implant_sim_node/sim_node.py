@@ -40,12 +40,13 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 from visualization_msgs.msg import MarkerArray
 
-from implant_core.envs import ENV_NAMES, Environment, Simulation, StepResult
+from implant_core.envs import Environment, Simulation, StepResult
 from implant_core.realtime import REAL_TIME_FACTOR_RANGE, plan_row
 from implant_msgs.msg import ActionCommand, EpisodeStep, StatePerturbation
 from implant_msgs.srv import ResetEpisode, StepSimulation
 from implant_ros import topics
 from implant_ros.conversions import (
+    ROS_ENV_NAMES,
     check_action,
     dt_ns,
     joint_state_from_state,
@@ -293,7 +294,7 @@ class RealtimeStepper:
 
 
 PARAMETERS = [
-    ParameterSpec("environment", "Hopper", "the environment to simulate", choices=ENV_NAMES),
+    ParameterSpec("environment", "Hopper", "the environment to simulate", choices=ROS_ENV_NAMES),
     ParameterSpec("seed", 0, "seed of the first episode's initial state (later episodes continue it)", low=0),
     ParameterSpec("mode", "lockstep", "lockstep (step once per command) or realtime (wall-clock rate)", choices=MODES),
     ParameterSpec("real_time_factor", 1.0, "realtime mode: sim seconds per wall second", *REAL_TIME_FACTOR_RANGE),

@@ -23,12 +23,12 @@ import yaml
 from implant_bringup.paths import models_directory
 from implant_bringup.schema import RUN_SETTINGS, check_node_overrides, spec_of, split_sections
 from implant_core.bundle import BundleError, ModelBundle, code_commit, shipped_bundle_path
-from implant_core.envs import ENV_NAMES, ENV_SPECS, Environment, canonical_env_name
+from implant_core.envs import canonical_env_name, environment_spec
 from implant_core.networks import resolve_numerics
 from implant_core.numerics import platform
 from implant_core.perturbations import PerturbationConfig
 from implant_core.planner import METHODS
-from implant_ros.conversions import ROS_ENV_NAMES, carried_by_joint_states
+from implant_ros.conversions import ros_environment_problem
 
 
 def default_bundle(environment: str, method: str, models: str = "") -> str:
@@ -48,7 +48,8 @@ DEFAULT_PERTURBATION = PerturbationConfig(kind="motor", sigma=0.1)
 class RunConfig:
     """Everything one run of the stack needs.
 
-    :param environment: Hopper, HalfCheetah or Walker2d.
+    :param environment: Hopper, HalfCheetah or Walker2d, or a task file's path (a robot of the user's:
+        docs/your-robot.md).
     :param method: implant, policy, reward_only or expert.
     :param bundle: model bundle folder ('' = the shipped default for environment and method, from ``models``).
     :param models: folder of the shipped bundles ('' = $IMPLANT_MODELS, else implant_bringup's share/models).
@@ -134,9 +135,10 @@ class RunConfig:
 
         :raises ValueError: one line naming the first bad setting and what it accepts.
         """
-        if self.environment in ENV_NAMES and self.environment not in ROS_ENV_NAMES:
-            reason = carried_by_joint_states(Environment.named(self.environment))
-            raise ValueError(f"environment {self.environment}: not through the nodes yet: {reason}")
+        if isinstance(self.environment, str):
+            reason = ros_environment_problem(self.environment)
+            if reason:
+                raise ValueError(f"environment {self.environment}: {reason}")
         # A setting that is a node parameter is checked by that parameter's spec (its range written once).
         notes = {"budget": "0 = the environment's default", "horizon": "-1 = the environment's default",
                  "gamma": "-1 = the bundle's", "deadline_ms": "0 = none in lockstep, 0.9 of the period in real time"}
@@ -174,7 +176,7 @@ class RunConfig:
         """
         self.validate()
         config = dataclasses.replace(self)
-        spec = ENV_SPECS[config.environment]
+        spec = environment_spec(config.environment)
         config.bundle = config.bundle or default_bundle(config.environment, config.method, config.models)
         check_bundle(config.bundle)
         if config.gamma < 0:  # what the planner will use, so that the run's metadata says it
@@ -343,5 +345,7 @@ def describe(config: RunConfig) -> str:
     """The run's header line; B and H only for the methods that plan (the others act from the policy alone)."""
     perturbation = config.perturbation.label
     planning = f" (B={config.budget}, H={config.horizon})" if config.method in ("implant", "reward_only") else ""
-    return (f"{config.environment} / {config.method}{planning} / {perturbation} / {config.mode}, "
+    spec = environment_spec(config.environment)
+    robot = spec.name if spec.name == config.environment else f"{spec.name} ({config.environment})"
+    return (f"{robot} / {config.method}{planning} / {perturbation} / {config.mode}, "
             f"{config.episodes} episode(s) of at most {config.max_episode_steps} steps")

@@ -25,7 +25,7 @@ import numpy as np
 from safetensors.numpy import load_file, save_file
 
 from implant_core import numerics
-from implant_core.envs import ENV_NAMES, Environment
+from implant_core.envs import ENV_NAMES, Environment, environment_spec, task_fingerprint
 from implant_core.networks import MLP, GaussianPolicy, ObservationNormalizer
 from implant_core.observations import ObservationModel, ObservationVariant
 
@@ -72,8 +72,9 @@ def shipped_models_directory() -> Path:
 
 
 def shipped_bundle_path(models: str | Path, environment: str, agent: str) -> Path:
-    """Where ``models/`` keeps an agent of an environment: ``models/<environment in lower case>/<agent>``."""
-    return Path(models) / environment.lower() / agent
+    """Where ``models/`` keeps an agent of an environment: ``models/<environment's name in lower case>/<agent>``
+    (a user's robot by the name its task file gives it)."""
+    return Path(models) / environment_spec(environment).name.lower() / agent
 
 
 class BundleError(ValueError):
@@ -153,7 +154,7 @@ class ModelBundle:
 
         policy = GaussianPolicy(mlp([obs_dim, hidden, hidden, env.nu]), np.full(env.nu, -0.5), env.action_low,
                                 env.action_high)
-        return cls(env.name, variant, kind, policy, ObservationNormalizer.identity(obs_dim),
+        return cls(env.reference, variant, kind, policy, ObservationNormalizer.identity(obs_dim),
                    mlp([obs_dim + env.nu, hidden, hidden, 1]), mlp([obs_dim, hidden, hidden, 1]))
 
     # ------------------------------------------------------------------ save / load
@@ -176,9 +177,13 @@ class ModelBundle:
         tensors["obs_norm.mean"], tensors["obs_norm.var"] = self.normalizer.mean, self.normalizer.var
         save_file({k: np.ascontiguousarray(v, dtype=np.float32) for k, v in tensors.items()}, folder / WEIGHTS)
         os.chmod(folder / WEIGHTS, 0o644)  # safetensors writes 0600: readable by others, as the JSON beside it
+        env = Environment.named(self.environment)
+        robot = {} if env.name in ENV_NAMES else {"task_file": env.spec.task_file,
+                                                  "task_fingerprint": task_fingerprint(env.spec)}
         manifest = {
             "format_version": FORMAT_VERSION,
-            "environment": self.environment,
+            "environment": env.name,
+            **robot,
             "observation_variant": self.variant.value,
             "kind": self.kind,
             "obs_dim": int(self.normalizer.mean.shape[0]),
@@ -214,10 +219,11 @@ class ModelBundle:
             raise BundleError(f"model bundle {folder} has format {manifest.get('format_version')!r}, "
                               f"this code reads format {FORMAT_VERSION}")
         env_name = manifest.get("environment")
+        wanted = None if environment is None else Environment.named(environment).name  # a task file: registered
         if env_name not in ENV_NAMES:
-            raise BundleError(f"model bundle {folder} names an unknown environment {env_name!r}")
-        if environment is not None and env_name != environment:
-            raise BundleError(f"model bundle {folder} was trained on {env_name}, not {environment}")
+            manifest["environment"] = _users_robot(folder, manifest)
+        if wanted is not None and env_name != wanted:
+            raise BundleError(f"model bundle {folder} was trained on {env_name}, not {wanted}")
         bundle_variant = ObservationVariant(manifest.get("observation_variant", "plain"))
         if variant is not None and bundle_variant != ObservationVariant(variant):
             raise BundleError(f"model bundle {folder} uses the {bundle_variant.value} observation, "
@@ -264,8 +270,32 @@ class ModelBundle:
             if got != want:
                 raise BundleError(f"model bundle {folder}: {what} dimension is {got}, {env.name} with the "
                                   f"{variant.value} observation needs {want}")
-        return cls(env.name, variant, manifest.get("kind", "unknown"), policy, normalizer, reward, value,
+        return cls(env.reference, variant, manifest.get("kind", "unknown"), policy, normalizer, reward, value,
                    manifest.get("card", {}), float(manifest.get("gamma", 0.99)))
+
+
+def _users_robot(folder: Path, manifest: dict) -> str:
+    """The task file of a bundle trained on a user's robot, as a reference :meth:`Environment.named` takes: the
+    one registered under the robot's name in this process (``--env my_robot.yaml``), else the one the bundle
+    was trained with, where it still is; it must be the same robot (the task file and its MJCF unchanged)."""
+    name, task_file = manifest.get("environment"), manifest.get("task_file")
+    if not isinstance(name, str) or not isinstance(task_file, str):
+        raise BundleError(f"model bundle {folder} names an unknown environment {name!r}")
+    try:
+        spec = environment_spec(name)
+    except ValueError:
+        if not Path(task_file).is_file():
+            raise BundleError(f"model bundle {folder} was trained on {name}, described by {task_file}, which is "
+                              f"not here: give its task file (--env path/to/task.yaml)") from None
+        try:
+            spec = environment_spec(task_file)
+        except ValueError as error:
+            raise BundleError(f"model bundle {folder} was trained on {name}: {error}") from None
+    if task_fingerprint(spec) != manifest.get("task_fingerprint"):
+        raise BundleError(f"model bundle {folder} was trained on another {name}: {spec.task_file} or its MJCF has "
+                          f"changed since (fingerprint {task_fingerprint(spec)}, the bundle's "
+                          f"{manifest.get('task_fingerprint')})")
+    return spec.task_file
 
 
 def _sha256(path: Path) -> str:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import os
 from dataclasses import dataclass
 from importlib import resources
@@ -356,15 +357,74 @@ ENV_NAMES: tuple[str, ...] = tuple(ENV_SPECS)
 PAPER_ENV_NAMES: tuple[str, ...] = ("Hopper", "HalfCheetah", "Walker2d")
 
 
-def canonical_env_name(name: str) -> str:
-    """An environment's name as the stack spells it, from any case (``hopper`` -> ``Hopper``): the one vocabulary
-    of implant-run, implant-eval, implant-train and the benchmarks.
+# Task files of the user's robots loaded in this process, by the name each gives its robot.
+_USER_SPECS: dict[str, EnvSpec] = {}
+_TASK_SUFFIXES = (".yaml", ".yml")
 
+
+def canonical_env_name(name: str) -> str:
+    """An environment as the stack spells it, the one vocabulary of implant-run, implant-eval, implant-train, the
+    nodes' parameters and the benchmarks: a shipped environment's name from any case (``hopper`` -> ``Hopper``),
+    or a task file's path (``my_robot.yaml``), which is loaded, registered under its robot's name for this process
+    and returned as its absolute path (what other processes are handed: they load it the same way).
+
+    :raises TaskFileError: for a task file that is wrong.
     :raises ValueError: naming every environment there is."""
     by_key = {known.lower(): known for known in ENV_NAMES}
-    if not isinstance(name, str) or name.lower() not in by_key:
-        raise ValueError(f"unknown environment {name!r}; environments: {', '.join(ENV_NAMES)} (any case)")
-    return by_key[name.lower()]
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"unknown environment {name!r}; environments: {', '.join(ENV_NAMES)} (any case), or a "
+                         f"task file's path (.yaml)")
+    if name.lower() in by_key:
+        return by_key[name.lower()]
+    if name in _USER_SPECS:
+        return _USER_SPECS[name].task_file
+    if name.endswith(_TASK_SUFFIXES) or os.sep in name:
+        return register_task(name).task_file
+    raise ValueError(f"unknown environment {name!r}; environments: {', '.join(ENV_NAMES)} (any case), or a task "
+                     f"file's path (.yaml)")
+
+
+def register_task(path: str | os.PathLike) -> EnvSpec:
+    """Load a user's task file, compile its model and register it under its robot's name for this process.
+
+    :raises TaskFileError: for a wrong file or model, a name that is a shipped environment's, or a name another
+        task file of this process already has."""
+    spec = load_task(path)
+    if spec.name.lower() in {known.lower() for known in ENV_NAMES}:
+        raise TaskFileError(path, "name", f"{spec.name!r} is a shipped environment's name: give the robot its own")
+    known = _USER_SPECS.get(spec.name)
+    if known is not None and known.task_file != spec.task_file:
+        raise TaskFileError(path, "name", f"{spec.name!r} is already the name of {known.task_file}")
+    Environment.named(spec)  # what the model must have is checked when it compiles: before anyone uses it
+    _USER_SPECS[spec.name] = spec
+    return spec
+
+
+def environment_spec(name: str | EnvSpec) -> EnvSpec:
+    """The description of an environment given as :func:`canonical_env_name` accepts it (or already a spec)."""
+    if isinstance(name, EnvSpec):
+        return name
+    if name in ENV_SPECS:
+        return ENV_SPECS[name]
+    if name in _USER_SPECS:
+        return _USER_SPECS[name]
+    reference = canonical_env_name(name)
+    if reference in ENV_SPECS:
+        return ENV_SPECS[reference]
+    return next(spec for spec in _USER_SPECS.values() if spec.task_file == reference)
+
+
+def task_fingerprint(spec: EnvSpec) -> str:
+    """A digest of a task file and the MJCF it names: whether a bundle was trained on this very robot."""
+    digest = hashlib.sha256()
+    for path in (spec.task_file, spec.model_path):
+        digest.update(Path(path).read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def environment_reference(spec: EnvSpec) -> str:
+    """What names the environment across processes: a shipped one's name, a user's task file's path."""
+    return spec.name if ENV_SPECS.get(spec.name) == spec else spec.task_file
 
 
 def _within(x: np.ndarray, bounds: tuple[float, float], closed: bool) -> np.ndarray:
@@ -377,17 +437,13 @@ def _within(x: np.ndarray, bounds: tuple[float, float], closed: bool) -> np.ndar
 class Environment:
     """An environment's MuJoCo model and the pure functions of its state.
 
-    :param name: one of :data:`ENV_NAMES`, or an :class:`EnvSpec` (:func:`load_task`).
+    :param name: one of :data:`ENV_NAMES`, a task file's path (or its registered robot's name), or an
+        :class:`EnvSpec` (:func:`load_task`).
     :raises TaskFileError: when the model does not compile or lacks what the task file names.
     """
 
     def __init__(self, name: str | EnvSpec) -> None:
-        if isinstance(name, EnvSpec):
-            self.spec: EnvSpec = name
-        elif name in ENV_SPECS:
-            self.spec = ENV_SPECS[name]
-        else:
-            raise ValueError(f"unknown environment {name!r}; expected one of {', '.join(ENV_NAMES)}")
+        self.spec: EnvSpec = environment_spec(name)
         spec = self.spec
         try:
             self.model: mujoco.MjModel = mujoco.MjModel.from_xml_path(spec.model_path)
@@ -496,10 +552,20 @@ class Environment:
         return self.qpos_names.index(entry)
 
     @classmethod
-    @functools.cache
     def named(cls, name: str | EnvSpec) -> Environment:
-        """The shared definition of ``name`` (compiled once per process: an MjModel is read-only configuration)."""
-        return cls(name)
+        """The shared definition of ``name`` (a shipped name, a task file's path or a registered robot's name;
+        compiled once per process: an MjModel is read-only configuration)."""
+        return cls._compiled(environment_spec(name))
+
+    @classmethod
+    @functools.cache
+    def _compiled(cls, spec: EnvSpec) -> Environment:
+        return cls(spec)
+
+    @property
+    def reference(self) -> str:
+        """What names this environment to other processes (:func:`environment_reference`)."""
+        return environment_reference(self.spec)
 
     @property
     def name(self) -> str:

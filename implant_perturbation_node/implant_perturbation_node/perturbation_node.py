@@ -25,6 +25,7 @@ from implant_ros.conversions import (
     make_action_command,
     ns_from_time,
     parse_action_command,
+    ros_environment_problem,
     state_from_joint_state,
     time_from_ns,
 )
@@ -33,7 +34,8 @@ from implant_ros.qos import LOOP_QOS, STATE_QOS
 from implant_ros.runner import run_node
 
 PARAMETERS = [
-    ParameterSpec("environment", "Hopper", "the environment of the simulator", choices=ROS_ENV_NAMES),
+    ParameterSpec("environment", "Hopper", f"the environment of the simulator: {', '.join(ROS_ENV_NAMES)}, or a "
+                  "task file's path", accepts=ros_environment_problem),
     ParameterSpec("kind", "none", "what to inject (changeable at run time)", choices=KINDS, reconfigure=False),
     ParameterSpec("sigma", 0.0, "noise standard deviation for motor and transition noise", low=0.0,
                   reconfigure=False),

@@ -16,7 +16,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 
-from implant_core.envs import ENV_NAMES, Environment
+from implant_core.envs import ENV_NAMES, Environment, canonical_env_name
 from implant_msgs.msg import ActionCommand
 
 
@@ -32,8 +32,18 @@ def carried_by_joint_states(env: Environment) -> str | None:
     return None
 
 
-# The environments the nodes run: those whose whole state a JointState carries.
+# The shipped environments the nodes run: those whose whole state a JointState carries.
 ROS_ENV_NAMES: tuple[str, ...] = tuple(n for n in ENV_NAMES if carried_by_joint_states(Environment.named(n)) is None)
+
+
+def ros_environment_problem(value: object) -> str | None:
+    """Why the nodes cannot run ``value`` as their environment (a shipped name or a task file's path), or None."""
+    try:
+        env = Environment.named(canonical_env_name(value))  # type: ignore[arg-type]
+    except ValueError as error:  # TaskFileError included: the file, the key, the reason
+        return str(error)
+    reason = carried_by_joint_states(env)
+    return f"not through the nodes yet: {reason}" if reason else None
 
 
 def time_from_ns(stamp_ns: int) -> Time:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -46,6 +46,8 @@ class ParameterSpec:
     :param high: largest accepted value (numbers; None: unbounded).
     :param choices: the accepted values (strings).
     :param reconfigure: read at configure, so a change while configured is refused (False: applied at once).
+    :param accepts: where the accepted values are no fixed list (an environment: a shipped name or a task file),
+        a function that says why a value is refused, or None.
     """
 
     name: str
@@ -55,6 +57,7 @@ class ParameterSpec:
     high: float | int | None = None
     choices: tuple[str, ...] = ()
     reconfigure: bool = True
+    accepts: Callable[[Any], str | None] | None = field(default=None, compare=False)
 
     def descriptor(self) -> ParameterDescriptor:
         constraints = []
@@ -78,6 +81,10 @@ class ParameterSpec:
         label = label or f"parameter '{self.name}'"
         if self.choices and value not in self.choices:
             return f"{label}: {value!r} is not one of {list(self.choices)}"
+        if self.accepts is not None:
+            reason = self.accepts(value)
+            if reason:
+                return f"{label}: {reason}"
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             if self.low is not None and self.high is not None and not self.low <= value <= self.high:
                 return f"{label} must be in [{self.low:g}, {self.high:g}], got {value}"

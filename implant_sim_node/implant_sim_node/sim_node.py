@@ -51,6 +51,7 @@ from implant_ros.conversions import (
     dt_ns,
     joint_state_from_state,
     parse_action_command,
+    ros_environment_problem,
     time_from_ns,
 )
 from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec
@@ -294,7 +295,8 @@ class RealtimeStepper:
 
 
 PARAMETERS = [
-    ParameterSpec("environment", "Hopper", "the environment to simulate", choices=ROS_ENV_NAMES),
+    ParameterSpec("environment", "Hopper", f"the environment to simulate: {', '.join(ROS_ENV_NAMES)}, or a task "
+                  "file's path (docs/your-robot.md)", accepts=ros_environment_problem),
     ParameterSpec("seed", 0, "seed of the first episode's initial state (later episodes continue it)", low=0),
     ParameterSpec("mode", "lockstep", "lockstep (step once per command) or realtime (wall-clock rate)", choices=MODES),
     ParameterSpec("real_time_factor", 1.0, "realtime mode: sim seconds per wall second", *REAL_TIME_FACTOR_RANGE),

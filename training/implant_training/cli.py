@@ -119,7 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     jobs = sub.add_parser("pipeline", help="every stage (expert, demonstrations, BC, GAIL and its variants) for "
                           "environments and training seeds, as Ray tasks (local, or a cluster's --address)")
-    jobs.add_argument("--env", nargs="+", type=arguments.environment, choices=ENV_NAMES, default=["Hopper"])
+    jobs.add_argument("--env", nargs="+", type=arguments.environment, default=["Hopper"],
+                      help=f"environments: {', '.join(ENV_NAMES)} (any case), or task files' paths "
+                           "(docs/your-robot.md)")
     jobs.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds of BC and GAIL")
     jobs.add_argument("--stages", nargs="+", choices=STAGES, default=list(STAGES))
     jobs.add_argument("--models", default="models", help="where the bundles go (and are found: those are skipped)")

@@ -12,13 +12,15 @@ from dataclasses import dataclass
 from implant_core.envs import ENV_NAMES
 from implant_training.arguments import environment, option
 
+ENV_HELP = f"environment: {', '.join(ENV_NAMES)} (any case), or a task file's path (docs/your-robot.md)"
+
 
 @dataclass
 class ExpertConfig:
     """Hyperparameters of the expert (SB3 defaults, rl-zoo's learning_starts; TQC: sb3-contrib's defaults); each
     field is an option of ``implant-train expert``."""
 
-    env: str = option("Hopper", "environment", choices=ENV_NAMES, parse=environment)
+    env: str = option("Hopper", ENV_HELP, parse=environment)
     algorithm: str = option("sac", "sac (stable-baselines3) or tqc (sb3-contrib: higher MuJoCo returns per step)",
                             choices=("sac", "tqc"))
     total_steps: int = option(1_000_000, "environment steps in all (a resumed run may raise it)", flag="--steps")
@@ -86,7 +88,10 @@ class GailConfig:
     threads: int = option(1, "torch threads")
 
     def trpo_kwargs(self) -> dict:
-        paper = dict(PAPER_HYPERPARAMETERS[self.env])
+        from implant_core.envs import Environment
+
+        # Robots the paper has not (Ant, a user's): its settings for HalfCheetah and Walker2d.
+        paper = dict(PAPER_HYPERPARAMETERS.get(Environment.named(self.env).name, PAPER_HYPERPARAMETERS["Walker2d"]))
         if self.n_steps is not None:
             paper["n_steps"] = self.n_steps
         return paper

@@ -54,8 +54,9 @@ class Demonstrations:
             reason = "not a NumPy .npz archive" if missing is None else f"no {', '.join(map(repr, missing))} arrays"
             raise ValueError(f"{path} is not a demonstrations file (implant-train demos writes them): "
                              f"{reason}")
-        if environment is not None and demos.environment != environment:
-            raise ValueError(f"{path} holds {demos.environment} demonstrations, not {environment}")
+        if environment is not None and Environment.named(demos.environment).name != Environment.named(environment).name:
+            raise ValueError(f"{path} holds {Environment.named(demos.environment).name} demonstrations, not "
+                             f"{Environment.named(environment).name}")
         return demos
 
     def episode_slices(self) -> list[slice]:
@@ -90,7 +91,7 @@ class Demonstrations:
 
 def record_demonstrations(expert: ModelBundle, episodes: int, seed: int) -> Demonstrations:
     """Roll out the expert's deterministic policy for ``episodes`` seeded episodes."""
-    env = Environment(expert.environment)
+    env = Environment.named(expert.environment)
     sim = Simulation(env)
     fields: dict[str, list] = {k: [] for k in ("qpos", "qvel", "observations", "actions", "rewards")}
     starts, returns = [], []
@@ -109,5 +110,5 @@ def record_demonstrations(expert: ModelBundle, episodes: int, seed: int) -> Demo
             obs, done = result.observation, result.terminated or result.truncated
         returns.append(sim.episode_return)
     arrays = {k: np.asarray(v) for k, v in fields.items()}
-    return Demonstrations(env.name, **arrays, episode_starts=np.asarray(starts),
+    return Demonstrations(env.reference, **arrays, episode_starts=np.asarray(starts),
                           episode_returns=np.asarray(returns))

@@ -55,7 +55,7 @@ def bundle(env: Environment, kind: str, policy: GaussianPolicy, normalizer: Obse
     variant_ = ObservationVariant(variant)
     if normalizer is None:
         normalizer = ObservationNormalizer.identity(policy.mean_net.input_dim)
-    return ModelBundle(env.name, variant_, kind, policy, normalizer, reward, value, card or {}, gamma)
+    return ModelBundle(env.reference, variant_, kind, policy, normalizer, reward, value, card or {}, gamma)
 
 
 def evaluate_bundle(model: ModelBundle, episodes: int = 10, seed: int = 100, nuisance_mode: str = "train",

@@ -72,12 +72,16 @@ class Job:
 def pipeline(env: str, seeds: list[int], budgets: Budgets, stages: tuple[str, ...] = STAGES) -> list[Job]:
     """The jobs that make an environment's bundles, in an order where every job comes after its inputs.
 
-    ``{models}`` and ``{runs}`` in the commands are filled in by the worker that runs the job.
+    ``{models}`` and ``{runs}`` in the commands are filled in by the worker that runs the job. ``env``: a shipped
+    environment's name or a user's task file (the jobs hand its path on; products go under its robot's name).
     """
     unknown = set(stages) - set(STAGES)
     if unknown:
         raise ValueError(f"unknown stages {sorted(unknown)}: choose from {STAGES}")
-    e = env.lower()
+    from implant_core.envs import Environment
+
+    name = Environment.named(env).name
+    e = name.lower()
     expert, demos = f"{e}/expert", f"{e}/demos.npz"
     jobs: list[Job] = []
     if "expert" in stages:
@@ -87,16 +91,17 @@ def pipeline(env: str, seeds: list[int], budgets: Budgets, stages: tuple[str, ..
                               seed=0, threads=budgets.threads, learning_starts=budgets.expert_learning_starts,
                               eval_every=budgets.expert_eval_every, checkpoint_every=budgets.expert_eval_every,
                               buffer_size=budgets.expert_buffer_size)
-        jobs.append(Job(f"{env} expert", [
+        jobs.append(Job(f"{name} expert", [
             ("expert", {"config": config, "out": run}),
             ("export-expert", {"run": run, "out": f"{{models}}/{expert}", "checkpoint": budgets.export_checkpoint,
                                "eval_episodes": budgets.eval_episodes})], product=expert))
     if "demos" in stages:
-        jobs.append(Job(f"{env} demos", [("demos", {"expert": f"{{models}}/{expert}", "episodes": budgets.demo_episodes,
-                                                    "seed": 1000, "out": f"{{models}}/{demos}"})],
+        jobs.append(Job(f"{name} demos", [("demos", {"expert": f"{{models}}/{expert}",
+                                                     "episodes": budgets.demo_episodes, "seed": 1000,
+                                                     "out": f"{{models}}/{demos}"})],
                         product=demos, inputs=[expert]))
     # The shipped bundles' TRPO batch (scripts/train_env.sh's reasons): Table 5's 50000 leaves 20 updates in 1M steps.
-    n_steps = budgets.n_steps or (1024 if env == "Hopper" else 5000)
+    n_steps = budgets.n_steps or (1024 if name == "Hopper" else 5000)
     for seed in seeds:
         where = e if seed == 0 else f"{e}/seed{seed}"
         common = {"demos": f"{{models}}/{demos}", "eval_episodes": budgets.eval_episodes}
@@ -106,20 +111,22 @@ def pipeline(env: str, seeds: list[int], budgets: Budgets, stages: tuple[str, ..
             ([("action", "_action_nuisance"), ("state", "_state_nuisance")] if "variants" in stages else [])
         for nuisance, suffix in bc_nuisances:
             for dropout in (0.0, 0.2):
-                name = "bc" + ("_dropout" if dropout else "") + suffix
+                agent = "bc" + ("_dropout" if dropout else "") + suffix
                 config = BCConfig(steps=budgets.bc_steps, dropout=dropout, seed=seed)
-                jobs.append(Job(f"{env} {name} seed {seed}", [("bc", {
-                    **common, "config": config, "nuisance": nuisance, "out": f"{{models}}/{where}/{name}"})],
-                    product=f"{where}/{name}", inputs=[demos]))
-        gail_steps = budgets.gail_steps or SHIPPED_GAIL_STEPS[env]
+                jobs.append(Job(f"{name} {agent} seed {seed}", [("bc", {
+                    **common, "config": config, "nuisance": nuisance, "out": f"{{models}}/{where}/{agent}"})],
+                    product=f"{where}/{agent}", inputs=[demos]))
+        # Robots the shipped models do not cover get HalfCheetah's budgets (their 1M / 0.5M steps).
+        gail_steps = budgets.gail_steps or SHIPPED_GAIL_STEPS.get(name, SHIPPED_GAIL_STEPS["HalfCheetah"])
+        variant_steps = budgets.variant_steps or SHIPPED_VARIANT_STEPS.get(name, SHIPPED_VARIANT_STEPS["HalfCheetah"])
         gails = ([("gail", {}, "none", gail_steps)] if "gail" in stages else []) + \
-            ([(name, extra, nuisance, budgets.variant_steps or SHIPPED_VARIANT_STEPS[env])
-              for name, extra, nuisance in GAIL_VARIANTS] if "variants" in stages else [])
-        for name, extra, nuisance, steps in gails:
+            ([(agent, extra, nuisance, variant_steps)
+              for agent, extra, nuisance in GAIL_VARIANTS] if "variants" in stages else [])
+        for agent, extra, nuisance, steps in gails:
             config = GailConfig(total_steps=steps, seed=seed, n_steps=n_steps, threads=budgets.threads, **extra)
-            jobs.append(Job(f"{env} {name} seed {seed}", [("gail", {
-                **common, "config": config, "nuisance": nuisance, "run": f"{{runs}}/{e}_{name}_s{seed}",
-                "out": f"{{models}}/{where}/{name}"})], product=f"{where}/{name}", inputs=[demos]))
+            jobs.append(Job(f"{name} {agent} seed {seed}", [("gail", {
+                **common, "config": config, "nuisance": nuisance, "run": f"{{runs}}/{e}_{agent}_s{seed}",
+                "out": f"{{models}}/{where}/{agent}"})], product=f"{where}/{agent}", inputs=[demos]))
     return jobs
 
 

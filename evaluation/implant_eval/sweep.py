@@ -70,8 +70,15 @@ class Cell:
     training_seed: int = 0  # which training run's bundles (0: the shipped ones; k: models/<env>/seed<k>/)
 
     @property
+    def environment_name(self) -> str:
+        """The environment's name (``environment`` may be a user's task file)."""
+        from implant_core.envs import environment_spec
+
+        return environment_spec(self.environment).name
+
+    @property
     def cell_id(self) -> str:
-        parts = [self.environment, self.method, self.setting.replace(" ", "_"), f"seed{self.seed}"]
+        parts = [self.environment_name, self.method, self.setting.replace(" ", "_"), f"seed{self.seed}"]
         if self.budget is not None:
             parts.append(f"B{self.budget}")
         if self.horizon is not None:
@@ -88,7 +95,7 @@ class Cell:
         if kind in ("action_nuisance", "state_nuisance") and agent in CONFOUNDED_AGENTS:
             agent = f"{agent}_{kind}"
         if self.training_seed:
-            return models / self.environment.lower() / f"seed{self.training_seed}" / agent
+            return models / self.environment_name.lower() / f"seed{self.training_seed}" / agent
         return shipped_bundle_path(models, self.environment, agent)
 
 
@@ -104,9 +111,11 @@ def run_cell(cell: Cell, models: Path, threads: int = 1) -> dict:
     perturbation = dataclasses.replace(SETTINGS[cell.setting], seed=cell.seed)
     outcome = run_episode(bundle, planner_method, perturbation, cell.seed, cell.budget, cell.horizon,
                           cell.max_steps, threads)
-    return {**asdict(cell), "cell_id": cell.cell_id, "bundle": str(path.relative_to(models.parent))
-            if path.is_relative_to(models.parent) else str(path), **outcome.to_dict(),
-            "numerics": bundle.numerics, "platform": platform()}
+    # Records name the environment as tables do; a user's robot keeps its task file beside the name.
+    robot = {} if cell.environment_name == cell.environment else {"task_file": cell.environment}
+    shown = str(path.relative_to(models.parent)) if path.is_relative_to(models.parent) else str(path)
+    return {**asdict(cell), "environment": cell.environment_name, **robot, "cell_id": cell.cell_id,
+            "bundle": shown, **outcome.to_dict(), "numerics": bundle.numerics, "platform": platform()}
 
 
 def grid(environments: list[str], methods: list[str], settings: list[str], seeds: list[int],

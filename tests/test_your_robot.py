@@ -119,6 +119,14 @@ def test_a_new_robot_goes_through_the_pipeline_and_then_the_stack(tmp_path):
     moved = [m.position[0] for m in states]
     assert np.ptp(moved) > 0, "the robot moved under the planner's actions"
 
+    sweep = subprocess.run(
+        [str(BIN / "implant-eval"), "sweep", "--envs", str(task), "--methods", "BC", "IMPLANT", "--settings",
+         "motor 0.1", "--seeds", "0", "--models", str(models), "--results", str(tmp_path / "results"),
+         "--max-steps", "30", "--num-cpus", "2"], capture_output=True, text=True, timeout=300)
+    assert sweep.returncode == 0, sweep.stdout[-3000:] + sweep.stderr[-3000:]
+    cells = sorted(p.name for p in (tmp_path / "results" / "cells").iterdir())
+    assert cells == ["Inchworm__BC__motor_0.1__seed0__T30.json", "Inchworm__IMPLANT__motor_0.1__seed0__T30.json"]
+
 
 def test_a_bundle_knows_its_robot(tmp_path):
     task = write_robot(tmp_path / "robot", "InchwormB")

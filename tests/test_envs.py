@@ -37,14 +37,15 @@ def test_compiled_model_is_gymnasiums_array_for_array(name):
     assert differing == []
 
 
+@pytest.mark.parametrize("seed", [7, 8, 9])
 @pytest.mark.parametrize("name", ENV_NAMES)
-def test_matches_gymnasium_for_1000_steps(name):
+def test_matches_gymnasium_for_1000_steps(name, seed):
     """Same seed, same actions: identical observation, reward and termination, resets included."""
     reference = gym.make(ENV_SPECS[name].gym_id)
     sim = Simulation(name)
-    obs_ref, _ = reference.reset(seed=7)
-    assert np.array_equal(obs_ref, sim.reset(seed=7))
-    rng = np.random.default_rng(1)
+    obs_ref, _ = reference.reset(seed=seed)
+    assert np.array_equal(obs_ref, sim.reset(seed=seed))
+    rng = np.random.default_rng(seed - 6)
     # Larger-than-bounds actions too: both must pass them to MuJoCo unclipped in the same way.
     actions = rng.uniform(-1.2, 1.2, size=(1000, sim.env.nu)).astype(np.float32)
     episodes = 0

@@ -70,6 +70,13 @@ def test_a_task_file_anywhere_makes_the_same_environment(tmp_path):
      "cannot hold: low 0.7 is not below high 0.2"),
     ({"termination.healthy": [{"qpos": "rootz"}]}, "termination.healthy[0]", "must be {qpos: <entry>"),
     ({"model": "/nowhere/robot.xml"}, "model", "no such file /nowhere/robot.xml"),
+    ({"observation.data": [{"field": "xpos"}]}, "observation.data[0].field", "must be one of cfrc_ext, cfrc_int"),
+    ({"reward.forward": {"center_of_mass": True, "body": "torso"}}, "reward.forward",
+     "must be a slide joint's name, {body: <body>, axis: x|y|z} or {center_of_mass: true, axis: x|y|z}"),
+    ({"reward.ctrl_cost_of": "force"}, "reward.ctrl_cost_of", "must be one of action, ctrl"),
+    ({"reward.contact_cost": {"weight": 1.0, "force_range": [1, -1]}}, "reward.contact_cost.force_range",
+     "cannot hold: low 1 is not below high -1"),
+    ({"reward.contact_cost": {"weight": 1.0, "cap": 3}}, "reward.contact_cost.cap", "unknown key"),
 ])
 def test_a_wrong_task_file_is_refused_naming_the_file_the_key_and_the_reason(tmp_path, changes, key, reason):
     path = user_task(tmp_path, **changes)
@@ -89,6 +96,10 @@ def test_a_wrong_task_file_is_refused_naming_the_file_the_key_and_the_reason(tmp
      "no qpos entry 'neck'"),
     ({"termination.healthy": [{"state_from": 40, "range": [0, 1]}]}, "termination.healthy[0].state_from",
      "40 is past the state's 12 entries"),
+    ({"observation.data": [{"field": "cfrc_ext", "from_row": 9}]}, "observation.data[0].from_row",
+     "9 is past cfrc_ext's 5 rows in hopper.xml"),
+    ({"reward.forward": {"body": "tail"}}, "reward.forward.body",
+     "no body 'tail' in hopper.xml; bodies: world, torso, thigh, leg, foot"),
 ])
 def test_a_task_file_the_model_cannot_hold_is_refused_when_compiled(tmp_path, changes, key, reason):
     path = user_task(tmp_path, **changes)
@@ -109,3 +120,21 @@ def test_a_model_that_does_not_compile_or_is_not_yaml_is_refused(tmp_path):
         load_task(not_yaml)
     with pytest.raises(TaskFileError, match=r"cannot be read"):
         load_task(tmp_path / "missing.yaml")
+
+
+def test_a_floating_base_is_named_entry_by_entry():
+    """Ant's free joint: its seven qpos and six qvel entries are named <joint>:<part>, which task files use."""
+    ant = Environment("Ant")
+    assert ant.qpos_names[:7] == ("root:x", "root:y", "root:z", "root:qw", "root:qx", "root:qy", "root:qz")
+    assert ant.qvel_names[:6] == ("root:vx", "root:vy", "root:vz", "root:wx", "root:wy", "root:wz")
+    assert ant.qpos_names[7:] == ant.joint_names[1:] and not ant.one_dof_joints
+    assert ant.obs_dim == 13 + 14 + 13 * 6 == 105 and ant.needs_post_constraint
+    # Ant's health is a closed interval on the root's height and a finite state: both edges healthy, NaN not.
+    qpos, qvel = ant.init_qpos.copy(), ant.init_qvel.copy()
+    heights = np.array([0.2, 1.0, 0.19, 1.01])
+    states = np.repeat(qpos[None], 5, axis=0)
+    states[:4, 2] = heights
+    states[4, 3] = np.nan
+    assert ant.is_healthy(states, np.repeat(qvel[None], 5, axis=0)).tolist() == [True, True, False, False, False]
+    humanoid = Environment("Humanoid")
+    assert humanoid.obs_dim == 348 and humanoid.spec.forward_center_of_mass and humanoid.nu == 17

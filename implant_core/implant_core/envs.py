@@ -98,9 +98,12 @@ class EnvSpec:
     :param observed_data: MjData rows the observation appends after qpos and qvel (Ant's contact forces).
     :param forward_joint: the slide joint whose rate is the forward velocity, or None when ``forward_body`` is.
     :param forward_body: the body whose frame origin's rate along ``forward_axis`` is the forward velocity.
+    :param forward_center_of_mass: the forward velocity is the rate of the robot's center of mass (Humanoid's).
     :param forward_axis: 0, 1, 2 for the world's x, y, z.
     :param forward_reward_weight: weight of the forward velocity term of the reward.
     :param ctrl_cost_weight: weight of the squared-action cost.
+    :param ctrl_cost_of: ``action`` (the action as given, in its own precision) or ``ctrl`` (MjData's float64
+        copy of it: Humanoid's).
     :param contact_cost_weight: weight of the squared external contact forces (``cfrc_ext``), each clipped to
         ``contact_force_range`` first (Ant), or their cost capped at ``contact_cost_max`` (Humanoid).
     :param healthy_reward: reward per step while healthy (0 for environments that never terminate).
@@ -140,6 +143,8 @@ class EnvSpec:
     observed_data: tuple[DataFeature, ...] = ()
     forward_body: str | None = None
     forward_axis: int = 0
+    forward_center_of_mass: bool = False
+    ctrl_cost_of: str = "action"
     contact_cost_weight: float = 0.0
     contact_force_range: tuple[float, float] | None = None
     contact_cost_max: float | None = None
@@ -155,7 +160,7 @@ _TASK_KEYS = {
     "": {"name", "gym_id", "model", "actuators", "frame_skip", "max_episode_steps", "total_mass", "observation",
          "reward", "termination", "reset", "planning", "nuisance"},
     "observation": {"exclude_qpos", "qvel_clip", "data"},
-    "reward": {"forward", "forward_weight", "ctrl_cost_weight", "contact_cost", "healthy_reward"},
+    "reward": {"forward", "forward_weight", "ctrl_cost_weight", "ctrl_cost_of", "contact_cost", "healthy_reward"},
     "reward.contact_cost": {"weight", "force_range", "cost_max"},
     "termination": {"healthy"},
     "reset": {"noise_scale", "qvel_noise"},
@@ -299,12 +304,14 @@ def load_task(path: str | os.PathLike) -> EnvSpec:
         clip = task.interval(f"{key}.clip", entry["clip"]) if entry.get("clip") is not None else None
         observed.append(DataFeature(entry["field"], row, clip))
     forward = task.get("reward.forward")
-    forward_joint, forward_body, forward_axis = None, None, 0
+    forward_joint, forward_body, forward_axis, center_of_mass = None, None, 0, False
     if isinstance(forward, dict):
-        if set(forward) - {"body", "axis"} or "body" not in forward:
-            raise task.error("reward.forward", f"must be a slide joint's name or {{body: <body>, axis: x|y|z}}, "
-                                               f"got {forward!r}")
-        forward_body = task.text("reward.forward.body")
+        if set(forward) not in ({"body"}, {"body", "axis"}, {"center_of_mass"}, {"center_of_mass", "axis"}) \
+                or forward.get("center_of_mass", True) is not True:
+            raise task.error("reward.forward", f"must be a slide joint's name, {{body: <body>, axis: x|y|z}} or "
+                                               f"{{center_of_mass: true, axis: x|y|z}}, got {forward!r}")
+        forward_body = task.text("reward.forward.body") if "body" in forward else None
+        center_of_mass = "center_of_mass" in forward
         forward_axis = _AXES[task.text("reward.forward.axis", "x", choices=tuple(_AXES))]
     else:
         forward_joint = task.text("reward.forward")
@@ -328,6 +335,8 @@ def load_task(path: str | os.PathLike) -> EnvSpec:
         forward_joint=forward_joint,
         forward_body=forward_body,
         forward_axis=forward_axis,
+        forward_center_of_mass=center_of_mass,
+        ctrl_cost_of=task.text("reward.ctrl_cost_of", "action", choices=("action", "ctrl")),
         contact_cost_weight=task.number("reward.contact_cost.weight", low=0.0) if contact else 0.0,
         contact_force_range=task.interval("reward.contact_cost.force_range")
         if contact and contact.get("force_range") is not None else None,
@@ -345,7 +354,7 @@ def load_task(path: str | os.PathLike) -> EnvSpec:
 
 
 # The shipped environments: implant_core/assets/<task>.yaml, each next to its MJCF.
-SHIPPED_TASKS = ("hopper.yaml", "half_cheetah.yaml", "walker2d.yaml", "ant.yaml")
+SHIPPED_TASKS = ("hopper.yaml", "half_cheetah.yaml", "walker2d.yaml", "ant.yaml", "humanoid.yaml")
 ENV_SPECS: dict[str, EnvSpec] = {}
 for _task in SHIPPED_TASKS:
     with resources.as_file(ASSETS / _task) as _path:
@@ -517,6 +526,10 @@ class Environment:
                 raise TaskFileError(spec.task_file, "reward.forward", f"{spec.forward_joint!r} is not a slide "
                                                                       "joint: its rate is not a velocity")
             self._forward_qvel = int(self.model.jnt_dofadr[joint])
+        elif spec.forward_center_of_mass:
+            free = [j for j in range(self.model.njnt) if self.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+            if free:  # the nuisance flag reads the root's velocity (the center of mass has no qvel entry)
+                self._forward_qvel = int(self.model.jnt_dofadr[free[0]]) + spec.forward_axis
         else:
             body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, spec.forward_body)
             if body < 0:
@@ -625,6 +638,9 @@ class Environment:
         (``xpos``: as Gymnasium reads it after a step, from the last substep's kinematics)."""
         if self.forward_index is not None:
             return float(data.qpos[self.forward_index])
+        if self.spec.forward_center_of_mass:  # Gymnasium's mass_center, to the last bit
+            mass = self.model.body_mass
+            return float((np.einsum("b,bj->j", mass, data.xipos) / mass.sum())[self.spec.forward_axis])
         return float(data.xpos[self.forward_body, self.spec.forward_axis])
 
     def reward(
@@ -680,8 +696,8 @@ class Environment:
 
         :raises ValueError: when no qvel entry is that velocity (a forward body without a free joint)."""
         if self._forward_qvel is None:
-            raise ValueError(f"{self.name}: the forward body {self.spec.forward_body!r} has no free joint whose "
-                             "velocity is its forward velocity (the state-nuisance flag needs one)")
+            raise ValueError(f"{self.name}: no free joint's velocity is the forward velocity (the state-nuisance "
+                             "flag needs one)")
         return qvel[..., self._forward_qvel]
 
 
@@ -776,7 +792,8 @@ class Simulation:
         data.ctrl[:] = action
         mujoco.mj_step(model, data, nstep=self.env.spec.frame_skip)
         mujoco.mj_rnePostConstraint(model, data)
-        reward, terms = self.env.reward(x_before, data.qpos, data.qvel, action,
+        costed = data.ctrl if self.env.spec.ctrl_cost_of == "ctrl" else action
+        reward, terms = self.env.reward(x_before, data.qpos, data.qvel, costed,
                                         x_after=self.env.forward_position(data),
                                         contact_forces=data.cfrc_ext if self.env.spec.contact_cost_weight else None)
         reward = float(reward)

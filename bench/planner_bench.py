@@ -38,7 +38,7 @@ import names
 import numpy as np
 
 from implant_core.bundle import ModelBundle, shipped_bundle_path
-from implant_core.envs import ENV_NAMES, Environment, Simulation
+from implant_core.envs import PAPER_ENV_NAMES, Environment, Simulation
 from implant_core.planner import Planner, PlannerConfig
 from implant_core.planner_reference import reference_returns
 
@@ -73,7 +73,7 @@ REPO = Path(__file__).resolve().parents[1]
 MODELS = REPO / "models"
 
 
-def bundle_and_state(name: str) -> tuple[ModelBundle, str, np.ndarray, np.ndarray]:
+def bundle_and_state(name: str) -> tuple[ModelBundle, str, np.ndarray, np.ndarray, np.ndarray]:
     path = shipped_bundle_path(MODELS, name, "gail")
     bundle = ModelBundle.load(path) if (path / "bundle.json").exists() else ModelBundle.random(name)
     sim = Simulation(name, seed=1)
@@ -83,7 +83,7 @@ def bundle_and_state(name: str) -> tuple[ModelBundle, str, np.ndarray, np.ndarra
         if result.terminated:
             sim.reset()
             break
-    return bundle, "gail" if bundle.kind == "gail" else "random", sim.qpos, sim.qvel
+    return bundle, "gail" if bundle.kind == "gail" else "random", sim.qpos, sim.qvel, sim.data_features()
 
 
 def median_time(fn, repeats: int) -> float:
@@ -124,7 +124,7 @@ def compare_with(rev: str, args: argparse.Namespace) -> None:
         print(f"{'env':<12}{'B':>5}{'before':>9}{'portable':>10}{'native':>9}{'portable/before':>17}"
               f"{'native/before':>15}")
         for name in args.envs:
-            bundle, _, qpos, qvel = bundle_and_state(name)
+            bundle, _, qpos, qvel, _ = bundle_and_state(name)
             path = shipped_bundle_path(MODELS, name, "gail")
             if not (path / "bundle.json").exists():
                 print(f"{name:<12} (no shipped GAIL bundle: skipped)")
@@ -156,7 +156,7 @@ def compare_with(rev: str, args: argparse.Namespace) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--envs", nargs="+", type=names.environment, default=list(ENV_NAMES))
+    parser.add_argument("--envs", nargs="+", type=names.environment, default=list(PAPER_ENV_NAMES))
     parser.add_argument("--budgets", nargs="+", type=int, default=[2, 20, 100])
     parser.add_argument("--horizon", type=int, default=50)
     parser.add_argument("--repeats", type=int, default=5)
@@ -172,17 +172,17 @@ def main() -> None:
           f"{'ours/floor':>12}{'speedup':>9}")
     for name in args.envs:
         env = Environment.named(name)
-        bundle, kind, qpos, qvel = bundle_and_state(name)
+        bundle, kind, qpos, qvel, features = bundle_and_state(name)
         t_step = mj_step_seconds(env, qpos, qvel, bundle, args.horizon)
         for budget in args.budgets:
             floor = budget * args.horizon * env.spec.frame_skip * t_step / cores
             planner = Planner(bundle, PlannerConfig(budget=budget, horizon=args.horizon, threads=cores,
                                                     gamma=0.99))
-            ours = median_time(lambda: planner.decide(qpos, qvel), args.repeats)
-            decision = planner.decide(qpos, qvel)
+            ours = median_time(lambda: planner.decide(qpos, qvel, features=features), args.repeats)
+            decision = planner.decide(qpos, qvel, features=features)
             alive = decision.simulated_steps / (budget * args.horizon)
             naive = median_time(lambda: reference_returns(bundle, qpos, qvel, decision.candidates, args.horizon,
-                                                          0.99), max(1, args.repeats // 2))
+                                                          0.99, features=features), max(1, args.repeats // 2))
             print(f"{name:<12}{kind:<8}{budget:>5}{alive:>7.2f}{floor * 1e3:>9.1f}{naive * 1e3:>9.1f}"
                   f"{ours * 1e3:>9.1f}{naive / floor:>13.2f}{ours / floor:>12.2f}{naive / ours:>9.1f}", flush=True)
 

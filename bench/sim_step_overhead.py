@@ -37,7 +37,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from implant_core.envs import ENV_NAMES, Simulation  # noqa: E402
+from implant_core.envs import PAPER_ENV_NAMES, Simulation  # noqa: E402
 from implant_msgs.msg import ActionCommand  # noqa: E402
 from implant_ros import topics  # noqa: E402
 from implant_ros.conversions import make_action_command, ns_from_time  # noqa: E402
@@ -159,7 +159,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--envs", nargs="+", type=names.environment, default=list(ENV_NAMES))
+    parser.add_argument("--envs", nargs="+", type=names.environment, default=list(PAPER_ENV_NAMES))
     parser.add_argument("--processes", type=int, nargs="+", default=[1, 2], choices=[1, 2])
     parser.add_argument("--priority", type=int, default=0,
                         help="run the loop under SCHED_FIFO at this priority, the scheduling implant-run's "

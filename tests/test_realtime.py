@@ -32,13 +32,15 @@ def _stamp(msg) -> int:
 
 @pytest.mark.timeout(300)
 def test_a_planner_slower_than_the_period_drives_the_simulator_with_its_newest_action(tmp_path):
-    # Hopper's period is 8 ms; a 30 ms deadline with the full H=50 (no adaptive horizon, no preemption by newer
-    # states) makes every decision several periods long (and late: the policy is not asked instead). An episode can
-    # fall within a few dozen steps: several are pooled so that the counts below do not hang on one short one.
-    # B = 5 keeps a rollout step short (about 1.5 ms on a CPU whose mj_step takes 74 us, as one here did) so that a
-    # state that waited for the plan before it still plans several steps ahead within its deadline.
-    config = RunConfig(environment="Hopper", method="implant", budget=5, horizon=50, mode="realtime",
-                       deadline_ms=30.0, adaptive_horizon=False, preempt=False, max_episode_steps=150,
+    # Hopper at half real time has a 16 ms period; a 60 ms deadline with the full H=50 (no adaptive horizon, no
+    # preemption by newer states) makes every decision several periods long (and late: the policy is not asked
+    # instead): B=10, H=50 takes 65 ms where mj_step takes 32 us, 150 ms where it takes 74 us (two CPUs this ran
+    # on). Half real time leaves the in-process simulator room on the slower one (at full speed it kept 0.4-0.65 of
+    # real time there, 0.8-0.9 on the faster). An episode can fall within a few dozen steps: several are pooled so
+    # that the counts below do not hang on one short one.
+    config = RunConfig(environment="Hopper", method="implant", budget=10, horizon=50, mode="realtime",
+                       real_time_factor=0.5, deadline_ms=60.0, adaptive_horizon=False, preempt=False,
+                       max_episode_steps=150,
                        output=str(tmp_path / "run"), nodes={"planner": {"degrade_when_late": False}},
                        perturbation=PerturbationConfig(kind="none"))
     with InProcessStack(config, domain_id=next_domain_id()) as stack:
@@ -71,23 +73,24 @@ def test_a_planner_slower_than_the_period_drives_the_simulator_with_its_newest_a
     # in progress, and its deadline runs meanwhile), so only the fact is asserted: later rows are applied too.
     assert followed >= 3, f"between commands the simulator follows the plan: lags {lags}, rows {lengths}"
     ages = np.array([m.action_age for m in held])
-    assert np.median(ages) >= 3, f"30 ms decisions at an 8 ms period: ages {np.bincount(ages)}"
+    assert np.median(ages) >= 3, f"60 ms decisions at a 16 ms period: ages {np.bincount(ages)}"
     assert np.mean([d.compensated_steps > 0 for d in decisions.values()]) > 0.5, "latency compensation engaged"
     timing = report(recording)["timing"]
-    # A simulator that waited for each 30 ms decision would run at about 0.27. In one process the planning thread
-    # and the simulator's timer share the interpreter, and the bag's receive times jitter: ticks come late, the more
-    # so the slower the CPU (0.8-0.9 where mj_step takes 32 us, 0.45-0.65 on one that takes 74 us).
-    assert timing["achieved_real_time_factor"] > 0.4, timing
+    # A simulator that waited for each 60 ms decision would run at about 0.27 of its rate. In one process the
+    # planning thread and the simulator's timer share the interpreter, and the bag's receive times jitter: a few
+    # ticks come late.
+    assert timing["achieved_real_time_factor"] > 0.75 * 0.5, timing
     assert timing["steps_without_after_the_first_decision"] == 0
 
 
 @pytest.mark.timeout(300)
 def test_the_realtime_planner_answers_every_state_once_within_its_deadline(tmp_path):
     bundle = ModelBundle.random("HalfCheetah", seed=1, kind="gail").save(tmp_path / "bundle")
-    # HalfCheetah's period is 50 ms: a deadline of 0.7 of it is 35 ms, and B=20, H=50 would take about that long
-    # on two cores, so the adaptive horizon has to cut it.
-    config = RunConfig(environment="HalfCheetah", bundle=str(bundle), method="implant", budget=20, horizon=50,
-                       mode="realtime", max_episode_steps=60, output=str(tmp_path / "run"),
+    # HalfCheetah at half real time has a 100 ms period: a deadline of 0.7 of it is 70 ms, and B=20, H=150 would
+    # take longer on two cores (90 ms where mj_step takes 11 us, 200 where it takes 25 us), so the adaptive horizon
+    # has to cut it. Half real time leaves the in-process simulator room on the slower CPU.
+    config = RunConfig(environment="HalfCheetah", bundle=str(bundle), method="implant", budget=20, horizon=150,
+                       mode="realtime", real_time_factor=0.5, max_episode_steps=60, output=str(tmp_path / "run"),
                        nodes={"planner": {"deadline_fraction": 0.7}},
                        perturbation=PerturbationConfig(kind="none"))
     with InProcessStack(config, domain_id=next_domain_id()) as stack:
@@ -100,14 +103,14 @@ def test_the_realtime_planner_answers_every_state_once_within_its_deadline(tmp_p
     assert len(answered) == len(set(answered)), "each state is answered once"
     assert len(answered) >= 0.95 * len(states), sorted(set(states) - set(answered))
     deadline = decisions[0].deadline_ms
-    assert deadline == pytest.approx(35.0)
+    assert deadline == pytest.approx(70.0)
     # The first decisions measure what a rollout step costs (the adaptive horizon starts from the warm-up's guess).
     # After them a plan can still overrun when another thread of the process holds the interpreter at its deadline
-    # check (1 of 60 where mj_step takes 32 us, 2-3 where it takes 74 us); the full H = 50 would overrun every time.
+    # check; the full H = 150 would overrun every time.
     late = [(i, m.planning_time_ms) for i, m in enumerate(decisions) if m.planning_time_ms > deadline + 5.0]
     assert len([i for i, _ in late if i >= 5]) <= 0.1 * len(decisions), f"published past the deadline: {late}"
-    assert all(m.planning_time_ms < deadline + 50.0 for m in decisions[5:]), "none a period late"
-    assert min(m.horizon_started for m in decisions[5:]) < 50, "the adaptive horizon fits the plan in the deadline"
+    assert all(m.planning_time_ms < deadline + 100.0 for m in decisions[5:]), "none a period late"
+    assert min(m.horizon_started for m in decisions[5:]) < 150, "the adaptive horizon fits the plan in the deadline"
 
 
 def test_latency_compensation_predicts_through_the_actions_in_flight():

@@ -181,6 +181,8 @@ def bounds_text(spec: ParameterSpec) -> str:
     bounds = []
     if spec.choices:
         bounds.append("one of " + ", ".join(c or "''" for c in spec.choices))
+    if spec.accepted:
+        bounds.append(spec.accepted)
     if spec.low is not None:
         bounds.append(f">= {spec.low:g}" + (f", <= {spec.high:g}" if spec.high is not None else ""))
     return f" ({'; '.join(bounds)})" if bounds else ""

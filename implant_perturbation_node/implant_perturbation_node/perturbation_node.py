@@ -20,7 +20,7 @@ from implant_core.perturbations import KINDS, PerturbationConfig, Perturber
 from implant_msgs.msg import ActionCommand, AppliedPerturbation, NuisanceFeatures, StatePerturbation
 from implant_ros import topics
 from implant_ros.conversions import (
-    ROS_ENV_NAMES,
+    ROS_ENVIRONMENTS,
     dt_ns,
     make_action_command,
     ns_from_time,
@@ -34,8 +34,8 @@ from implant_ros.qos import LOOP_QOS, STATE_QOS
 from implant_ros.runner import run_node
 
 PARAMETERS = [
-    ParameterSpec("environment", "Hopper", f"the environment of the simulator: {', '.join(ROS_ENV_NAMES)}, or a "
-                  "task file's path", accepts=ros_environment_problem),
+    ParameterSpec("environment", "Hopper", "the environment of the simulator", accepts=ros_environment_problem,
+                  accepted=ROS_ENVIRONMENTS),
     ParameterSpec("kind", "none", "what to inject (changeable at run time)", choices=KINDS, reconfigure=False),
     ParameterSpec("sigma", 0.0, "noise standard deviation for motor and transition noise", low=0.0,
                   reconfigure=False),

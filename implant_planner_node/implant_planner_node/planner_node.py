@@ -41,7 +41,7 @@ from implant_core.realtime import (
 from implant_msgs.msg import ActionCommand, EpisodeStep, NuisanceFeatures, PlannerDiagnostics
 from implant_ros import topics
 from implant_ros.conversions import (
-    ROS_ENV_NAMES,
+    ROS_ENVIRONMENTS,
     dt_ns,
     make_action_command,
     ns_from_time,
@@ -59,8 +59,8 @@ MODES = ("lockstep", "realtime")
 
 PARAMETERS = [
     ParameterSpec("bundle", "", "model bundle folder (models/<env>/<agent>); required"),
-    ParameterSpec("environment", "", f"environment the bundle must be for ({', '.join(ROS_ENV_NAMES)}, or a task "
-                  "file's path; '' = the bundle's)", accepts=lambda v: None if v == "" else ros_environment_problem(v)),
+    ParameterSpec("environment", "", "environment the bundle must be for ('' = the bundle's)",
+                  accepts=lambda v: None if v == "" else ros_environment_problem(v), accepted=ROS_ENVIRONMENTS),
     ParameterSpec("method", "implant", "decision method", choices=METHODS),
     ParameterSpec("budget", 0, "B, candidate first actions (0 = the paper's default for the environment)", low=0),
     ParameterSpec("horizon", -1, "H, rollout steps (-1 = the paper's default; 0 = value only)", low=-1),

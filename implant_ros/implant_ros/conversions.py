@@ -34,6 +34,8 @@ def carried_by_joint_states(env: Environment) -> str | None:
 
 # The shipped environments the nodes run: those whose whole state a JointState carries.
 ROS_ENV_NAMES: tuple[str, ...] = tuple(n for n in ENV_NAMES if carried_by_joint_states(Environment.named(n)) is None)
+# In words, for the nodes' environment parameters.
+ROS_ENVIRONMENTS = f"one of {', '.join(ROS_ENV_NAMES)}, or a task file's path (docs/your-robot.md)"
 
 
 def ros_environment_problem(value: object) -> str | None:

@@ -48,6 +48,7 @@ class ParameterSpec:
     :param reconfigure: read at configure, so a change while configured is refused (False: applied at once).
     :param accepts: where the accepted values are no fixed list (an environment: a shipped name or a task file),
         a function that says why a value is refused, or None.
+    :param accepted: what ``accepts`` accepts, in words (for ``ros2 param describe`` and the params file).
     """
 
     name: str
@@ -58,11 +59,14 @@ class ParameterSpec:
     choices: tuple[str, ...] = ()
     reconfigure: bool = True
     accepts: Callable[[Any], str | None] | None = field(default=None, compare=False)
+    accepted: str = ""
 
     def descriptor(self) -> ParameterDescriptor:
         constraints = []
         if self.choices:
             constraints.append(f"one of {', '.join(self.choices)}")
+        if self.accepted:
+            constraints.append(self.accepted)
         if self.reconfigure:
             constraints.append("read at configure: a change needs deactivate, cleanup, configure")
         descriptor = ParameterDescriptor(name=self.name, description=self.description,

@@ -46,7 +46,7 @@ from implant_msgs.msg import ActionCommand, EpisodeStep, StatePerturbation
 from implant_msgs.srv import ResetEpisode, StepSimulation
 from implant_ros import topics
 from implant_ros.conversions import (
-    ROS_ENV_NAMES,
+    ROS_ENVIRONMENTS,
     check_action,
     dt_ns,
     joint_state_from_state,
@@ -295,8 +295,8 @@ class RealtimeStepper:
 
 
 PARAMETERS = [
-    ParameterSpec("environment", "Hopper", f"the environment to simulate: {', '.join(ROS_ENV_NAMES)}, or a task "
-                  "file's path (docs/your-robot.md)", accepts=ros_environment_problem),
+    ParameterSpec("environment", "Hopper", "the environment to simulate", accepts=ros_environment_problem,
+                  accepted=ROS_ENVIRONMENTS),
     ParameterSpec("seed", 0, "seed of the first episode's initial state (later episodes continue it)", low=0),
     ParameterSpec("mode", "lockstep", "lockstep (step once per command) or realtime (wall-clock rate)", choices=MODES),
     ParameterSpec("real_time_factor", 1.0, "realtime mode: sim seconds per wall second", *REAL_TIME_FACTOR_RANGE),

@@ -24,4 +24,4 @@ reset:
   noise_scale: 0.1
   qvel_noise: normal
 planning: {budget: 20, horizon: 10}   # not the paper's (it has no Ant): H * dt = 0.5 s, as Hopper's 50 * 0.008 s
-nuisance: {velocity_threshold: 2.0}
+nuisance: {velocity_threshold: 2.0}   # ours, not yet checked against an Ant expert (#30 item 5)

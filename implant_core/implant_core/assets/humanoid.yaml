@@ -27,4 +27,4 @@ reset:
   noise_scale: 0.01
   qvel_noise: uniform
 planning: {budget: 20, horizon: 10}   # not the paper's (it has no Humanoid): H * dt = 0.15 s
-nuisance: {velocity_threshold: 1.0}
+nuisance: {velocity_threshold: 1.0}   # ours, not checked against an expert (none trained here)

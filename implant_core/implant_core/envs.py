@@ -417,6 +417,9 @@ def environment_spec(name: str | EnvSpec) -> EnvSpec:
         return ENV_SPECS[name]
     if name in _USER_SPECS:
         return _USER_SPECS[name]
+    for spec in _USER_SPECS.values():  # a reference handed on (an absolute path) of a task file loaded already
+        if spec.task_file == name:
+            return spec
     reference = canonical_env_name(name)
     if reference in ENV_SPECS:
         return ENV_SPECS[reference]

@@ -36,6 +36,17 @@ def test_direct_episode_equals_the_lockstep_run_through_the_nodes(tmp_path, kind
     assert direct.episode_return == through_nodes.episode_return
 
 
+@pytest.fixture(scope="module", autouse=True)
+def no_ray_left_behind():
+    """run_sweep starts a local Ray in this process; its workers would idle beside every later test (and take
+    time from the real-time ones): shut it down with this module."""
+    yield
+    import ray
+
+    if ray.is_initialized():
+        ray.shutdown()
+
+
 @pytest.fixture
 def models(tmp_path):
     root = tmp_path / "models" / "hopper"

@@ -82,20 +82,12 @@ def export_expert(run: str | Path, out: str | Path, checkpoint: str = "best", ev
     return result
 
 
-def demos(expert: str | Path | None, out: str | Path, episodes: int = 10, seed: int = 1000, command: str = "",
-          from_bags: list[str] | None = None, environment: str | None = None):
-    """Whole trajectories of an expert bundle, or of recorded runs (``from_bags``), stored as a demonstrations
-    file."""
+def demos(expert: str | Path, out: str | Path, episodes: int = 10, seed: int = 1000, command: str = ""):
+    """Whole trajectories of an expert bundle, stored as a demonstrations file."""
     from implant_core.bundle import ModelBundle
-    from implant_training.demos import demonstrations_from_recordings, record_demonstrations
+    from implant_training.demos import record_demonstrations
 
-    if from_bags:
-        try:
-            recorded = demonstrations_from_recordings(from_bags, environment)
-        except ValueError as error:
-            raise UsageError(str(error)) from None
-    else:
-        recorded = record_demonstrations(ModelBundle.load(expert), episodes, seed)
+    recorded = record_demonstrations(ModelBundle.load(expert), episodes, seed)
     recorded.save(Path(out))
     print(f"{out}: {len(recorded.episode_returns)} trajectories, returns {recorded.episode_returns.round(1)}")
     return recorded

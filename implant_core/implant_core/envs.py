@@ -439,6 +439,11 @@ def environment_reference(spec: EnvSpec) -> str:
     return spec.name if ENV_SPECS.get(spec.name) == spec else spec.task_file
 
 
+def _clip(x: np.ndarray, low, high) -> np.ndarray:
+    """np.clip's result, without its wrapper's overhead (the planner clips every rollout step)."""
+    return np.minimum(np.maximum(x, low), high)
+
+
 def _within(x: np.ndarray, bounds: tuple[float, float], closed: bool) -> np.ndarray:
     low, high = bounds
     if closed:
@@ -601,7 +606,7 @@ class Environment:
         for feature in self._observed_data:
             rows = np.asarray(getattr(data, feature.field))[feature.from_row:].ravel()
             if feature.clip is not None:
-                rows = np.minimum(np.maximum(rows, feature.clip[0]), feature.clip[1])  # np.clip's result
+                rows = _clip(rows, *feature.clip)
             parts.append(rows)
         return np.concatenate(parts) if parts else np.zeros(0)
 
@@ -610,7 +615,7 @@ class Environment:
         qvel, then the MjData features of the step that reached it (:meth:`data_features`; needed when the task
         observes any, as Ant its contact forces)."""
         clip = self.spec.qvel_clip
-        velocity = qvel if clip is None else np.minimum(np.maximum(qvel, -clip), clip)
+        velocity = qvel if clip is None else _clip(qvel, -clip, clip)
         if not self.data_dim:
             return np.concatenate((qpos[..., self._observed_qpos], velocity), axis=-1)
         if features is None or np.shape(features)[-1] != self.data_dim:
@@ -672,7 +677,7 @@ class Environment:
             raise ValueError(f"{self.name}'s reward has a contact cost: pass contact_forces= (cfrc_ext)")
         forces = np.asarray(contact_forces)
         if spec.contact_force_range is not None:
-            forces = np.minimum(np.maximum(forces, spec.contact_force_range[0]), spec.contact_force_range[1])
+            forces = _clip(forces, *spec.contact_force_range)
         contact_cost = spec.contact_cost_weight * np.sum(np.square(forces), axis=(-2, -1))
         if spec.contact_cost_max is not None:
             contact_cost = np.minimum(contact_cost, spec.contact_cost_max)
@@ -692,7 +697,7 @@ class Environment:
 
     def clip_action(self, action: np.ndarray) -> np.ndarray:
         """Clip an action to the actuators' control range."""
-        return np.minimum(np.maximum(action, self.action_low), self.action_high)  # np.clip, without its wrapper
+        return _clip(action, self.action_low, self.action_high)
 
     def forward_velocity(self, qvel: np.ndarray) -> np.ndarray:
         """Root forward velocity of a state (what the state-nuisance flag thresholds).

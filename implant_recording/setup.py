@@ -26,5 +26,9 @@ setup(
             "implant_foxglove_bridge = implant_recording.bridge:main",
             "implant-bag = implant_recording.cli:main",
         ],
+        # implant-train demos --from-bag finds the bag reader here (training does not import ROS).
+        "implant.demonstration_readers": [
+            "mcap = implant_recording.demonstrations:demonstrations_from_recordings",
+        ],
     },
 )

@@ -3,6 +3,7 @@
     implant-train expert --env Hopper --out training_runs/hopper_expert          # SAC, resumable
     implant-train export-expert --run training_runs/hopper_expert --out models/hopper/expert
     implant-train demos --expert models/hopper/expert --out models/hopper/demos.npz
+    implant-train demos --from-bag runs/teleop1/run.mcap runs/teleop2/run.mcap --out models/hopper/demos.npz
     implant-train bc --demos models/hopper/demos.npz --out models/hopper/bc [--dropout 0.2]
     implant-train gail --demos models/hopper/demos.npz --run training_runs/hopper_gail --out models/hopper/gail
         [--expert-noise 0.05] [--nuisance action|state]
@@ -36,7 +37,8 @@ def _export_expert(args: argparse.Namespace) -> None:
 def _demos(args: argparse.Namespace) -> None:
     from implant_training import stages
 
-    stages.demos(args.expert, args.out, args.episodes, args.seed, command=args.invocation)
+    stages.demos(args.expert, args.out, args.episodes, args.seed, command=args.invocation, from_bags=args.from_bag,
+                 environment=args.env)
 
 
 def _bc(args: argparse.Namespace) -> None:
@@ -94,8 +96,14 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--eval-episodes", type=int, default=10)
     export.set_defaults(func=_export_expert)
 
-    demos = sub.add_parser("demos", help="roll out an expert bundle and store whole trajectories")
-    demos.add_argument("--expert", required=True, help="expert model bundle")
+    demos = sub.add_parser("demos", help="roll out an expert bundle, or read recorded runs, and store whole "
+                                         "trajectories")
+    source = demos.add_mutually_exclusive_group(required=True)
+    source.add_argument("--expert", help="expert model bundle")
+    source.add_argument("--from-bag", nargs="+", metavar="MCAP", help="recorded runs of the stack (implant-run's "
+                        "run.mcap): their whole episodes, whatever drove the robot")
+    demos.add_argument("--env", type=arguments.environment, help="with --from-bag: the robot the recordings must "
+                       "be of (a task file's path for a robot of the user's)")
     demos.add_argument("--episodes", type=int, default=10)
     demos.add_argument("--seed", type=int, default=1000)
     demos.add_argument("--out", required=True, help=".npz file")

@@ -82,12 +82,20 @@ def export_expert(run: str | Path, out: str | Path, checkpoint: str = "best", ev
     return result
 
 
-def demos(expert: str | Path, out: str | Path, episodes: int = 10, seed: int = 1000, command: str = ""):
-    """Whole trajectories of an expert bundle, stored as a demonstrations file."""
+def demos(expert: str | Path | None, out: str | Path, episodes: int = 10, seed: int = 1000, command: str = "",
+          from_bags: list[str] | None = None, environment: str | None = None):
+    """Whole trajectories of an expert bundle, or of recorded runs (``from_bags``), stored as a demonstrations
+    file."""
     from implant_core.bundle import ModelBundle
-    from implant_training.demos import record_demonstrations
+    from implant_training.demos import demonstrations_from_bags, record_demonstrations
 
-    recorded = record_demonstrations(ModelBundle.load(expert), episodes, seed)
+    if from_bags:
+        try:
+            recorded = demonstrations_from_bags(from_bags, environment)
+        except ValueError as error:
+            raise UsageError(str(error)) from None
+    else:
+        recorded = record_demonstrations(ModelBundle.load(expert), episodes, seed)
     recorded.save(Path(out))
     print(f"{out}: {len(recorded.episode_returns)} trajectories, returns {recorded.episode_returns.round(1)}")
     return recorded
@@ -97,7 +105,7 @@ def training_set(demos_path: str | Path, variant: str, trajectories: int, every:
     """(environment, observations, actions) of the demonstrations, as BC and GAIL train on them.
 
     :raises UsageError: for a file that is not demonstrations, or too few trajectories in it."""
-    from implant_training.demos import Demonstrations
+    from implant_core.demonstrations import Demonstrations
 
     try:
         loaded = Demonstrations.load(Path(demos_path))

@@ -28,6 +28,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/EpisodeStep.msg"
   "msg/NuisanceFeatures.msg"
   "msg/PlannerDiagnostics.msg"
+  "msg/StateComplement.msg"
   "msg/StatePerturbation.msg"
   "srv/ManageLifecycleNodes.srv"
   "srv/ResetEpisode.srv"

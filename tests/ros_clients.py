@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from implant_msgs.msg import ActionCommand, EpisodeStep, StatePerturbation
+from implant_msgs.msg import ActionCommand, EpisodeStep, StateComplement, StatePerturbation
 from implant_ros import topics
 from implant_ros.conversions import make_action_command, ns_from_time
 from implant_ros.qos import CLOCK_QOS, LOOP_QOS, STATE_QOS
@@ -22,7 +23,11 @@ class SimClient(Node):
         self.states: list[JointState] = []
         self.steps: list[EpisodeStep] = []
         self.clock: list[int] = []
+        self.odometry: list[Odometry] = []
+        self.complements: list[StateComplement] = []
         self.create_subscription(JointState, topics.JOINT_STATES, self.states.append, STATE_QOS)
+        self.create_subscription(Odometry, topics.ODOMETRY, self.odometry.append, STATE_QOS)
+        self.create_subscription(StateComplement, topics.STATE_COMPLEMENT, self.complements.append, STATE_QOS)
         self.create_subscription(EpisodeStep, topics.EPISODE_STEP, self.steps.append, LOOP_QOS)
         self.create_subscription(Clock, topics.CLOCK, lambda m: self.clock.append(ns_from_time(m.clock)), CLOCK_QOS)
         self.command_pub = self.create_publisher(ActionCommand, topics.SIM_ACTION, LOOP_QOS)

@@ -46,7 +46,7 @@ def filled(msg_type, rng: np.random.Generator):
 
 def test_every_interface_is_listed_in_the_package():
     modules = {m.name for m in pkgutil.iter_modules(implant_msgs.msg.__path__)}
-    assert len(MESSAGE_TYPES) == len([m for m in modules if m.startswith("_")]) == 6
+    assert len(MESSAGE_TYPES) == len([m for m in modules if m.startswith("_")]) == 7
     assert {t.__name__ for t in SERVICE_TYPES} == {"ManageLifecycleNodes", "ResetEpisode", "StepSimulation"}
 
 

@@ -12,8 +12,18 @@ from std_srvs.srv import SetBool
 from implant_core.envs import Environment, Simulation
 from implant_msgs.srv import ResetEpisode, StepSimulation
 from implant_ros import topics
-from implant_ros.conversions import ROS_ENV_NAMES, dt_ns, joint_state_from_state, ns_from_time, state_from_joint_state
+from implant_ros.conversions import (
+    ROS_ENV_NAMES,
+    dt_ns,
+    features_from_complement,
+    joint_state_from_state,
+    ns_from_time,
+    ros_environment_problem,
+    state_from_joint_state,
+    state_from_messages,
+)
 from implant_ros.managed import ParameterError, bring_up
+from implant_ros.state_assembly import needs_complement
 from implant_sim_node.sim_node import SimNode
 from tests.conftest import call_service, spin_until
 from tests.ros_clients import SimClient
@@ -55,9 +65,35 @@ def test_lockstep_200_steps_match_the_direct_run_bit_for_bit(executor, ros_conte
             direct.reset()
         expected.append((direct.qpos, direct.qvel))
     assert len(client.states) == 201, "exactly one state per command, none skipped or doubled"
+    # Every state's other parts, with its stamp (a part whose subscriber joined late is sent again).
+    parts = (201 if env.free_joints else 0, 201 if needs_complement(env) else 0)
+    spin_until(executor, lambda: (len({ns_from_time(m.header.stamp) for m in client.odometry}),
+                                  len({ns_from_time(m.header.stamp) for m in client.complements})) >= parts,
+               timeout=3)
+    odometry = {ns_from_time(m.header.stamp): m for m in client.odometry}
+    complements = {ns_from_time(m.header.stamp): m for m in client.complements}
+    assert (len(odometry), len(complements)) == parts
+    # With the complement, a floating base comes back to the bit; from the odometry (REP 105: the twist in the
+    # body's frame) its linear velocity comes back to rounding.
+    linear = [d for f in env.free_joints for d in range(f.dof_address, f.dof_address + 3)]
     for t, (msg, (qpos, qvel)) in enumerate(zip(client.states, expected)):
-        got_qpos, got_qvel = state_from_joint_state(env, msg)
+        stamp = ns_from_time(msg.header.stamp)
+        assert msg.name == list(env.scalar_joints)
+        got_qpos, got_qvel = state_from_messages(env, msg, complement=complements.get(stamp))
         assert np.array_equal(got_qpos, qpos) and np.array_equal(got_qvel, qvel), f"state {t} differs"
+        if env.free_joints:
+            odometry_qpos, odometry_qvel = state_from_messages(env, msg, odometry=odometry[stamp])
+            assert odometry[stamp].header.frame_id == "world" and odometry[stamp].child_frame_id == "torso"
+            assert np.array_equal(odometry_qpos, qpos) and np.array_equal(np.delete(odometry_qvel, linear),
+                                                                          np.delete(qvel, linear))
+            np.testing.assert_allclose(odometry_qvel[linear], qvel[linear], rtol=1e-14, atol=1e-15, err_msg=str(t))
+    if env.data_dim:  # the observed rows of each state, as the direct run's simulator read them
+        direct.reset(seed=11)
+        for t, action in enumerate(actions[:40]):
+            stamp = ns_from_time(client.states[t].header.stamp)
+            assert np.array_equal(features_from_complement(env, complements[stamp]), direct.data_features()), t
+            if direct.step(action).terminated:
+                break
 
     stamps = [ns_from_time(m.header.stamp) for m in client.states]
     assert all(b > a for a, b in zip(stamps, stamps[1:])), "state stamps strictly increase"
@@ -189,7 +225,7 @@ def test_command_joint_order_parameter(executor, ros_context):
     assert list(client.steps[-1].action) == [0.3, 0.2, 0.1]
 
 
-@pytest.mark.parametrize("parameter,value", [("environment", "Ant"), ("environment", "Pendulum"), ("mode", "fast"),
+@pytest.mark.parametrize("parameter,value", [("environment", "Pendulum"), ("mode", "fast"),
                                              ("real_time_factor", 0.0), ("max_episode_steps", 0),
                                              ("command_joints", ["a", "b", "c"])])
 def test_bad_parameters_stop_the_node_with_a_message_naming_them(ros_context, parameter, value):
@@ -289,10 +325,22 @@ def test_a_stamped_command_with_a_malformed_plan_is_rejected_and_nothing_else_ch
     assert spin_until(executor, lambda: sim.counters["steps"] > 0)
 
 
-def test_an_environment_a_joint_state_cannot_carry_is_refused_with_the_reason():
-    """Ant's free joint and contact forces do not fit a JointState: the conversions say so rather than send a
-    message whose names and positions disagree."""
-    ant = Environment("Ant")
-    assert "Ant" not in ROS_ENV_NAMES and set(ROS_ENV_NAMES) == {"Hopper", "HalfCheetah", "Walker2d"}
-    with pytest.raises(ValueError, match="free or ball joint: its pose needs sim/odometry"):
-        joint_state_from_state(ant, ant.init_qpos, ant.init_qvel, None, 0)
+def test_a_robot_the_messages_cannot_carry_is_refused_with_the_reason(tmp_path, ros_context):
+    """Ant and Humanoid (a floating base: sim/odometry) go through the nodes; a ball joint has no message yet: the
+    conversions and the nodes' parameters say so rather than send a state that leaves it out."""
+    from tests.test_your_robot import write_robot
+
+    assert {"Ant", "Humanoid"} <= set(ROS_ENV_NAMES)
+    xml = tmp_path / "robot" / "inchworm.xml"
+    task = write_robot(tmp_path / "robot", "BallTail")
+    xml.write_text(xml.read_text().replace(
+        '      <body name="front_leg"',
+        '      <body name="tail" pos="0.3 0 0.05"><joint name="tail_ball" type="ball" limited="false"/>'
+        '<geom name="tail_geom" type="sphere" size="0.03"/></body>\n      <body name="front_leg"'))
+    robot = Environment.named(str(task))
+    assert robot.ball_joints == ("tail_ball",)
+    with pytest.raises(ValueError, match="has ball joints \\(tail_ball\\), which no message of the nodes carries"):
+        joint_state_from_state(robot, robot.init_qpos, robot.init_qvel, None, 0)
+    assert "not through the nodes: BallTail has ball joints" in ros_environment_problem(str(task))
+    with pytest.raises(ParameterError, match="tail_ball"):
+        bring_up(SimNode(context=ros_context, parameter_overrides=[Parameter("environment", value=str(task))]))

@@ -39,12 +39,14 @@ __all__ = ["NODE_NAMES", "EpisodeResult", "InProcessStack", "LifecycleError", "N
 from implant_bringup.run_config import RunConfig, run_domain_id, run_metadata
 from implant_bringup.schema import NODE_NAMES, RUN_SETTINGS, node_specs, run_roles
 from implant_core.bundle import ModelBundle
+from implant_core.envs import Environment
 from implant_msgs.msg import EpisodeStep, PlannerDiagnostics
 from implant_msgs.srv import ManageLifecycleNodes, ResetEpisode
 from implant_ros import topics
 from implant_ros.executor import LeanExecutor, tighten_timer_slack
 from implant_ros.managed import check_parameters
 from implant_ros.qos import DIAGNOSTICS_QOS, LOOP_QOS
+from implant_ros.state_assembly import needs_complement
 from implant_ros.tap import TAP_SUFFIX, Tap
 
 
@@ -96,12 +98,19 @@ def expected_connections(config: RunConfig) -> dict[str, set[str]]:
         topics.STATE_PERTURBATION: {"implant_sim"},
         topics.EPISODE_STEP: {MONITOR_NAME + TAP_SUFFIX},  # a terminal step the monitor never saw would hang a run
     }
-    variant = ModelBundle.load(config.bundle).variant.value
-    if variant != "plain":
+    bundle = ModelBundle.load(config.bundle)
+    if bundle.variant.value != "plain":
         expected[topics.NUISANCE_FEATURES] = {"implant_planner"}
+    # The rest of a state where the robot has it: a floating base, observed MjData rows.
+    env = Environment.named(bundle.environment)
+    state_parts = ([topics.ODOMETRY] if env.free_joints else []) + ([topics.STATE_COMPLEMENT] if needs_complement(env)
+                                                                   else [])
+    if needs_complement(env):
+        expected[topics.STATE_COMPLEMENT] = {"implant_planner", "implant_perturbation"}
     if config.record:
-        for topic in (topics.JOINT_STATES, topics.PLANNER_ACTION, topics.SIM_ACTION, topics.STATE_PERTURBATION,
-                      topics.EPISODE_STEP, topics.PLANNER_DIAGNOSTICS, topics.APPLIED_PERTURBATION, topics.CLOCK):
+        for topic in (topics.JOINT_STATES, *state_parts, topics.PLANNER_ACTION, topics.SIM_ACTION,
+                      topics.STATE_PERTURBATION, topics.EPISODE_STEP, topics.PLANNER_DIAGNOSTICS,
+                      topics.APPLIED_PERTURBATION, topics.CLOCK):
             expected.setdefault(topic, set()).add(NODE_NAMES["recorder"] + TAP_SUFFIX)
     if config.foxglove and config.wait_for_viewer:  # the bridge subscribes to what a client watches
         for topic in (topics.JOINT_STATES, topics.ROBOT_MARKERS) if config.markers else (topics.JOINT_STATES,):

@@ -2,7 +2,7 @@
 # Use with: implant_sim_node --ros-args --params-file defaults.yaml (each node reads its own section).
 implant_sim:
   ros__parameters:
-    environment: "Hopper"  # the environment to simulate (one of Hopper, HalfCheetah, Walker2d, or a task file's path (docs/your-robot.md))
+    environment: "Hopper"  # the environment to simulate (one of Hopper, HalfCheetah, Walker2d, Ant, Humanoid, or a task file's path (docs/your-robot.md))
     seed: 0  # seed of the first episode's initial state (later episodes continue it) (>= 0)
     mode: "lockstep"  # lockstep (step once per command) or realtime (wall-clock rate) (one of lockstep, realtime)
     real_time_factor: 1.0  # realtime mode: sim seconds per wall second (>= 0.001, <= 1000)
@@ -19,7 +19,7 @@ implant_sim:
     diagnostics_period: 1.0  # seconds between /diagnostics messages (>= 0.01)
 implant_perturbation:
   ros__parameters:
-    environment: "Hopper"  # the environment of the simulator (one of Hopper, HalfCheetah, Walker2d, or a task file's path (docs/your-robot.md))
+    environment: "Hopper"  # the environment of the simulator (one of Hopper, HalfCheetah, Walker2d, Ant, Humanoid, or a task file's path (docs/your-robot.md))
     kind: "none"  # what to inject (changeable at run time) (one of none, motor, transition, action_nuisance, state_nuisance)
     sigma: 0.0  # noise standard deviation for motor and transition noise (>= 0)
     threshold: -1.0  # forward velocity of the state-nuisance flag (-1 = the environment's)
@@ -32,7 +32,7 @@ implant_perturbation:
 implant_planner:
   ros__parameters:
     bundle: ""  # model bundle folder (models/<env>/<agent>); required
-    environment: ""  # environment the bundle must be for ('' = the bundle's) (one of Hopper, HalfCheetah, Walker2d, or a task file's path (docs/your-robot.md))
+    environment: ""  # environment the bundle must be for ('' = the bundle's) (one of Hopper, HalfCheetah, Walker2d, Ant, Humanoid, or a task file's path (docs/your-robot.md))
     method: "implant"  # decision method (one of implant, policy, reward_only, expert)
     budget: 0  # B, candidate first actions (0 = the paper's default for the environment) (>= 0)
     horizon: -1  # H, rollout steps (-1 = the paper's default; 0 = value only) (>= -1)

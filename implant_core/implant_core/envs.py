@@ -46,6 +46,20 @@ class TaskFileError(ValueError):
 
 
 @dataclass(frozen=True)
+class FreeJoint:
+    """A free joint: its body moves as a rigid body of its own (a floating base, when its parent is the world);
+    its qpos entries from ``qpos_address`` are the body's position and orientation (w, x, y, z) in its parent's
+    frame, its qvel entries from ``dof_address`` the linear velocity in that frame and the angular velocity in the
+    body's own frame (MuJoCo's convention)."""
+
+    joint: str
+    body: str
+    on_world: bool
+    qpos_address: int
+    dof_address: int
+
+
+@dataclass(frozen=True)
 class HealthyRange:
     """One interval a healthy state keeps (open unless ``closed``): a qpos entry (by name: the joint's for a
     1-dof joint, ``<joint>:z`` and so on for a free or ball joint), or every entry of ``concat(qpos, qvel)`` from
@@ -500,6 +514,20 @@ class Environment:
         # JointState carries such a state whole (a free joint's pose travels on odometry instead).
         self.one_dof_joints: bool = (self.model.njnt == self.nq == self.nv and all(
             int(self.model.jnt_qposadr[i]) == i for i in range(self.model.njnt)))
+        # The same state split by kind of joint: the 1-dof slides and hinges (a JointState's joints) with their
+        # qpos and qvel entries, the free joints (a floating base: a pose and a twist) and the ball joints.
+        scalar = [j for j in range(self.model.njnt) if int(self.model.jnt_type[j]) not in _MULTI_DOF_NAMES]
+        self.scalar_joints: tuple[str, ...] = tuple(self.joint_names[j] for j in scalar)
+        self.scalar_qpos: np.ndarray = np.array([self.model.jnt_qposadr[j] for j in scalar], dtype=int)
+        self.scalar_qvel: np.ndarray = np.array([self.model.jnt_dofadr[j] for j in scalar], dtype=int)
+        self.free_joints: tuple[FreeJoint, ...] = tuple(
+            FreeJoint(self.joint_names[j], self.model.body(int(self.model.jnt_bodyid[j])).name,
+                      int(self.model.body_parentid[self.model.jnt_bodyid[j]]) == 0,
+                      int(self.model.jnt_qposadr[j]), int(self.model.jnt_dofadr[j]))
+            for j in range(self.model.njnt) if int(self.model.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_FREE))
+        self.ball_joints: tuple[str, ...] = tuple(
+            self.joint_names[j] for j in range(self.model.njnt)
+            if int(self.model.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_BALL))
         if self.nu != spec.actuators:
             raise TaskFileError(spec.task_file, "actuators", f"the task file says {spec.actuators}, "
                                                              f"{spec.xml_file} has {self.nu}")
@@ -560,10 +588,20 @@ class Environment:
                     raise TaskFileError(spec.task_file, f"termination.healthy[{i}].state_from",
                                         f"{r.state_from} is past the state's {self.nq + self.nv} entries")
                 self._healthy_state.append((r.state_from, (r.low, r.high), r.closed))
-        # The root's (x, z) in qpos: what the planner's candidate paths and the side views draw.
-        free = [j for j in range(self.model.njnt) if self.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
-        first = int(self.model.jnt_qposadr[free[0]]) if free else 0
-        self.root_xz_indices: tuple[int, int] = (first, first + 2) if free else (0, 1)
+        # The root's (x, z) in qpos: what the side views draw; (x, y, z), y absent for a planar robot: what the
+        # planner's candidate paths draw in 3D.
+        first = self.free_joints[0].qpos_address if self.free_joints else 0
+        self.root_xz_indices: tuple[int, int] = (first, first + 2) if self.free_joints else (0, 1)
+        self._root_xyz = np.array([first, first + 1, first + 2] if self.free_joints else [0, 0, 1], dtype=int)
+        self._root_has_y = bool(self.free_joints)
+
+    def root_position(self, qpos: np.ndarray) -> np.ndarray:
+        """The root's position (x, y, z) for a state's qpos (rows of states: rows of positions); a planar robot
+        moves in the x-z plane (y = 0)."""
+        position = np.asarray(qpos, dtype=np.float64)[..., self._root_xyz]
+        if not self._root_has_y:
+            position[..., 1] = 0.0
+        return position
 
     def _qpos_index(self, entry: str, key: str) -> int:
         """The index of a named qpos entry (a 1-dof joint's name, or ``<joint>:<part>``)."""

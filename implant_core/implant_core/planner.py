@@ -123,8 +123,8 @@ class Decision:
     simulated_steps: int = 0  # environment steps actually simulated (finished rollouts stop early)
     # The chosen candidate's actions over the horizon reached (first action included): what a warm start shifts.
     plan: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    # Each candidate's root (x, z) from the state over the steps simulated, (B, steps + 1, 2): what viewers draw.
-    root_paths: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))
+    # Each candidate's root (x, y, z) from the state over the steps simulated, (B, steps + 1, 3): what viewers draw.
+    root_paths: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
 
 
 class RolloutDynamics:
@@ -281,8 +281,7 @@ class Planner:
         alive = np.ones(budget, dtype=bool)
         # Rewards are scored in one call after the rollouts: keep each step's inputs and who was alive.
         step_obs, step_actions, step_alive = [], [], []
-        root = list(env.root_xz_indices)
-        roots = [np.broadcast_to(np.asarray(qpos, dtype=np.float64)[root], (budget, 2))]
+        roots = [np.broadcast_to(env.root_position(qpos), (budget, 3))]
         action = candidates
         steps = max(horizon, 1)
         simulated = 0
@@ -298,7 +297,7 @@ class Planner:
             simulated += int(alive.sum())
             unstable = dynamics.step(action, None if alive.all() else np.flatnonzero(alive).astype(np.int32))
             next_qpos, next_qvel = dynamics.qpos.copy(), dynamics.qvel.copy()
-            roots.append(next_qpos[:, root])
+            roots.append(env.root_position(next_qpos))
             obs = self._observe(next_qpos, next_qvel, action, dynamics.features)
             # The step that reaches a terminal state keeps its reward; nothing is added after it.
             alive &= ~(env.terminated(next_qpos, next_qvel) | unstable)

@@ -3,8 +3,12 @@
 # Used for transition noise; in lockstep the simulator applies an action and its perturbation together.
 std_msgs/Header header
 
-# Joint names the deltas refer to (any order; the simulator maps them by name, missing joints get no delta).
+# The qpos entries delta_position refers to, by name (any order; the simulator maps them by name, missing ones get
+# no delta): a slide or hinge joint's name, a free joint's <joint>:x, y, z, qw, qx, qy, qz.
 string[] joint_names
-# Deltas added to the joints' positions (qpos) and velocities (qvel).
+# The qvel entries delta_velocity refers to: empty when they are joint_names' (every joint a slide or hinge),
+# otherwise by name, a free joint's <joint>:vx, vy, vz, wx, wy, wz.
+string[] velocity_names
+# Deltas added to those positions (qpos) and velocities (qvel).
 float64[] delta_position
 float64[] delta_velocity

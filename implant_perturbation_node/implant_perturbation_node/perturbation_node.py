@@ -4,9 +4,10 @@ Action path: ``planner/action`` -> (motor noise) -> ``sim/action`` (``implant_ms
 same stamps). For every command it forwards it first publishes the ``sim/state_perturbation`` of the step the
 command is for (transition noise, or zeros), so a simulator run with ``expect_state_perturbation`` never waits for
 a perturbation that does not come, whatever the kind, also when the kind changes at run time. The noise of a
-command is drawn for the state it answers. On every ``joint_states`` message with a nuisance kind
-active it publishes that state's ``perturbation/nuisance`` features. Everything injected is also published on
-``perturbation/applied``. With kind ``none`` (or ``enabled`` false) commands are forwarded unchanged.
+command is drawn for the state it answers (``joint_states``, with ``sim/state_complement`` for a floating base). For
+every state, with a nuisance kind active, it publishes that state's ``perturbation/nuisance`` features.
+Everything injected is also published on ``perturbation/applied``. With kind ``none`` (or ``enabled`` false)
+commands are forwarded unchanged.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from sensor_msgs.msg import JointState
 from implant_core.envs import Environment
 from implant_core.observations import NUISANCE_MODES
 from implant_core.perturbations import KINDS, PerturbationConfig, Perturber
-from implant_msgs.msg import ActionCommand, AppliedPerturbation, NuisanceFeatures, StatePerturbation
+from implant_msgs.msg import ActionCommand, AppliedPerturbation, NuisanceFeatures, StateComplement, StatePerturbation
 from implant_ros import topics
 from implant_ros.conversions import (
     ROS_ENVIRONMENTS,
@@ -26,12 +27,12 @@ from implant_ros.conversions import (
     ns_from_time,
     parse_action_command,
     ros_environment_problem,
-    state_from_joint_state,
     time_from_ns,
 )
 from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec
 from implant_ros.qos import LOOP_QOS, STATE_QOS
 from implant_ros.runner import run_node
+from implant_ros.state_assembly import COMPLEMENT, JOINT_STATES, StateAssembler, needs_complement
 
 PARAMETERS = [
     ParameterSpec("environment", "Hopper", "the environment of the simulator", accepts=ros_environment_problem,
@@ -81,6 +82,9 @@ class PerturbationNode(ManagedNode):
         self.last_forwarded: tuple[int, int, ActionCommand, StatePerturbation | None] | None = None
         # Recent states by stamp: a step's noise is drawn for the state its command answers.
         self.states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.assembler = StateAssembler(self.env)
+        # Transition noise names the entries it perturbs: a free joint's qpos and qvel entries differ.
+        self.velocity_names = [] if self.env.qpos_names == self.env.qvel_names else list(self.env.qvel_names)
 
         self.command_pub = self.create_lifecycle_publisher(ActionCommand, topics.SIM_ACTION, LOOP_QOS)
         self.state_perturbation_pub = self.create_lifecycle_publisher(StatePerturbation, topics.STATE_PERTURBATION,
@@ -90,6 +94,9 @@ class PerturbationNode(ManagedNode):
         self.entities += [self.command_pub, self.state_perturbation_pub, self.nuisance_pub, self.applied_pub,
                           self.create_subscription(ActionCommand, topics.PLANNER_ACTION, self.on_action, LOOP_QOS),
                           self.create_subscription(JointState, topics.JOINT_STATES, self.on_joint_states, STATE_QOS)]
+        if needs_complement(self.env):
+            self.entities.append(self.create_subscription(StateComplement, topics.STATE_COMPLEMENT,
+                                                          self.on_state_complement, STATE_QOS))
         self.get_logger().info(f"{self.env.name}: {self._describe(self.perturber.config)}")
 
     def cleanup(self) -> None:
@@ -165,7 +172,8 @@ class PerturbationNode(ManagedNode):
     def _publish_state_perturbation(self, stamp: int, dqpos: np.ndarray, dqvel: np.ndarray) -> StatePerturbation:
         perturbation = StatePerturbation()
         perturbation.header.stamp = time_from_ns(stamp)
-        perturbation.joint_names = list(self.env.joint_names)
+        perturbation.joint_names = list(self.env.qpos_names)
+        perturbation.velocity_names = self.velocity_names
         perturbation.delta_position = dqpos.tolist()
         perturbation.delta_velocity = dqvel.tolist()
         self.state_perturbation_pub.publish(perturbation)
@@ -185,15 +193,26 @@ class PerturbationNode(ManagedNode):
 
     # ------------------------------------------------------------------ observation path
     def on_joint_states(self, msg: JointState) -> None:
-        if not self.active:
-            return
-        stamp = ns_from_time(msg.header.stamp)
+        if self.active:
+            self.assembler.add(ns_from_time(msg.header.stamp), JOINT_STATES, msg)
+            self._take_state()
+
+    def on_state_complement(self, msg: StateComplement) -> None:
+        if self.active:
+            self.assembler.add(ns_from_time(msg.header.stamp), COMPLEMENT, msg)
+            self._take_state()
+
+    def _take_state(self) -> None:
         try:
-            qpos, qvel = state_from_joint_state(self.env, msg)
+            state = self.assembler.take_newest()
         except ValueError as error:
             self.counters["rejected_states"] += 1
-            self.get_logger().error(f"rejected joint_states: {error}", throttle_duration_sec=1.0)
+            self.get_logger().error(f"rejected the state at {self.assembler.taken}: {error}",
+                                    throttle_duration_sec=1.0)
             return
+        if state is None:
+            return
+        stamp, qpos, qvel = state.stamp, state.qpos, state.qvel
         self.states[stamp] = (qpos, qvel)
         if len(self.states) > 64:
             self.states.pop(min(self.states))
@@ -213,7 +232,7 @@ class PerturbationNode(ManagedNode):
             previous = self.last_command[1]
         features = self.perturber.nuisance(qpos, qvel, previous)
         out = NuisanceFeatures(kind=kind, mode=self.perturber.config.mode, features=features.tolist())
-        out.header.stamp = msg.header.stamp
+        out.header.stamp = time_from_ns(stamp)
         self.nuisance_pub.publish(out)
         self.counters["nuisance_published"] += 1
         self._publish_applied(stamp, None, None, features)

@@ -1,7 +1,9 @@
 """Planner node: implant_core's :class:`Planner` behind ``joint_states`` in and ``planner/action`` out.
 
-For every new state stamp it restores the full state from ``joint_states`` (joints matched by name), waits for
-that stamp's nuisance features when the bundle was trained on a confounded observation, decides, and publishes
+For every new state stamp it restores the full state from ``joint_states`` (joints matched by name), with the
+same stamp's ``sim/state_complement`` for a floating base and observed MjData rows (Ant's contact forces), waits
+for that stamp's nuisance features when the bundle was trained on a confounded observation
+(:class:`~implant_ros.state_assembly.StateAssembler`), decides, and publishes
 the action (tagged with the stamp) and a ``planner/diagnostics`` message. Each stamp is answered once (the
 simulator may re-send a waiting state when a node joins).
 
@@ -38,7 +40,7 @@ from implant_core.realtime import (
     RealtimeConfig,
     RealtimeDecision,
 )
-from implant_msgs.msg import ActionCommand, EpisodeStep, NuisanceFeatures, PlannerDiagnostics
+from implant_msgs.msg import ActionCommand, EpisodeStep, NuisanceFeatures, PlannerDiagnostics, StateComplement
 from implant_ros import topics
 from implant_ros.conversions import (
     ROS_ENVIRONMENTS,
@@ -46,13 +48,13 @@ from implant_ros.conversions import (
     make_action_command,
     ns_from_time,
     ros_environment_problem,
-    state_from_joint_state,
     time_from_ns,
 )
 from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec, RateMeter
 from implant_ros.markers import candidate_markers
 from implant_ros.qos import LOOP_QOS, STATE_QOS
 from implant_ros.runner import run_node
+from implant_ros.state_assembly import COMPLEMENT, JOINT_STATES, NUISANCE, StateAssembler, needs_complement
 
 MODES = ("lockstep", "realtime")
 
@@ -162,10 +164,9 @@ class PlannerNode(ManagedNode):
         return planner
 
     def _reset_bookkeeping(self) -> None:
-        """What the node keeps between messages: states waiting for their nuisance features, the last answer (a
-        resent state is answered the same), counters, latencies."""
-        self.pending_states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self.pending_nuisance: dict[int, np.ndarray] = {}
+        """What the node keeps between messages: states waiting for their parts (odometry, observed data,
+        nuisance features), the last answer (a resent state is answered the same), counters, latencies."""
+        self.assembler = StateAssembler(self.env, self.needs_nuisance)
         self.last_answered: int | None = None
         self.last_command: ActionCommand | None = None
         self.last_received: int | None = None
@@ -207,6 +208,9 @@ class PlannerNode(ManagedNode):
                                                           LOOP_QOS))
         self.entities.append(self.create_subscription(JointState, topics.JOINT_STATES, self.on_joint_states,
                                                       STATE_QOS))
+        if needs_complement(self.env):
+            self.entities.append(self.create_subscription(StateComplement, topics.STATE_COMPLEMENT,
+                                                          self.on_state_complement, STATE_QOS))
         if self.needs_nuisance:
             self.entities.append(self.create_subscription(NuisanceFeatures, topics.NUISANCE_FEATURES,
                                                           self.on_nuisance, LOOP_QOS))
@@ -217,7 +221,8 @@ class PlannerNode(ManagedNode):
         sim = Simulation(self.env, seed=seed)
         sim.reset(seed)
         nuisance = np.zeros(self.planner.obs_model.nuisance_dim) if self.needs_nuisance else None
-        self.agent.warm_up(sim.data.qpos.copy(), sim.data.qvel.copy(), nuisance)
+        features = sim.data_features() if self.env.data_dim else None
+        self.agent.warm_up(sim.data.qpos.copy(), sim.data.qvel.copy(), nuisance, features=features)
 
     def activate(self) -> None:
         if self.agent is not None:
@@ -258,19 +263,19 @@ class PlannerNode(ManagedNode):
             self.counters["resent_commands"] += 1
             self.action_pub.publish(self.last_command)
             return
-        if stamp == self.last_answered or stamp in self.pending_states:
+        if stamp == self.last_answered or self.assembler.has(stamp):
             return
         if self.agent is not None and self.last_received is not None and (
                 stamp < self.last_received or stamp - self.last_received > self.period_ns):
             self.agent.reset()  # a new episode (the simulator skips a period at a reset): nothing in flight holds
         self.last_received = stamp
-        try:
-            self.pending_states[stamp] = state_from_joint_state(self.env, msg) + (received_at,)
-        except ValueError as error:
-            self.counters["rejected_states"] += 1
-            self.get_logger().error(f"no action for joint_states at {stamp}: {error}", throttle_duration_sec=1.0)
-            return
+        self.assembler.add(stamp, JOINT_STATES, msg, received_at)
         self._decide_ready()
+
+    def on_state_complement(self, msg: StateComplement) -> None:
+        if self.active:
+            self.assembler.add(ns_from_time(msg.header.stamp), COMPLEMENT, msg)
+            self._decide_ready()
 
     def on_episode_step(self, msg: EpisodeStep) -> None:
         # The first actions of an episode can be slow (connections warming up): not what the loop costs.
@@ -290,27 +295,27 @@ class PlannerNode(ManagedNode):
             self.get_logger().error(f"rejected nuisance features ({msg.kind}, {features.size} values): the bundle "
                                     f"needs {self.bundle.variant.value} with {expected}", throttle_duration_sec=1.0)
             return
-        self.pending_nuisance[ns_from_time(msg.header.stamp)] = features
+        self.assembler.add(ns_from_time(msg.header.stamp), NUISANCE, features)
         self._decide_ready()
 
     def _decide_ready(self) -> None:
-        if not self.pending_states:
+        try:
+            state = self.assembler.take_newest()  # only the newest state: older ones were superseded meanwhile
+        except ValueError as error:
+            self.counters["rejected_states"] += 1
+            self.get_logger().error(f"no action for the state at {self.assembler.taken}: {error}",
+                                    throttle_duration_sec=1.0)
             return
-        # Only the newest state is worth answering; older ones were superseded while we waited.
-        stamp = max(self.pending_states)
-        nuisance = None
-        if self.needs_nuisance:
-            nuisance = self.pending_nuisance.get(stamp)
-            if nuisance is None:
-                return
-        qpos, qvel, received_at = self.pending_states[stamp]
-        self.pending_states = {s: v for s, v in self.pending_states.items() if s > stamp}
-        self.pending_nuisance = {s: v for s, v in self.pending_nuisance.items() if s > stamp}
+        if state is None:
+            return
+        stamp = state.stamp
         self.last_answered = stamp
         if self.agent is not None:
-            self.agent.set_state(stamp // self.period_ns, qpos, qvel, nuisance, received_at)
+            self.agent.set_state(stamp // self.period_ns, state.qpos, state.qvel, state.nuisance, state.received_at,
+                                 features=state.features)
             return
-        decision = self.planner.decide(qpos, qvel, nuisance, self.deadline_s)
+        decision = self.planner.decide(state.qpos, state.qvel, state.nuisance, self.deadline_s,
+                                       features=state.features)
         self._publish(decision, stamp, stamp)
 
     def _publish_realtime(self, result: RealtimeDecision) -> None:

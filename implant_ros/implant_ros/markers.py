@@ -86,7 +86,7 @@ class RobotMarkers:
 
 def candidate_markers(root_paths: np.ndarray, returns: np.ndarray, chosen: int, stamp_ns: int, text: str,
                       frame: str = FRAME) -> MarkerArray:
-    """The B candidate rollouts of one decision: each candidate's root path (x, z over the horizon, at y = 0),
+    """The B candidate rollouts of one decision: each candidate's root path (x, y, z over the horizon),
     colored by estimated return, the chosen one highlighted, and ``text`` above the chosen path's start."""
     stamp = time_from_ns(stamp_ns)
     array = MarkerArray(markers=[Marker(action=Marker.DELETEALL, ns="candidates")])
@@ -97,7 +97,7 @@ def candidate_markers(root_paths: np.ndarray, returns: np.ndarray, chosen: int, 
         marker = Marker(ns="candidates", id=i, type=Marker.LINE_STRIP, action=Marker.ADD)
         marker.header.frame_id, marker.header.stamp = frame, stamp
         marker.pose.orientation.w = 1.0
-        marker.points = [Point(x=float(x), y=0.0, z=float(z)) for x, z in path]
+        marker.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in path]
         share = 0.5 if high <= low or i >= len(returns) or not np.isfinite(returns[i]) else \
             (float(returns[i]) - low) / (high - low)
         if i == chosen:
@@ -112,7 +112,8 @@ def candidate_markers(root_paths: np.ndarray, returns: np.ndarray, chosen: int, 
                        text=text)
         label.header.frame_id, label.header.stamp = frame, stamp
         start = root_paths[chosen if 0 <= chosen < len(root_paths) else 0][0]
-        label.pose.position.x, label.pose.position.z = float(start[0]), float(start[1]) + 0.6
+        label.pose.position.x, label.pose.position.y = float(start[0]), float(start[1])
+        label.pose.position.z = float(start[2]) + 0.6
         label.pose.orientation.w = 1.0
         label.scale.z = 0.12
         label.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0)

@@ -1,7 +1,12 @@
 """Topic and service names of the stack (relative, so a namespace or remapping moves them together)."""
 
 JOINT_STATES = "joint_states"
-"""sensor_msgs/JointState: the simulator's full state, every step."""
+"""sensor_msgs/JointState: the simulator's slide and hinge joints (for a planar robot its full state), every step."""
+ODOMETRY = "sim/odometry"
+"""nav_msgs/Odometry: a floating base's pose and twist (frame ``world``, child the root body), with each state."""
+STATE_COMPLEMENT = "sim/state_complement"
+"""implant_msgs/StateComplement: a floating base to the bit and the MjData rows a task observes (Ant's contact
+forces), with each state: what the nodes take beside joint_states."""
 SIM_ACTION = "sim/action"
 """implant_msgs/ActionCommand: the stamped action the simulator applies (from the perturbation node)."""
 SIM_COMMANDS = "sim/commands"

@@ -15,6 +15,11 @@ is applied at the step it is stamped for, or, when it arrives after that step, a
 never lost. With ``start_on_command`` (the default) an episode's clock starts with its first command, as a robot
 waits for its controller, instead of stepping the initial hold of zeros.
 
+The state: ``joint_states`` (the slide and hinge joints by name), ``sim/odometry`` for a floating base (Ant's and
+Humanoid's root: nav_msgs/Odometry, frame ``world``, REP 105), and ``sim/state_complement`` for the stack's nodes
+(the floating base to the bit and the MjData rows a task observes, Ant's contact forces), all with the state's
+stamp.
+
 Commands: ``implant_msgs/ActionCommand`` on ``sim/action`` (stamped; what the stack sends) or an untagged
 ``std_msgs/Float64MultiArray`` on ``sim/commands`` (for the current step, as forward-command clients send it).
 
@@ -33,6 +38,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from nav_msgs.msg import Odometry
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -42,7 +48,7 @@ from visualization_msgs.msg import MarkerArray
 
 from implant_core.envs import Environment, Simulation, StepResult
 from implant_core.realtime import REAL_TIME_FACTOR_RANGE, plan_row
-from implant_msgs.msg import ActionCommand, EpisodeStep, StatePerturbation
+from implant_msgs.msg import ActionCommand, EpisodeStep, StateComplement, StatePerturbation
 from implant_msgs.srv import ResetEpisode, StepSimulation
 from implant_ros import topics
 from implant_ros.conversions import (
@@ -50,8 +56,10 @@ from implant_ros.conversions import (
     check_action,
     dt_ns,
     joint_state_from_state,
+    odometry_from_state,
     parse_action_command,
     ros_environment_problem,
+    state_complement,
     time_from_ns,
 )
 from implant_ros.managed import ManagedNode, ParameterError, ParameterSpec
@@ -323,7 +331,8 @@ PARAMETERS = [
 
 
 class SimNode(ManagedNode):
-    """MuJoCo simulator of Hopper, HalfCheetah or Walker2d that publishes joint states and takes commands.
+    """MuJoCo simulator of a robot (a shipped environment or a task file) that publishes its state and takes
+    commands.
 
     Managed: configure compiles the model and makes the topics and services; activate publishes the waiting
     state and starts stepping (lockstep: on commands; real time: on the wall clock); deactivate pauses; cleanup
@@ -394,6 +403,20 @@ class SimNode(ManagedNode):
         self.marker_pub = self.create_lifecycle_publisher(MarkerArray, topics.ROBOT_MARKERS, LOOP_QOS,
                                                           event_callbacks=quiet_pub)
         self.entities += [self.joint_state_pub, self.episode_pub, self.clock_pub, self.marker_pub]
+        # The rest of the state where a JointState does not hold it: a floating base, observed MjData rows.
+        # A subscriber that joins late gets the waiting state's part again (as joint_states' do).
+        part_matched = PublisherEventCallbacks(matched=self.on_part_subscriber_matched, use_default_callbacks=False)
+        self.odometry_pub = self.create_lifecycle_publisher(Odometry, topics.ODOMETRY, STATE_QOS,
+                                                            event_callbacks=part_matched) \
+            if self.env.free_joints else None
+        self.complement_pub = self.create_lifecycle_publisher(StateComplement, topics.STATE_COMPLEMENT, STATE_QOS,
+                                                              event_callbacks=part_matched) \
+            if self.env.free_joints or self.env.data_dim else None
+        self.entities += [pub for pub in (self.odometry_pub, self.complement_pub) if pub is not None]
+        # Each actuator's effort goes to the slide or hinge joint it drives (JointState's effort).
+        scalar = {name: i for i, name in enumerate(self.env.scalar_joints)}
+        driven = [self.env.model.joint(int(j)).name for j in self.env.model.actuator_trnid[:, 0]]
+        self.effort_slots = [(a, scalar[name]) for a, name in enumerate(driven) if name in scalar]
         self.entities += [
             self.create_subscription(ActionCommand, topics.SIM_ACTION, self.on_action_command, LOOP_QOS,
                                      event_callbacks=quiet_sub),
@@ -463,11 +486,15 @@ class SimNode(ManagedNode):
 
     def joint_state(self) -> JointState:
         data = self.sim.data
-        effort = np.zeros(self.env.nq)
-        effort[self.env.model.actuator_trnid[:, 0]] = data.actuator_force
+        effort = np.zeros(len(self.env.scalar_joints))
+        for actuator, slot in self.effort_slots:
+            effort[slot] = data.actuator_force[actuator]
         return joint_state_from_state(self.env, data.qpos, data.qvel, effort, self.stamp_ns)
 
     def publish_state(self) -> None:
+        # The parts of the state a JointState does not hold go first: a node that has the joint_states has
+        # usually the rest by then.
+        self.publish_state_parts()
         self.state_published_at = time.monotonic()
         self.joint_state_pub.publish(self.joint_state())
         self.stepper.on_state_published()
@@ -524,6 +551,20 @@ class SimNode(ManagedNode):
                 return
             self.episode_over = True
         self.publish_state()
+
+    def publish_state_parts(self) -> None:
+        """The current state's floating base (odometry) and complement, where the robot has them."""
+        data = self.sim.data
+        if self.odometry_pub is not None:
+            self.odometry_pub.publish(odometry_from_state(self.env, data.qpos, data.qvel, self.stamp_ns))
+        if self.complement_pub is not None:
+            features = self.sim.data_features() if self.env.data_dim else None
+            self.complement_pub.publish(state_complement(self.env, data.qpos, data.qvel, features, self.stamp_ns))
+
+    def on_part_subscriber_matched(self, status) -> None:
+        if status.current_count_change > 0 and self.active and not self.episode_over \
+                and self.stepper.answers_late_joiners():
+            self.publish_state_parts()
 
     def on_state_subscriber_matched(self, status) -> None:
         if status.current_count_change > 0 and self.active and not self.episode_over \
@@ -583,14 +624,17 @@ class SimNode(ManagedNode):
 
     def _perturbation_delta(self, msg: StatePerturbation) -> tuple[np.ndarray, np.ndarray]:
         names = list(msg.joint_names)
-        if len(msg.delta_position) != len(names) or len(msg.delta_velocity) != len(names):
-            raise ValueError("joint_names, delta_position and delta_velocity differ in length")
+        velocity_names = list(msg.velocity_names) or names
+        if len(msg.delta_position) != len(names) or len(msg.delta_velocity) != len(velocity_names):
+            raise ValueError("joint_names and delta_position, or velocity_names (joint_names when empty) and "
+                             "delta_velocity, differ in length")
         dqpos, dqvel = np.zeros(self.env.nq), np.zeros(self.env.nv)
-        for name, dp, dv in zip(names, msg.delta_position, msg.delta_velocity):
-            if name not in self.env.joint_names:
-                raise ValueError(f"unknown joint {name!r}")
-            i = self.env.joint_names.index(name)
-            dqpos[i], dqvel[i] = dp, dv
+        for entries, deltas, out, what in ((self.env.qpos_names, msg.delta_position, dqpos, "qpos"),
+                                           (self.env.qvel_names, msg.delta_velocity, dqvel, "qvel")):
+            for name, delta in zip(velocity_names if what == "qvel" else names, deltas):
+                if name not in entries:
+                    raise ValueError(f"unknown {what} entry {name!r} (entries: {', '.join(entries)})")
+                out[entries.index(name)] = delta
         if not (np.all(np.isfinite(dqpos)) and np.all(np.isfinite(dqvel))):
             raise ValueError("non-finite deltas")
         return dqpos, dqvel

@@ -1,0 +1,78 @@
+"""3D robots through the nodes (#30): Ant's and Humanoid's floating base travels on sim/odometry (for viewers,
+REP 105) and, to the bit, on sim/state_complement with the observed contact forces, so that a lockstep run
+through the nodes is the offline episode bit for bit, perturbations included; implant-run records the hinge joints
+on JointState and the base on sim/odometry."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from implant_eval.episode import run_episode
+
+from implant_bringup.run_config import RunConfig
+from implant_bringup.stack import InProcessStack
+from implant_core.bundle import ModelBundle
+from implant_core.envs import Environment
+from implant_core.perturbations import PerturbationConfig
+from implant_recording.reader import read_recording
+from implant_ros import topics
+from implant_ros.conversions import ns_from_time, state_from_messages
+from tests.conftest import next_domain_id
+
+BIN = Path(sys.executable).parent
+
+
+@pytest.fixture(scope="module")
+def bundles(tmp_path_factory) -> dict[str, Path]:
+    """Small random GAIL bundles (policy, reward, value) of the two floating-base robots."""
+    root = tmp_path_factory.mktemp("floating")
+    return {name: ModelBundle.random(name, seed=3, kind="gail").save(root / name.lower())
+            for name in ("Ant", "Humanoid")}
+
+
+@pytest.mark.parametrize("name,kind,sigma,steps", [("Ant", "none", 0.0, 40), ("Ant", "motor", 0.1, 40),
+                                                   ("Ant", "transition", 0.05, 30), ("Humanoid", "motor", 0.1, 12)])
+def test_a_lockstep_run_through_the_nodes_is_the_offline_episode_bit_for_bit(bundles, name, kind, sigma, steps):
+    perturbation = PerturbationConfig(kind=kind, sigma=sigma, mode="test", seed=5)
+    bundle = ModelBundle.load(bundles[name])
+    offline = run_episode(bundle, "implant", perturbation, seed=5, budget=6, horizon=4, max_steps=steps)
+    config = RunConfig(environment=name, method="implant", bundle=str(bundles[name]), budget=6, horizon=4,
+                       max_episode_steps=steps, seed=5, record=False, perturbation=perturbation)
+    with InProcessStack(config, domain_id=next_domain_id()) as stack:
+        result = stack.run_episodes(1)[0]
+    assert result.length == offline.length
+    assert float(result.episode_return).hex() == offline.episode_return.hex(), (result.episode_return,
+                                                                                offline.episode_return)
+
+
+def test_implant_run_records_the_hinge_joints_and_the_floating_base(bundles, tmp_path):
+    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(next_domain_id())}
+    run = subprocess.run([str(BIN / "implant-run"), "--env", "Ant", "--bundle", str(bundles["Ant"]), "--episodes",
+                          "1", "--steps", "25", "--set", "budget=6", "--set", "horizon=4", "--output",
+                          str(tmp_path / "run"), "--no-progress"], capture_output=True, text=True, timeout=300, env=env)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    assert "episode 1: return" in run.stdout and "over 25 steps" in run.stdout
+    recording = read_recording(tmp_path / "run" / "run.mcap")
+    ant = Environment.named("Ant")
+    states = [m for _, m in recording.decoded_relative(topics.JOINT_STATES)]
+    odometry = {ns_from_time(m.header.stamp): m for _, m in recording.decoded_relative(topics.ODOMETRY)}
+    complements = {ns_from_time(m.header.stamp): m for _, m in recording.decoded_relative(topics.STATE_COMPLEMENT)}
+    assert len(states) == 26 and len(odometry) == 26 and len(complements) == 26
+    hinges = ["hip_1", "ankle_1", "hip_2", "ankle_2", "hip_3", "ankle_3", "hip_4", "ankle_4"]
+    assert all(list(m.name) == hinges and len(m.position) == len(m.velocity) == len(m.effort) == 8 for m in states)
+    for msg in states:
+        stamp = ns_from_time(msg.header.stamp)
+        base = odometry[stamp]
+        assert base.header.frame_id == "world" and base.child_frame_id == "torso"
+        exact_qpos, exact_qvel = state_from_messages(ant, msg, complement=complements[stamp])
+        qpos, qvel = state_from_messages(ant, msg, odometry=base)
+        assert np.array_equal(qpos, exact_qpos) and np.allclose(qvel, exact_qvel, rtol=1e-14, atol=1e-15)
+    # The torso walks: its recorded pose is the simulator's, step after step (not a constant).
+    heights = [odometry[ns_from_time(m.header.stamp)].pose.pose.position.z for m in states]
+    assert len(set(heights)) > 20 and all(0.2 < z < 1.2 for z in heights)
+    assert recording.run_metadata()["environment"] == "Ant"

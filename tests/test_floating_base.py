@@ -76,3 +76,31 @@ def test_implant_run_records_the_hinge_joints_and_the_floating_base(bundles, tmp
     heights = [odometry[ns_from_time(m.header.stamp)].pose.pose.position.z for m in states]
     assert len(set(heights)) > 20 and all(0.2 < z < 1.2 for z in heights)
     assert recording.run_metadata()["environment"] == "Ant"
+
+
+def test_a_recorded_ant_run_becomes_demonstrations_that_replay_bit_for_bit(bundles, tmp_path):
+    """Ant's states come back whole from a bag (joint_states and sim/state_complement: the base to the bit, the
+    contact forces its observation holds), so demonstrations of it replay the recorded rewards exactly."""
+    from implant_core.envs import Simulation
+    from implant_recording.demonstrations import demonstrations_from_recordings
+
+    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(next_domain_id())}
+    run = subprocess.run([str(BIN / "implant-run"), "--env", "Ant", "--bundle", str(bundles["Ant"]), "--method",
+                          "policy", "--episodes", "2", "--steps", "30", "--output", str(tmp_path / "run"),
+                          "--no-progress"], capture_output=True, text=True, timeout=300, env=env)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    demos = demonstrations_from_recordings([tmp_path / "run" / "run.mcap"])
+    assert demos.environment == "Ant" and len(demos.episode_starts) == 2 and demos.observations.shape[1] == 105
+    sim = Simulation("Ant")
+    for sl, episode_return in zip(demos.episode_slices(), demos.episode_returns):
+        sim.reset()
+        sim.set_state(demos.qpos[sl.start], demos.qvel[sl.start])
+        total = 0.0
+        for t in range(sl.start, sl.stop):
+            assert np.array_equal(sim.qpos, demos.qpos[t]) and np.array_equal(sim.qvel, demos.qvel[t]), t
+            if t > sl.start:  # the contact forces the simulator read after the step that led here
+                assert np.array_equal(sim.observation(), demos.observations[t]), t
+            result = sim.step(demos.actions[t])
+            assert result.reward == demos.rewards[t], t
+            total += result.reward
+        assert total == pytest.approx(episode_return, abs=1e-9)

@@ -813,9 +813,12 @@ class Simulation:
     def perturbed_step(self, action: np.ndarray, delta: tuple[np.ndarray, np.ndarray] | None = None) -> StepResult:
         """:meth:`step`, then the state perturbation ``delta`` = (dqpos, dqvel) unless the episode ended: the
         test-time step of the paper, as the simulator node and the offline evaluation both take it. A delta that
-        leaves the state non-finite ends the episode as truncated (``unstable simulation: non_finite_state``)."""
+        leaves the state non-finite ends the episode as truncated (``unstable simulation: non_finite_state``). A
+        delta of zeros (no transition noise) leaves the step as it was: setting the state recomputes the MjData
+        that a body-frame reward reads after the step (Ant's torso ``xpos``), which :meth:`step` leaves from the
+        last substep, as Gymnasium does."""
         result = self.step(action)
-        if delta is not None and not (result.terminated or result.truncated):
+        if delta is not None and (np.any(delta[0]) or np.any(delta[1])) and not (result.terminated or result.truncated):
             self.add_state_delta(*delta)
             if not (np.isfinite(self.data.qpos).all() and np.isfinite(self.data.qvel).all()):
                 result.truncated, result.info["reason"] = True, "unstable simulation: non_finite_state"

@@ -17,6 +17,12 @@ RUN missing=""; \
     if [ -n "$missing" ]; then \
       apt-get update && apt-get install -y --no-install-recommends $missing && rm -rf /var/lib/apt/lists/*; \
     fi
+# MuJoCo's renderer without a display (implant-bag render of a 3D robot): Mesa's EGL, software-rendered.
+RUN if ! ldconfig -p | grep -q libEGL_mesa || ! [ -e /usr/lib/x86_64-linux-gnu/dri/swrast_dri.so -o \
+         -e /usr/lib/aarch64-linux-gnu/dri/swrast_dri.so ]; then \
+      apt-get update && apt-get install -y --no-install-recommends libegl1 libegl-mesa0 libgl1-mesa-dri \
+      && rm -rf /var/lib/apt/lists/*; \
+    fi
 # The home, the checkout and the run folder belong to the user before anything is copied or installed into them;
 # a named volume mounted at /home/implant/runs starts out owned by the user too.
 RUN useradd --create-home --uid 1000 implant \

@@ -44,12 +44,12 @@ if [ "$ENGINE" = podman ] && [ -z "${CONTAINERS_CONF:-}" ]; then
 fi
 
 if [ "$local_base" = 1 ]; then
-  BASE=${BASE:-localhost/implant-base:bookworm}
+  BASE=${BASE:-localhost/implant-base:bookworm-egl}
   if ! "$ENGINE" image exists "$BASE" 2>/dev/null && ! "$ENGINE" image inspect "$BASE" >/dev/null 2>&1; then
     say "base image $BASE from a Debian 12 root (debootstrap)"
     command -v debootstrap >/dev/null || { echo "container-check: --local-base needs debootstrap (apt-get install debootstrap)" >&2; exit 2; }
     root="$WORK/root"
-    debootstrap --variant=minbase --include=python3,python3-venv,python3-dev,gcc,g++,cmake,make,git,ca-certificates \
+    debootstrap --variant=minbase --include=python3,python3-venv,python3-dev,gcc,g++,cmake,make,git,ca-certificates,libegl1,libegl-mesa0,libgl1-mesa-dri \
       bookworm "$root" >"$WORK/debootstrap.log" 2>&1 || { tail -20 "$WORK/debootstrap.log"; exit 1; }
     # The build's pip must trust what this machine trusts (a proxy's certificate, say): its CA bundle, never committed.
     cp /etc/ssl/certs/ca-certificates.crt "$root/etc/ssl/certs/ca-certificates.crt"
@@ -128,6 +128,14 @@ start=$(date +%s)
 "${run[@]}" -v "$runs:/home/implant/runs" localhost/implant:runtime stack --no-progress --steps "$STEPS" | tail -4
 main_s=$(elapsed "$start")
 report "$runs"
+
+say "MuJoCo's renderer in the runtime image (EGL, no display)"
+bag=$(cd "$runs" && ls -d */run.mcap | head -1)
+rendered=$("${run[@]}" -v "$runs:/home/implant/runs" localhost/implant:runtime bag render "/home/implant/runs/$bag" \
+  --out /home/implant/runs/render.gif --view mujoco --every 10 --no-progress) \
+  || { echo "implant-bag render --view mujoco failed in the runtime image" >&2; exit 1; }
+echo "  $rendered"
+case "$rendered" in *"mujoco (egl) view"*|*"mujoco (osmesa) view"*) ;; *) echo "no MuJoCo view in the image" >&2; exit 1 ;; esac
 
 say "compose: four node services and the one-shot run service ($STEPS steps)"
 if [ "$ENGINE" = podman ]; then

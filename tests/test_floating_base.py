@@ -50,19 +50,26 @@ def test_a_lockstep_run_through_the_nodes_is_the_offline_episode_bit_for_bit(bun
                                                                                 offline.episode_return)
 
 
-def test_implant_run_records_the_hinge_joints_and_the_floating_base(bundles, tmp_path):
+@pytest.fixture(scope="module")
+def ant_run(bundles, tmp_path_factory) -> Path:
+    """implant-run on Ant (IMPLANT with a random bundle, B=6, H=4, motor noise), two episodes of 25 steps."""
+    out = tmp_path_factory.mktemp("ant_run") / "run"
     env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(next_domain_id())}
     run = subprocess.run([str(BIN / "implant-run"), "--env", "Ant", "--bundle", str(bundles["Ant"]), "--episodes",
-                          "1", "--steps", "25", "--set", "budget=6", "--set", "horizon=4", "--output",
-                          str(tmp_path / "run"), "--no-progress"], capture_output=True, text=True, timeout=300, env=env)
+                          "2", "--steps", "25", "--set", "budget=6", "--set", "horizon=4", "--seed", "2", "--output",
+                          str(out), "--no-progress"], capture_output=True, text=True, timeout=300, env=env)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
-    assert "episode 1: return" in run.stdout and "over 25 steps" in run.stdout
-    recording = read_recording(tmp_path / "run" / "run.mcap")
+    assert run.stdout.count("episode ") >= 2, run.stdout
+    return out / "run.mcap"
+
+
+def test_implant_run_records_the_hinge_joints_and_the_floating_base(ant_run):
+    recording = read_recording(ant_run)
     ant = Environment.named("Ant")
     states = [m for _, m in recording.decoded_relative(topics.JOINT_STATES)]
     odometry = {ns_from_time(m.header.stamp): m for _, m in recording.decoded_relative(topics.ODOMETRY)}
     complements = {ns_from_time(m.header.stamp): m for _, m in recording.decoded_relative(topics.STATE_COMPLEMENT)}
-    assert len(states) == 26 and len(odometry) == 26 and len(complements) == 26
+    assert len(states) > 20 and len(odometry) == len(complements) == len(states)
     hinges = ["hip_1", "ankle_1", "hip_2", "ankle_2", "hip_3", "ankle_3", "hip_4", "ankle_4"]
     assert all(list(m.name) == hinges and len(m.position) == len(m.velocity) == len(m.effort) == 8 for m in states)
     for msg in states:
@@ -72,24 +79,19 @@ def test_implant_run_records_the_hinge_joints_and_the_floating_base(bundles, tmp
         exact_qpos, exact_qvel = state_from_messages(ant, msg, complement=complements[stamp])
         qpos, qvel = state_from_messages(ant, msg, odometry=base)
         assert np.array_equal(qpos, exact_qpos) and np.allclose(qvel, exact_qvel, rtol=1e-14, atol=1e-15)
-    # The torso walks: its recorded pose is the simulator's, step after step (not a constant).
+    # The torso moves: its recorded pose is the simulator's, step after step (not a constant).
     heights = [odometry[ns_from_time(m.header.stamp)].pose.pose.position.z for m in states]
     assert len(set(heights)) > 20 and all(0.2 < z < 1.2 for z in heights)
     assert recording.run_metadata()["environment"] == "Ant"
 
 
-def test_a_recorded_ant_run_becomes_demonstrations_that_replay_bit_for_bit(bundles, tmp_path):
+def test_a_recorded_ant_run_becomes_demonstrations_that_replay_bit_for_bit(ant_run):
     """Ant's states come back whole from a bag (joint_states and sim/state_complement: the base to the bit, the
     contact forces its observation holds), so demonstrations of it replay the recorded rewards exactly."""
     from implant_core.envs import Simulation
     from implant_recording.demonstrations import demonstrations_from_recordings
 
-    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(next_domain_id())}
-    run = subprocess.run([str(BIN / "implant-run"), "--env", "Ant", "--bundle", str(bundles["Ant"]), "--method",
-                          "policy", "--episodes", "2", "--steps", "30", "--output", str(tmp_path / "run"),
-                          "--no-progress"], capture_output=True, text=True, timeout=300, env=env)
-    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
-    demos = demonstrations_from_recordings([tmp_path / "run" / "run.mcap"])
+    demos = demonstrations_from_recordings([ant_run])
     assert demos.environment == "Ant" and len(demos.episode_starts) == 2 and demos.observations.shape[1] == 105
     sim = Simulation("Ant")
     for sl, episode_return in zip(demos.episode_slices(), demos.episode_returns):
@@ -104,3 +106,43 @@ def test_a_recorded_ant_run_becomes_demonstrations_that_replay_bit_for_bit(bundl
             assert result.reward == demos.rewards[t], t
             total += result.reward
         assert total == pytest.approx(episode_return, abs=1e-9)
+
+
+def _gif_frames(path: Path) -> list[np.ndarray]:
+    from PIL import Image
+
+    with Image.open(path) as image:
+        frames = []
+        for i in range(image.n_frames):
+            image.seek(i)
+            frames.append(np.asarray(image.convert("RGB"), dtype=np.int16))
+    return frames
+
+
+def test_a_3d_robot_renders_in_3d_and_says_with_which_renderer(ant_run, tmp_path):
+    """implant-bag render draws Ant with MuJoCo's renderer where EGL or OSMesa works, else a matplotlib
+    projection, saying which; the side view, exact for planar robots only, is refused for it."""
+    import ctypes.util
+
+    from implant_recording.render import RenderError, render
+
+    recording = read_recording(ant_run)
+    states = recording.counts()["/joint_states"]
+    auto = subprocess.run([str(BIN / "implant-bag"), "render", str(ant_run), "--out", str(tmp_path / "auto.gif"),
+                           "--episode", "1", "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert auto.returncode == 0, auto.stderr[-2000:]
+    drawn = _gif_frames(tmp_path / "auto.gif")
+    assert len(drawn) >= 20 and f"rendered {len(drawn)} frames" in auto.stdout
+    with_gl = ctypes.util.find_library("EGL") or ctypes.util.find_library("OSMesa")
+    if with_gl:
+        assert "(mujoco (egl) view)" in auto.stdout or "(mujoco (osmesa) view)" in auto.stdout, auto.stdout
+    else:
+        assert "(projection view)" in auto.stdout and "no OpenGL backend" in auto.stderr, auto.stdout + auto.stderr
+    # The robot moves from frame to frame (not one picture repeated), and frames differ from the projection's.
+    assert np.abs(drawn[0] - drawn[-1]).mean() > 1.0
+    projected = render(recording, tmp_path / "projection.gif", progress=False, view="projection")
+    assert projected == states and projected.view == "projection"
+    moved = _gif_frames(tmp_path / "projection.gif")
+    assert np.abs(moved[0] - moved[-1]).mean() > 0.2
+    with pytest.raises(RenderError, match="Ant moves in 3D: the side view draws planar robots"):
+        render(recording, tmp_path / "side.gif", progress=False, view="side")

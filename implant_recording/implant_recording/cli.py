@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from implant_recording.reader import BagError, read_recording
+from implant_recording.render import VIEWS
 from implant_recording.report import format_report, write_report
 from implant_recording.summary import format_info, info
 
@@ -31,8 +32,8 @@ def _main(argv: list[str] | None) -> int:
     p_report = sub.add_parser("report", help="returns, planning latency, noise statistics; JSON, CSV and PNG")
     p_report.add_argument("bag")
     p_report.add_argument("--out", help="output folder (default: <bag folder>/report)")
-    p_render = sub.add_parser("render", help="a side view of every recorded step (robot, candidates, text) as "
-                                             "an .mp4 or .gif")
+    p_render = sub.add_parser("render", help="a view of every recorded step (robot, candidates, text) as an .mp4 "
+                                             "or .gif: planar robots from the side, 3D ones in 3D")
     p_render.add_argument("bag")
     p_render.add_argument("--out", required=True, help="the video: run.mp4 or run.gif")
     p_render.add_argument("--fps", type=float, default=None, help="frames per second (default: real time)")
@@ -40,6 +41,9 @@ def _main(argv: list[str] | None) -> int:
     p_render.add_argument("--end", type=float, default=None, help="last sim second")
     p_render.add_argument("--every", type=int, default=1, help="draw every N-th recorded step")
     p_render.add_argument("--episode", type=int, default=None, help="only this episode")
+    p_render.add_argument("--view", choices=VIEWS, default="auto", help="side (matplotlib, planar robots), mujoco "
+                          "(MuJoCo's renderer: EGL or OSMesa), projection (matplotlib 3D); auto: side for a planar "
+                          "robot, else mujoco where OpenGL works, else projection")
     p_render.add_argument("--no-progress", action="store_true")
     p_play = sub.add_parser("play", help="republish onto ROS topics at recorded timing")
     p_play.add_argument("bag")
@@ -71,11 +75,13 @@ def _main(argv: list[str] | None) -> int:
 
         try:
             frames = render(recording, args.out, args.fps, args.start, args.end, args.every, args.episode,
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, view=args.view)
         except RenderError as error:
             print(f"implant-bag: {error}", file=sys.stderr)
             return 2
-        print(f"rendered {frames} frames to {args.out}")
+        if frames.note:
+            print(f"implant-bag render: {frames.note}", file=sys.stderr)
+        print(f"rendered {frames} frames to {args.out} ({frames.view} view)")
     else:
         import rclpy
 

@@ -146,3 +146,73 @@ def test_a_3d_robot_renders_in_3d_and_says_with_which_renderer(ant_run, tmp_path
     assert np.abs(moved[0] - moved[-1]).mean() > 0.2
     with pytest.raises(RenderError, match="Ant moves in 3D: the side view draws planar robots"):
         render(recording, tmp_path / "side.gif", progress=False, view="side")
+
+
+@pytest.mark.parametrize("name", ["Ant", "Humanoid"])
+def test_the_robot_markers_pose_every_geom_in_3d(name):
+    """sim/robot_markers for a floating-base robot: every geom (capsules as a cylinder and two spheres, spheres)
+    where MuJoCo has it after a stretch of random steps, turned as MuJoCo turns it."""
+    import mujoco
+    from visualization_msgs.msg import Marker
+
+    from implant_core.envs import Simulation
+    from implant_ros.markers import RobotMarkers
+
+    sim = Simulation(name, seed=4)
+    sim.reset(4)
+    rng = np.random.default_rng(4)
+    for _ in range(15):
+        sim.step(rng.uniform(sim.env.action_low, sim.env.action_high))
+    data, model = sim.data, sim.env.model
+    markers = RobotMarkers(sim.env).update(data, 123).markers
+    solid = [g for g in range(model.ngeom) if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE]
+    assert len(markers) == 1 + sum(3 if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE else 1 for g in solid)
+    assert data.qpos[2] != sim.env.init_qpos[2] and abs(data.qpos[1]) > 1e-3, "the base moved in 3D"
+    for g in solid:
+        geom = model.geom(g).name
+        body = next(m for m in markers if m.ns == f"robot/{geom}" and m.type in (Marker.CYLINDER, Marker.SPHERE)
+                    and (m.type == Marker.CYLINDER) == (model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE))
+        p, o = body.pose.position, body.pose.orientation
+        np.testing.assert_allclose([p.x, p.y, p.z], data.geom_xpos[g], atol=1e-12)
+        rotation = np.empty(9)
+        mujoco.mju_quat2Mat(rotation, np.array([o.w, o.x, o.y, o.z]))
+        np.testing.assert_allclose(rotation, data.geom_xmat[g], atol=1e-9)
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:  # the caps at both ends of the axis
+            axis = data.geom_xmat[g].reshape(3, 3)[:, 2] * model.geom_size[g][1]
+            caps = sorted([m.pose.position.x, m.pose.position.y, m.pose.position.z] for m in markers
+                           if m.ns == f"robot/{geom}" and m.type == Marker.SPHERE)
+            np.testing.assert_allclose(caps, sorted([list(data.geom_xpos[g] - axis), list(data.geom_xpos[g] + axis)]),
+                                       atol=1e-12)
+
+
+def test_the_foxglove_layout_shows_an_ant_run(ant_run):
+    """docs/foxglove-layout.json works for Ant as for Hopper: every panel's topic and field is in its recording,
+    the floating base's odometry among the 3D panel's topics."""
+    from tests.test_visualization import check_layout_against
+
+    recording = read_recording(ant_run)
+    check_layout_against(recording, only_for_3d=())
+    assert recording.counts()["/sim/odometry"] > 20
+
+
+def test_foxgloves_readers_decode_an_ant_run(ant_run):
+    """Foxglove's own readers (@mcap/core, @foxglove/rosmsg2-serialization) decode the floating base's odometry
+    (fixed-size covariance arrays) and state complement as the Python readers do."""
+    import json
+
+    from tests.conftest import foxglove_scripts
+    from tests.test_recording import _close, _plain
+
+    script = foxglove_scripts() / "decode.mjs"
+    result = subprocess.run(["node", str(script), str(ant_run)], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    foxglove = [json.loads(line) for line in result.stdout.splitlines()]
+    assert {"nav_msgs/msg/Odometry", "implant_msgs/msg/StateComplement"} <= {m["schema"] for m in foxglove}
+    python = {(m.topic, m.log_time): _plain(decoded) for m, decoded in read_recording(ant_run).decoded()}
+    checked = [m for m in foxglove if m["topic"] in ("/sim/odometry", "/sim/state_complement", "/joint_states")]
+    assert len(checked) > 60
+    mismatched = [(m["topic"], m["log_time"]) for m in checked
+                  if not _close(m["message"], python[(m["topic"], int(m["log_time"]))])]
+    assert not mismatched, f"{len(mismatched)} messages decode differently, first {mismatched[:3]}"
+    odometry = next(m["message"] for m in checked if m["topic"] == "/sim/odometry")
+    assert odometry["child_frame_id"] == "torso" and len(odometry["pose"]["covariance"]) == 36

@@ -144,7 +144,9 @@ def test_the_report_shows_the_best_and_the_worst_episode(recorded_run, tmp_path)
     assert "(returns.png)" in text
 
 
-def test_the_foxglove_layout_shows_topics_and_fields_a_recording_has(recorded_run):  # noqa: F811
+def check_layout_against(recording, only_for_3d=("/sim/odometry",)) -> None:
+    """Every panel of docs/foxglove-layout.json shows a topic and field ``recording`` has (``only_for_3d``: topics
+    a planar robot's recording has not: a floating base's)."""
     import json
     import re
 
@@ -154,11 +156,9 @@ def test_the_foxglove_layout_shows_topics_and_fields_a_recording_has(recorded_ru
         return [node] if isinstance(node, str) else panels(node["first"]) + panels(node["second"])
 
     assert sorted(panels(layout["layout"])) == sorted(layout["configById"])
-    path, *_ = recorded_run
-    recording = read_recording(path)
     recorded = set(recording.counts())
     config = layout["configById"]
-    assert set(config["3D!robot"]["topics"]) <= recorded
+    assert set(config["3D!robot"]["topics"]) <= recorded | set(only_for_3d)
     assert config["DiagnosticSummary!nodes"]["topicToRender"] == topics.DIAGNOSTICS
     for panel, settings in config.items():
         for plot in settings.get("paths", []):
@@ -169,6 +169,11 @@ def test_the_foxglove_layout_shows_topics_and_fields_a_recording_has(recorded_ru
                 assert all(isinstance(v, (int, float)) for v in values), (panel, plot["value"])
             else:
                 assert any(int(index) < len(v) for v in values), (panel, plot["value"])
+
+
+def test_the_foxglove_layout_shows_topics_and_fields_a_recording_has(recorded_run):  # noqa: F811
+    path, *_ = recorded_run
+    check_layout_against(read_recording(path))
 
 
 def test_a_range_with_nothing_to_draw_says_what_the_recording_holds(recorded_run, tmp_path):  # noqa: F811

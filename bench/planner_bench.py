@@ -1,12 +1,15 @@
 """Planner speed: one decision versus the physical floor and a naive implementation, per environment and B.
 
-    .venv/bin/python bench/planner_bench.py [--horizon 50] [--budgets 2 20 100] [--repeats 5]
+    .venv/bin/python bench/planner_bench.py [--horizon H] [--budgets 2 20 100] [--repeats 5]
     .venv/bin/python bench/planner_bench.py --before REV [--envs Hopper] [--budgets 20] [--repeats 30]
 
 ``--before REV`` times the planner of an earlier commit against this checkout's, with portable and with native
 numerics (implant_core.networks), in the same process, decision by decision in alternation (the earlier
 implant_core is read with ``git archive`` into a temporary package), from the same state and bundle files, and
 prints the medians and their ratios to the earlier one instead of the table below.
+
+Every environment plans with the horizon its task file says (the paper's 50 for the three, Ant's 10) unless
+``--horizon`` sets one for all; Ant's rows are the "bring your own robot" issue's speed target.
 
 floor = B * H * frame_skip * t(mj_step) / cores, with t(mj_step) measured in this run on one core, in C calls
 of H environment steps from states along the bundle's trajectory; naive = implant_core.planner_reference (one
@@ -120,18 +123,19 @@ def compare_with(rev: str, args: argparse.Namespace) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         before_bundle, before_planner = import_core_at(rev, Path(tmp))
         print(f"decision time, {rev} ('before') against this checkout's numerics, alternated; "
-              f"cores={args.threads} horizon={args.horizon} repeats={args.repeats} (ms)")
+              f"cores={args.threads} horizon={args.horizon or 'per task file'} repeats={args.repeats} (ms)")
         print(f"{'env':<12}{'B':>5}{'before':>9}{'portable':>10}{'native':>9}{'portable/before':>17}"
               f"{'native/before':>15}")
         for name in args.envs:
             bundle, _, qpos, qvel, _ = bundle_and_state(name)
+            horizon = args.horizon or Environment.named(name).spec.default_horizon
             path = shipped_bundle_path(MODELS, name, "gail")
             if not (path / "bundle.json").exists():
                 print(f"{name:<12} (no shipped GAIL bundle: skipped)")
                 continue
             for budget in args.budgets:
                 def config(module, **extra):
-                    return module.PlannerConfig(budget=budget, horizon=args.horizon, threads=args.threads,
+                    return module.PlannerConfig(budget=budget, horizon=horizon, threads=args.threads,
                                                 gamma=0.99, **extra)
 
                 planners = {
@@ -156,9 +160,10 @@ def compare_with(rev: str, args: argparse.Namespace) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--envs", nargs="+", type=names.environment, default=list(PAPER_ENV_NAMES))
+    parser.add_argument("--envs", nargs="+", type=names.environment, default=[*PAPER_ENV_NAMES, "Ant"])
     parser.add_argument("--budgets", nargs="+", type=int, default=[2, 20, 100])
-    parser.add_argument("--horizon", type=int, default=50)
+    parser.add_argument("--horizon", type=int, default=None, help="H for every environment (default: each task "
+                        "file's)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--before", metavar="REV", help="compare decision times with this git revision's planner")
@@ -167,23 +172,23 @@ def main() -> None:
         compare_with(args.before, args)
         return
     cores = args.threads
-    print(f"cores={cores} horizon={args.horizon}  (times in ms; ratio = time / floor)")
-    print(f"{'env':<12}{'bundle':<8}{'B':>5}{'alive':>7}{'floor':>9}{'naive':>9}{'ours':>9}{'naive/floor':>13}"
+    print(f"cores={cores} horizon={args.horizon or 'per task file'}  (times in ms; ratio = time / floor)")
+    print(f"{'env':<12}{'bundle':<8}{'B':>5}{'H':>4}{'alive':>7}{'floor':>9}{'naive':>9}{'ours':>9}{'naive/floor':>13}"
           f"{'ours/floor':>12}{'speedup':>9}")
     for name in args.envs:
         env = Environment.named(name)
+        horizon = args.horizon or env.spec.default_horizon
         bundle, kind, qpos, qvel, features = bundle_and_state(name)
-        t_step = mj_step_seconds(env, qpos, qvel, bundle, args.horizon)
+        t_step = mj_step_seconds(env, qpos, qvel, bundle, horizon)
         for budget in args.budgets:
-            floor = budget * args.horizon * env.spec.frame_skip * t_step / cores
-            planner = Planner(bundle, PlannerConfig(budget=budget, horizon=args.horizon, threads=cores,
-                                                    gamma=0.99))
+            floor = budget * horizon * env.spec.frame_skip * t_step / cores
+            planner = Planner(bundle, PlannerConfig(budget=budget, horizon=horizon, threads=cores, gamma=0.99))
             ours = median_time(lambda: planner.decide(qpos, qvel, features=features), args.repeats)
             decision = planner.decide(qpos, qvel, features=features)
-            alive = decision.simulated_steps / (budget * args.horizon)
-            naive = median_time(lambda: reference_returns(bundle, qpos, qvel, decision.candidates, args.horizon,
+            alive = decision.simulated_steps / (budget * horizon)
+            naive = median_time(lambda: reference_returns(bundle, qpos, qvel, decision.candidates, horizon,
                                                           0.99, features=features), max(1, args.repeats // 2))
-            print(f"{name:<12}{kind:<8}{budget:>5}{alive:>7.2f}{floor * 1e3:>9.1f}{naive * 1e3:>9.1f}"
+            print(f"{name:<12}{kind:<8}{budget:>5}{horizon:>4}{alive:>7.2f}{floor * 1e3:>9.1f}{naive * 1e3:>9.1f}"
                   f"{ours * 1e3:>9.1f}{naive / floor:>13.2f}{ours / floor:>12.2f}{naive / ours:>9.1f}", flush=True)
 
 

@@ -14,7 +14,7 @@ import pytest
 
 from implant_core.bundle import ModelBundle
 from implant_core.demonstrations import Demonstrations
-from implant_core.envs import Simulation
+from implant_core.envs import Environment, Simulation
 from implant_recording.demonstrations import demonstrations_from_recordings
 from implant_recording.reader import read_recording
 from tests.conftest import next_domain_id
@@ -33,24 +33,32 @@ def recorded_run(tmp_path_factory) -> Path:
     return out / "run" / "run.mcap"
 
 
-def test_a_recorded_run_becomes_demonstrations_that_replay_bit_for_bit(recorded_run):
-    demos = demonstrations_from_recordings([recorded_run])
-    assert demos.environment == "Hopper" and len(demos.episode_starts) == 4
-    steps = [m for _, m in read_recording(recorded_run).decoded("/sim/episode_step") if m.step > 0]
-    assert len(demos.actions) == len(steps) and np.array_equal(demos.actions, [m.action for m in steps])
-    # Lockstep: the recorded actions, replayed from each episode's recorded first state, give its states.
-    sim = Simulation("Hopper")
+def assert_demonstrations_replay(demos: Demonstrations) -> None:
+    """Lockstep: the recorded actions, replayed from each episode's recorded first state, give its states, its
+    observations (the features the simulator read after each step included) and its rewards, to the bit."""
+    sim = Simulation(demos.environment)
     for sl, episode_return in zip(demos.episode_slices(), demos.episode_returns):
         sim.reset()
         sim.set_state(demos.qpos[sl.start], demos.qvel[sl.start])
         total = 0.0
         for t in range(sl.start, sl.stop):
             assert np.array_equal(sim.qpos, demos.qpos[t]) and np.array_equal(sim.qvel, demos.qvel[t]), t
+            if t > sl.start:  # the features the simulator read after the step that led here
+                assert np.array_equal(sim.observation(), demos.observations[t]), t
             result = sim.step(demos.actions[t])
-            assert result.reward == demos.rewards[t]
+            assert result.reward == demos.rewards[t], t
             total += result.reward
         assert total == pytest.approx(episode_return, abs=1e-9)
-    np.testing.assert_array_equal(demos.observations, sim.env.observation(demos.qpos, demos.qvel))
+
+
+def test_a_recorded_run_becomes_demonstrations_that_replay_bit_for_bit(recorded_run):
+    demos = demonstrations_from_recordings([recorded_run])
+    assert demos.environment == "Hopper" and len(demos.episode_starts) == 4
+    steps = [m for _, m in read_recording(recorded_run).decoded("/sim/episode_step") if m.step > 0]
+    assert len(demos.actions) == len(steps) and np.array_equal(demos.actions, [m.action for m in steps])
+    assert_demonstrations_replay(demos)
+    hopper = Environment.named("Hopper")
+    np.testing.assert_array_equal(demos.observations, hopper.observation(demos.qpos, demos.qvel))
 
 
 def test_the_pipeline_trains_bc_and_gail_from_a_recorded_run(recorded_run, tmp_path):

@@ -88,24 +88,12 @@ def test_implant_run_records_the_hinge_joints_and_the_floating_base(ant_run):
 def test_a_recorded_ant_run_becomes_demonstrations_that_replay_bit_for_bit(ant_run):
     """Ant's states come back whole from a bag (joint_states and sim/state_complement: the base to the bit, the
     contact forces its observation holds), so demonstrations of it replay the recorded rewards exactly."""
-    from implant_core.envs import Simulation
     from implant_recording.demonstrations import demonstrations_from_recordings
+    from tests.test_demos_from_bags import assert_demonstrations_replay
 
     demos = demonstrations_from_recordings([ant_run])
     assert demos.environment == "Ant" and len(demos.episode_starts) == 2 and demos.observations.shape[1] == 105
-    sim = Simulation("Ant")
-    for sl, episode_return in zip(demos.episode_slices(), demos.episode_returns):
-        sim.reset()
-        sim.set_state(demos.qpos[sl.start], demos.qvel[sl.start])
-        total = 0.0
-        for t in range(sl.start, sl.stop):
-            assert np.array_equal(sim.qpos, demos.qpos[t]) and np.array_equal(sim.qvel, demos.qvel[t]), t
-            if t > sl.start:  # the contact forces the simulator read after the step that led here
-                assert np.array_equal(sim.observation(), demos.observations[t]), t
-            result = sim.step(demos.actions[t])
-            assert result.reward == demos.rewards[t], t
-            total += result.reward
-        assert total == pytest.approx(episode_return, abs=1e-9)
+    assert_demonstrations_replay(demos)
 
 
 def _gif_frames(path: Path) -> list[np.ndarray]:

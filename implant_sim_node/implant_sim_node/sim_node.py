@@ -416,7 +416,9 @@ class SimNode(ManagedNode):
         # Each actuator's effort goes to the slide or hinge joint it drives (JointState's effort).
         scalar = {name: i for i, name in enumerate(self.env.scalar_joints)}
         driven = [self.env.model.joint(int(j)).name for j in self.env.model.actuator_trnid[:, 0]]
-        self.effort_slots = [(a, scalar[name]) for a, name in enumerate(driven) if name in scalar]
+        slots = [(a, scalar[name]) for a, name in enumerate(driven) if name in scalar]
+        self.effort_actuators = np.array([a for a, _ in slots], dtype=int)
+        self.effort_joints = np.array([j for _, j in slots], dtype=int)
         self.entities += [
             self.create_subscription(ActionCommand, topics.SIM_ACTION, self.on_action_command, LOOP_QOS,
                                      event_callbacks=quiet_sub),
@@ -487,8 +489,7 @@ class SimNode(ManagedNode):
     def joint_state(self) -> JointState:
         data = self.sim.data
         effort = np.zeros(len(self.env.scalar_joints))
-        for actuator, slot in self.effort_slots:
-            effort[slot] = data.actuator_force[actuator]
+        effort[self.effort_joints] = data.actuator_force[self.effort_actuators]
         return joint_state_from_state(self.env, data.qpos, data.qvel, effort, self.stamp_ns)
 
     def publish_state(self) -> None:

@@ -48,8 +48,8 @@ DEFAULT_PERTURBATION = PerturbationConfig(kind="motor", sigma=0.1)
 class RunConfig:
     """Everything one run of the stack needs.
 
-    :param environment: Hopper, HalfCheetah or Walker2d, or a task file's path (a robot of the user's:
-        docs/your-robot.md).
+    :param environment: a shipped environment (Hopper, HalfCheetah, Walker2d, Ant, Humanoid) or a task file's path
+        (a robot of the user's: docs/your-robot.md).
     :param method: implant, policy, reward_only or expert.
     :param bundle: model bundle folder ('' = the shipped default for environment and method, from ``models``).
     :param models: folder of the shipped bundles ('' = $IMPLANT_MODELS, else implant_bringup's share/models).

@@ -1,8 +1,8 @@
 """What a robot looks like: its MuJoCo geoms (shape, size, color) and their poses in a state, without ROS.
 
-One definition for the simulator's 3D markers (``sim/robot_markers``) and the side-view renderer of
-``implant-bag render``: all three robots are planar (they move in the world's x-z plane), built of capsules on a
-plane, so a side view draws them exactly.
+One definition for the simulator's 3D markers (``sim/robot_markers``) and the matplotlib views of ``implant-bag
+render`` (the side view of a planar robot, exact: Hopper, HalfCheetah and Walker2d move in the world's x-z plane;
+the 3D projection of any other).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 # header.stamp is the sim time of the state reached by this step (the same stamp as its joint_states message).
 std_msgs/Header header
 
-# Environment name (Hopper | HalfCheetah | Walker2d).
+# Environment name (a shipped one, Hopper | HalfCheetah | Walker2d | Ant | Humanoid, or a task file's robot).
 string environment
 # Episode number since the node started (0-based) and its seed (-1 when drawn from the running generator).
 uint32 episode

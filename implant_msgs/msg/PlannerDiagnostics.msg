@@ -4,7 +4,7 @@ std_msgs/Header header
 
 # Method that chose the action: implant | policy | reward_only | expert.
 string method
-# Environment name (Hopper | HalfCheetah | Walker2d).
+# Environment name (a shipped one, Hopper | HalfCheetah | Walker2d | Ant | Humanoid, or a task file's robot).
 string environment
 # Planning budget B (number of candidate first actions) and horizon H (rollout steps); 0 for non-planning methods.
 uint32 budget

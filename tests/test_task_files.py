@@ -127,7 +127,10 @@ def test_a_floating_base_is_named_entry_by_entry():
     ant = Environment("Ant")
     assert ant.qpos_names[:7] == ("root:x", "root:y", "root:z", "root:qw", "root:qx", "root:qy", "root:qz")
     assert ant.qvel_names[:6] == ("root:vx", "root:vy", "root:vz", "root:wx", "root:wy", "root:wz")
-    assert ant.qpos_names[7:] == ant.joint_names[1:] and not ant.one_dof_joints
+    assert ant.qpos_names[7:] == ant.joint_names[1:] == ant.scalar_joints and not ant.ball_joints
+    assert [(f.joint, f.body, f.on_world, f.qpos_address, f.dof_address) for f in ant.free_joints] == \
+        [("root", "torso", True, 0, 0)]
+    assert list(ant.scalar_qpos) == list(range(7, 15)) and list(ant.scalar_qvel) == list(range(6, 14))
     assert ant.obs_dim == 13 + 14 + 13 * 6 == 105 and ant.needs_post_constraint
     # Ant's health is a closed interval on the root's height and a finite state: both edges healthy, NaN not.
     qpos, qvel = ant.init_qpos.copy(), ant.init_qvel.copy()

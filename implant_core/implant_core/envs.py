@@ -510,12 +510,8 @@ class Environment:
                 qvel_names.append(name)
         self.qpos_names: tuple[str, ...] = tuple(qpos_names)
         self.qvel_names: tuple[str, ...] = tuple(qvel_names)
-        # Joint i owns qpos[i] and qvel[i] when every joint is a 1-dof slide or hinge: the ROS adapters'
-        # JointState carries such a state whole (a free joint's pose travels on odometry instead).
-        self.one_dof_joints: bool = (self.model.njnt == self.nq == self.nv and all(
-            int(self.model.jnt_qposadr[i]) == i for i in range(self.model.njnt)))
-        # The same state split by kind of joint: the 1-dof slides and hinges (a JointState's joints) with their
-        # qpos and qvel entries, the free joints (a floating base: a pose and a twist) and the ball joints.
+        # The state split by kind of joint: the 1-dof slides and hinges (a JointState's joints) with their qpos
+        # and qvel entries, the free joints (a floating base: a pose and a twist) and the ball joints.
         scalar = [j for j in range(self.model.njnt) if int(self.model.jnt_type[j]) not in _MULTI_DOF_NAMES]
         self.scalar_joints: tuple[str, ...] = tuple(self.joint_names[j] for j in scalar)
         self.scalar_qpos: np.ndarray = np.array([self.model.jnt_qposadr[j] for j in scalar], dtype=int)

@@ -164,7 +164,7 @@ class PlannerNode(ManagedNode):
         return planner
 
     def _reset_bookkeeping(self) -> None:
-        """What the node keeps between messages: states waiting for their parts (odometry, observed data,
+        """What the node keeps between messages: states waiting for their parts (the state complement,
         nuisance features), the last answer (a resent state is answered the same), counters, latencies."""
         self.assembler = StateAssembler(self.env, self.needs_nuisance)
         self.last_answered: int | None = None

@@ -18,12 +18,8 @@ from implant_core.demonstrations import Demonstrations
 from implant_core.envs import Environment
 from implant_recording.reader import read_recording
 from implant_ros import topics
-from implant_ros.conversions import features_from_complement, state_from_messages
+from implant_ros.conversions import features_from_complement, ns_from_time, state_from_messages
 from implant_ros.state_assembly import needs_complement
-
-
-def _stamp_ns(msg) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
 def demonstrations_from_recordings(paths: list[str | Path], environment: str | None = None) -> Demonstrations:
@@ -45,7 +41,7 @@ def demonstrations_from_recordings(paths: list[str | Path], environment: str | N
     for path in paths:
         recording = read_recording(path)  # BagError (a ValueError) for a file that is no ROS 2 MCAP
         steps = [m for _, m in recording.decoded_relative(topics.EPISODE_STEP)]
-        states = {_stamp_ns(m): m for _, m in recording.decoded_relative(topics.JOINT_STATES)}
+        states = {ns_from_time(m.header.stamp): m for _, m in recording.decoded_relative(topics.JOINT_STATES)}
         if not steps or not states:
             missing = [t for t, there in ((topics.EPISODE_STEP, steps), (topics.JOINT_STATES, states)) if not there]
             raise ValueError(f"{path}: no {' or '.join(missing)} messages: demonstrations need the simulator's "
@@ -60,7 +56,7 @@ def demonstrations_from_recordings(paths: list[str | Path], environment: str | N
             env = recorded
         elif recorded.name != env.name:
             raise ValueError(f"{path} is a recording of {recorded.name}, not {env.name}")
-        complements = {_stamp_ns(m): m for _, m in recording.decoded_relative(topics.STATE_COMPLEMENT)}
+        complements = {ns_from_time(m.header.stamp): m for _, m in recording.decoded_relative(topics.STATE_COMPLEMENT)}
         if needs_complement(env) and not complements:
             raise ValueError(f"{path}: no {topics.STATE_COMPLEMENT} messages: {env.name}'s states need them (its "
                              "floating base to the bit, the MjData rows it observes)")
@@ -71,7 +67,7 @@ def demonstrations_from_recordings(paths: list[str | Path], environment: str | N
             messages.sort(key=lambda m: int(m.step))
             ended = messages[-1].terminated or messages[-1].truncated
             numbered = [int(m.step) for m in messages] == list(range(len(messages)))
-            stamps = [_stamp_ns(m) for m in messages]
+            stamps = [ns_from_time(m.header.stamp) for m in messages]
             # The state an episode ends in is not needed (no action follows it), and not published: the simulator
             # publishes the next episode's first state instead.
             whole = all(s in states and (s in complements or not needs_complement(env)) for s in stamps[:-1])

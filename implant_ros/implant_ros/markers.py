@@ -15,9 +15,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from implant_core.envs import Environment
 from implant_core.geometry import GeomPoser, GeomShape, robot_geoms
-from implant_ros.conversions import time_from_ns
+from implant_ros.conversions import WORLD_FRAME, time_from_ns
 
-FRAME = "world"
+FRAME = WORLD_FRAME
 FLOOR_LENGTH = 1000.0  # m: a MuJoCo plane of size 0 is infinite; the robots run along x
 
 

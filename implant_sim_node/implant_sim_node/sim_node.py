@@ -630,9 +630,10 @@ class SimNode(ManagedNode):
             raise ValueError("joint_names and delta_position, or velocity_names (joint_names when empty) and "
                              "delta_velocity, differ in length")
         dqpos, dqvel = np.zeros(self.env.nq), np.zeros(self.env.nv)
-        for entries, deltas, out, what in ((self.env.qpos_names, msg.delta_position, dqpos, "qpos"),
-                                           (self.env.qvel_names, msg.delta_velocity, dqvel, "qvel")):
-            for name, delta in zip(velocity_names if what == "qvel" else names, deltas):
+        for what, entries, given, deltas, out in (("qpos", self.env.qpos_names, names, msg.delta_position, dqpos),
+                                                  ("qvel", self.env.qvel_names, velocity_names, msg.delta_velocity,
+                                                   dqvel)):
+            for name, delta in zip(given, deltas):
                 if name not in entries:
                     raise ValueError(f"unknown {what} entry {name!r} (entries: {', '.join(entries)})")
                 out[entries.index(name)] = delta

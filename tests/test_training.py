@@ -87,6 +87,17 @@ def test_expert_export_matches_sb3_and_resume_continues(tmp_path, algorithm):
                                   buffer_size=1000, batch_size=32, net_arch=(32, 32)), tmp_path)
 
 
+def test_a_resumed_run_keeps_the_commit_that_started_it(tmp_path, monkeypatch):
+    import implant_training.common as common
+
+    config = {"env": "Hopper", "total_steps": 100}
+    for commit, steps in (("aaa", 100), ("bbb", 200), ("bbb", 300), ("ccc", 400)):
+        monkeypatch.setattr(common, "code_commit", lambda commit=commit: commit)
+        common.claim_run_directory(tmp_path, {**config, "total_steps": steps}, {"total_steps"})
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert (saved["commit"], saved["resumed_at_commits"], saved["total_steps"]) == ("aaa", ["bbb", "ccc"], 400)
+
+
 def test_expert_resumes_from_a_checkpoint_without_its_replay_buffer(tmp_path, capsys):
     """The few-MB checkpoint kept apart from its buffer (git, another machine) resumes: the restored policy refills
     the buffer with learning_starts steps of its own, counted, and training goes on from the restored weights."""

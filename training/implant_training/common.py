@@ -102,9 +102,13 @@ class Stopwatch:
 
 def claim_run_directory(out: Path, config: dict, resumable: set[str]) -> None:
     """Record ``config`` in ``out/config.json``; refuse a directory that holds a run with another configuration
-    (only the ``resumable`` settings, such as the step budget, may change when a run is resumed)."""
+    (only the ``resumable`` settings, such as the step budget, may change when a run is resumed).
+
+    ``commit`` stays the commit that started the run; each resume under other code adds its commit to
+    ``resumed_at_commits``, so a card can say which code trained it."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / "config.json"
+    commit, resumed = code_commit(), []
     if path.exists():
         saved = json.loads(path.read_text())
         # JSON has no tuples: compare through a JSON round trip of the requested configuration.
@@ -112,4 +116,8 @@ def claim_run_directory(out: Path, config: dict, resumable: set[str]) -> None:
         changed = {k: (saved.get(k), v) for k, v in requested.items() if k not in resumable and saved.get(k) != v}
         if changed:
             raise SystemExit(f"{out} holds a run with another configuration (saved, requested): {changed}")
-    path.write_text(json.dumps({**config, "commit": code_commit()}, indent=2))
+        resumed = list(saved.get("resumed_at_commits", []))
+        if commit not in [saved.get("commit"), *resumed[-1:]]:
+            resumed.append(commit)
+        commit = saved.get("commit", commit)
+    path.write_text(json.dumps({**config, "commit": commit, "resumed_at_commits": resumed}, indent=2))

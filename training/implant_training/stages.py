@@ -74,7 +74,8 @@ def export_expert(run: str | Path, out: str | Path, checkpoint: str = "best", ev
                             f"--algorithm {config.algorithm} --steps {config.total_steps} --out {run.name}",
                             algorithm=ALGORITHMS[config.algorithm][1],
                             seed=config.seed, steps=steps, training_wall_time_s=round(wall),
-                            training_commit=saved.get("commit", "unknown"), checkpoint=checkpoint,
+                            training_commit=saved.get("commit", "unknown"),
+                            training_resumed_at_commits=saved.get("resumed_at_commits", []), checkpoint=checkpoint,
                             evaluation=evaluate_bundle(result, eval_episodes))
     result.save(out)
     copy_curves(run, Path(out))

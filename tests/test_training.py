@@ -165,6 +165,24 @@ def test_gail_discriminator_separates_expert_from_random_and_exports(demos, tmp_
     assert saved.reward is not None and saved.value is not None
 
 
+def test_gail_collects_its_batch_with_several_environments(demos, tmp_path):
+    obs, actions = Demonstrations.load(demos).training_set(trajectories=4, every=2, seed=0)
+    config = GailConfig(env="Hopper", total_steps=2048, n_steps=512, n_envs=4, checkpoint_every=512)
+    trainer = train_gail(config, obs, actions, tmp_path / "run")
+    buffer = trainer.model.rollout_buffer
+    assert (trainer.model.n_steps, buffer.n_envs, trainer.model.num_timesteps) == (128, 4, 2048)
+    assert buffer.observations.shape == (512, 11)  # the whole batch, flattened for the update
+    assert len({row.tobytes() for row in trainer.reward_env.reset()}) == 4, "four different episodes"
+    curve = (tmp_path / "run" / "learning_curve.csv").read_text().splitlines()
+    assert [row.split(",")[0] for row in curve[1:]] == ["512", "1024", "1536", "2048"]
+    # The number of environments may change when a run resumes; it must divide the batch.
+    resumed = train_gail(GailConfig(env="Hopper", total_steps=2560, n_steps=512, n_envs=2), obs, actions,
+                         tmp_path / "run")
+    assert (resumed.model.n_steps, resumed.model.num_timesteps) == (256, 2560)
+    with pytest.raises(ValueError, match=r"n_envs \(3\) must divide the TRPO batch \(512 steps\)"):
+        train_gail(GailConfig(env="Hopper", total_steps=4096, n_steps=512, n_envs=3), obs, actions, tmp_path / "x")
+
+
 def test_interrupted_gail_run_resumes_from_its_checkpoint(demos, tmp_path):
     run = tmp_path / "run"
     command = [sys.executable, "-m", "implant_training.cli", "gail", "--demos", str(demos), "--every", "2",

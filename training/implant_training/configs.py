@@ -86,6 +86,9 @@ class GailConfig:
     demo_every: int = option(20, "subsampling period of the demonstrations", flag="--every")
     checkpoint_every: int = option(50_000, "steps between checkpoints")
     threads: int = option(1, "torch threads")
+    n_envs: int = option(1, "environments that collect each TRPO batch side by side, in one process (the batch is "
+                         "split between them; more spares per-step overhead: the policy, critic and discriminator "
+                         "run once per step for all of them; the shipped bundles used 1)")
 
     def trpo_kwargs(self) -> dict:
         from implant_core.envs import Environment

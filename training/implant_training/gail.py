@@ -46,7 +46,7 @@ from implant_training.common import (
 from implant_training.configs import GailConfig
 from implant_training.export import bundle, linears, mlp_from_linears, policy_from_sb3_actor_critic
 
-_RESUMABLE = {"total_steps", "checkpoint_every", "threads"}
+_RESUMABLE = {"total_steps", "checkpoint_every", "threads", "n_envs"}
 
 
 class Discriminator(nn.Module):
@@ -173,10 +173,13 @@ class GailTrainer:
         def make_env() -> gym.Env:
             return NormalizeObservation(ImplantEnv(config.env, config.variant), self.normalizer)
 
-        self.reward_env = DiscriminatorReward(DummyVecEnv([make_env]), self.disc)
         hp = config.trpo_kwargs()
+        if config.n_envs < 1 or hp["n_steps"] % config.n_envs:
+            raise ValueError(f"n_envs ({config.n_envs}) must divide the TRPO batch ({hp['n_steps']} steps)")
+        self.reward_env = DiscriminatorReward(DummyVecEnv([make_env] * config.n_envs), self.disc)
         self.model = TRPO(
-            "MlpPolicy", self.reward_env, learning_rate=config.critic_learning_rate, n_steps=hp["n_steps"],
+            "MlpPolicy", self.reward_env, learning_rate=config.critic_learning_rate,
+            n_steps=hp["n_steps"] // config.n_envs,
             batch_size=config.critic_batch_size, gamma=hp["gamma"], gae_lambda=hp["gae_lambda"],
             cg_max_steps=config.cg_max_steps, cg_damping=hp["cg_damping"], n_critic_updates=hp["n_critic_updates"],
             target_kl=config.target_kl, seed=config.seed, device="cpu", verbose=0,

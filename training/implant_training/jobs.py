@@ -55,6 +55,8 @@ class Budgets:
                                        "the others 0.5M)")
     n_steps: int | None = option(None, "TRPO batch (default: the shipped bundles': 1024 for Hopper, 5000 otherwise)")
     threads: int = option(1, "torch threads per job")
+    gail_envs: int = option(1, "environments side by side in each GAIL job (implant-train gail --n-envs: about 2x "
+                            "faster at 8; the shipped bundles used 1)")
 
 
 @dataclass
@@ -123,7 +125,8 @@ def pipeline(env: str, seeds: list[int], budgets: Budgets, stages: tuple[str, ..
             ([(agent, extra, nuisance, variant_steps)
               for agent, extra, nuisance in GAIL_VARIANTS] if "variants" in stages else [])
         for agent, extra, nuisance, steps in gails:
-            config = GailConfig(total_steps=steps, seed=seed, n_steps=n_steps, threads=budgets.threads, **extra)
+            config = GailConfig(total_steps=steps, seed=seed, n_steps=n_steps, threads=budgets.threads,
+                                n_envs=budgets.gail_envs, **extra)
             jobs.append(Job(f"{name} {agent} seed {seed}", [("gail", {
                 **common, "config": config, "nuisance": nuisance, "run": f"{{runs}}/{e}_{agent}_s{seed}",
                 "out": f"{{models}}/{where}/{agent}"})], product=f"{where}/{agent}", inputs=[demos]))

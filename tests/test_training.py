@@ -17,9 +17,33 @@ from implant_core.bundle import ModelBundle
 from implant_core.envs import Environment
 from implant_training.bc import train_bc
 from implant_training.demos import Demonstrations, record_demonstrations
-from implant_training.expert import ExpertConfig, train_expert
-from implant_training.export import policy_from_sac_actor, policy_from_sb3_actor_critic
+from implant_training.expert import (
+    ExpertConfig,
+    actor_weights,
+    is_jax,
+    load_checkpoint,
+    make_model,
+    save_checkpoint,
+    train_expert,
+)
+from implant_training.export import policy_from_sac_actor, policy_from_sb3_actor_critic, policy_from_sbx_actor
 from implant_training.gail import GailConfig, train_gail
+
+
+def assert_same_state(a, b, name: str) -> None:
+    """Tensors, or torch state dicts (nested dicts and lists of them), equal to the bit."""
+    if isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), name
+    elif isinstance(a, dict):
+        assert set(a) == set(b), name
+        for key in a:
+            assert_same_state(a[key], b[key], f"{name}.{key}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), name
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_same_state(x, y, f"{name}[{i}]")
+    else:
+        assert a == b, name
 
 
 @pytest.fixture(scope="module")
@@ -67,14 +91,28 @@ def test_bc_loss_decreases(demos, dropout):
     assert fitted < np.mean((actions - actions.mean(0)) ** 2), "BC fits better than the mean action"
 
 
-@pytest.mark.parametrize("algorithm", ["sac", "tqc"])
+@pytest.mark.parametrize("algorithm", ["sac", "tqc", "sbx-sac", "sbx-tqc"])
 def test_expert_export_matches_sb3_and_resume_continues(tmp_path, algorithm):
     config = ExpertConfig(env="Hopper", algorithm=algorithm, total_steps=400, learning_starts=100, buffer_size=1000,
                           checkpoint_every=200, eval_every=200, eval_episodes=1, batch_size=32, net_arch=(32, 32))
     model = train_expert(config, tmp_path)
     obs = np.random.default_rng(0).normal(size=(5, 11))
-    ours = policy_from_sac_actor(model.actor, Environment.named("Hopper")).mean_action(obs)
+    hopper = Environment.named("Hopper")
+    ours = (policy_from_sbx_actor(model.policy.actor_state.params, hopper) if is_jax(model)
+            else policy_from_sac_actor(model.actor, hopper)).mean_action(obs)
     np.testing.assert_allclose(ours, model.predict(obs, deterministic=True)[0], atol=1e-5)
+    # A checkpoint restores every weight, optimiser moment and entropy coefficient into a fresh model.
+    fresh = make_model(config)
+    load_checkpoint(fresh, tmp_path)
+    saved = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    (tmp_path / "again").mkdir()
+    save_checkpoint(fresh, tmp_path / "again", 0.0)
+    again = torch.load(tmp_path / "again" / "checkpoint.pt", weights_only=True)
+    assert set(again) == set(saved)
+    for name in saved:
+        if name != "wall_time":
+            assert_same_state(again[name], saved[name], name)
+    np.testing.assert_array_equal(fresh.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
     config.total_steps = 600
     resumed = train_expert(config, tmp_path)
@@ -82,9 +120,40 @@ def test_expert_export_matches_sb3_and_resume_continues(tmp_path, algorithm):
     assert [r.split(",")[0] for r in (tmp_path / "eval.csv").read_text().split()[1:]] == ["200", "400", "600"]
     state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
     assert int(state["num_timesteps"]) == 600
+    # The exported bundle acts as the model does: the last checkpoint's actor, and the best evaluated one's.
+    from implant_training.stages import export_expert
+
+    last = export_expert(tmp_path, tmp_path / "last", checkpoint="last", eval_episodes=1)
+    np.testing.assert_allclose(last.mean_action(obs), resumed.predict(obs, deterministic=True)[0], atol=1e-5)
+    best = export_expert(tmp_path, tmp_path / "best", checkpoint="best", eval_episodes=1)
+    rows = [r.split(",") for r in (tmp_path / "eval.csv").read_text().split()[1:]]
+    assert best.card["steps"] == int(max(rows, key=lambda r: float(r[1]))[0])
+    assert best.card["algorithm"].startswith({"sac": "SAC (s", "tqc": "TQC (s", "sbx-sac": "SAC (SBX",
+                                              "sbx-tqc": "TQC (SBX"}[algorithm])
     with pytest.raises(SystemExit, match="another configuration"):
         train_expert(ExpertConfig(env="Hopper", algorithm=algorithm, total_steps=800, seed=1, learning_starts=100,
                                   buffer_size=1000, batch_size=32, net_arch=(32, 32)), tmp_path)
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_runs_that_keep_to_one_cpu_take_one_each(tmp_path):
+    from implant_training.common import one_cpu
+
+    everything = os.sched_getaffinity(0)
+    # Another run started from a shell (a child of this test would inherit its one CPU: reset first).
+    other = ("import os, sys; from pathlib import Path; from implant_training.common import one_cpu\n"
+             f"os.sched_setaffinity(0, {sorted(everything)})\n"
+             "with one_cpu('other', Path(sys.argv[1])) as cpu: print(cpu)")
+    with one_cpu("test", tmp_path) as cpu:
+        assert cpu in everything and os.sched_getaffinity(0) == {cpu}
+        second = subprocess.run([sys.executable, "-c", other, str(tmp_path)], capture_output=True, text=True,
+                                timeout=120)
+        assert second.returncode == 0, second.stderr
+        assert int(second.stdout) in everything - {cpu}, "the second run took another CPU"
+    assert os.sched_getaffinity(0) == everything
+    # Released: the next run may take it again.
+    with one_cpu("again", tmp_path) as again:
+        assert again == cpu
 
 
 def test_a_resumed_run_keeps_the_commit_that_started_it(tmp_path, monkeypatch):
@@ -98,13 +167,19 @@ def test_a_resumed_run_keeps_the_commit_that_started_it(tmp_path, monkeypatch):
     assert (saved["commit"], saved["resumed_at_commits"], saved["total_steps"]) == ("aaa", ["bbb", "ccc"], 400)
 
 
-def test_expert_resumes_from_a_checkpoint_without_its_replay_buffer(tmp_path, capsys):
+def actor_arrays(model) -> dict[str, torch.Tensor]:
+    weights = actor_weights(model)
+    return {k: v.clone() for k, v in weights.get("actor", weights).items()}
+
+
+@pytest.mark.parametrize("algorithm", ["tqc", "sbx-tqc"])
+def test_expert_resumes_from_a_checkpoint_without_its_replay_buffer(tmp_path, capsys, algorithm):
     """The few-MB checkpoint kept apart from its buffer (git, another machine) resumes: the restored policy refills
     the buffer with learning_starts steps of its own, counted, and training goes on from the restored weights."""
-    config = ExpertConfig(env="Hopper", algorithm="tqc", total_steps=300, learning_starts=100, buffer_size=2000,
+    config = ExpertConfig(env="Hopper", algorithm=algorithm, total_steps=300, learning_starts=100, buffer_size=2000,
                           checkpoint_every=300, eval_every=10_000, batch_size=32, net_arch=(32, 32))
     trained = train_expert(config, tmp_path)
-    weights = {k: v.clone() for k, v in trained.policy.state_dict().items()}
+    weights = actor_arrays(trained)
     (tmp_path / "replay_buffer.npz").unlink()
     config.total_steps = 500
     resumed = train_expert(config, tmp_path)
@@ -118,7 +193,7 @@ def test_expert_resumes_from_a_checkpoint_without_its_replay_buffer(tmp_path, ca
     chained = np.all(next_obs[:-1] == obs[1:], axis=1)
     assert np.all(chained | (dones[:-1] == 1)) and chained.sum() > 50
     assert np.all(np.abs(buffer.actions[:100]) <= 1.0) and np.all(buffer.rewards[:100] != 0)
-    after = resumed.policy.state_dict()
+    after = actor_arrays(resumed)
     assert any(not torch.equal(weights[k], after[k]) for k in weights), "training went on after the refill"
     assert int(torch.load(tmp_path / "checkpoint.pt", weights_only=True)["num_timesteps"]) == 500
 

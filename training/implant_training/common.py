@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import csv
+import fcntl
 import json
 import os
+import tempfile
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +24,38 @@ from implant_core.gym_env import ImplantEnv
 def set_torch_threads(threads: int) -> None:
     """Limit torch's intra-op threads: on two cores a second spinning thread costs more than it gives."""
     torch.set_num_threads(max(1, threads))
+
+
+@contextmanager
+def one_cpu(label: str = "run", locks: Path | None = None):
+    """Run the block on one CPU of its own where one is free: JAX's CPU runtime has no thread setting that holds
+    (XLA sizes its pools from the CPU affinity, jax-ml/jax#1539), so a JAX run keeps to one core through the
+    affinity of the thread that starts it, which the runtime's threads inherit. Each CPU is claimed with a lock
+    file (released when the process ends), so two runs on a two-core machine take one core each; with none free
+    the block runs where it would have. The calling thread's affinity is put back afterwards."""
+    if not hasattr(os, "sched_setaffinity"):
+        yield None
+        return
+    allowed = sorted(os.sched_getaffinity(0))
+    locks = locks or Path(tempfile.gettempdir()) / "implant-cpus"
+    locks.mkdir(parents=True, exist_ok=True)
+    for cpu in allowed:
+        handle = (locks / f"cpu{cpu}.lock").open("w")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        handle.write(f"{os.getpid()} {label}\n")
+        handle.flush()
+        os.sched_setaffinity(0, {cpu})
+        try:
+            yield cpu
+        finally:
+            os.sched_setaffinity(0, allowed)
+            handle.close()  # releases the lock
+        return
+    yield None
 
 
 class CsvLog:

@@ -21,8 +21,9 @@ class ExpertConfig:
     field is an option of ``implant-train expert``."""
 
     env: str = option("Hopper", ENV_HELP, parse=environment)
-    algorithm: str = option("sac", "sac (stable-baselines3) or tqc (sb3-contrib: higher MuJoCo returns per step)",
-                            choices=("sac", "tqc"))
+    algorithm: str = option("sac", "sac (stable-baselines3), tqc (sb3-contrib: higher MuJoCo returns per step), or "
+                            "either in SBX (JAX): sbx-sac, sbx-tqc (about 2.8x the steps per second on a CPU core)",
+                            choices=("sac", "tqc", "sbx-sac", "sbx-tqc"))
     total_steps: int = option(1_000_000, "environment steps in all (a resumed run may raise it)", flag="--steps")
     seed: int = option(0, "seed of the run")
     learning_rate: float = option(3e-4, "Adam learning rate")

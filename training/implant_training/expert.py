@@ -3,6 +3,10 @@ resume after an interruption. TQC (SAC with a distributional critic that drops t
 reaches higher MuJoCo returns per environment step than SAC in sb3-contrib's and rl-zoo's benchmarks, which is
 what a 2-core machine needs to reach the paper's experts.
 
+``sbx-sac`` and ``sbx-tqc`` are the same algorithms in SBX (stable-baselines3 in JAX, by SB3's authors): on this
+project's CPU machine about 2.8 times the environment steps per second of sb3-contrib's TQC on one core (41 against
+15 on HalfCheetah, measured side by side), with the same hyperparameters; the export is the same bundle.
+
 SB3's own ``save``/``load`` cloudpickles parts of the model; our checkpoints hold only tensors and arrays
 (``torch.save`` of state dicts read back with ``weights_only=True``, and an ``.npz`` replay buffer read with
 ``allow_pickle=False``), so resuming never unpickles arbitrary objects.
@@ -32,6 +36,7 @@ from implant_training.common import (
     atomic_save,
     claim_run_directory,
     evaluate_policy_fn,
+    one_cpu,
     set_torch_threads,
 )
 from implant_training.configs import ExpertConfig
@@ -43,28 +48,113 @@ BUFFER = "replay_buffer.npz"
 _BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
 
-ALGORITHMS = {"sac": (SAC, "SAC (stable-baselines3)"), "tqc": (TQC, "TQC (sb3-contrib)")}
+ALGORITHMS = {"sac": ("SAC", "SAC (stable-baselines3)"), "tqc": ("TQC", "TQC (sb3-contrib)"),
+              "sbx-sac": ("SAC", "SAC (SBX, JAX)"), "sbx-tqc": ("TQC", "TQC (SBX, JAX)")}
+
+# The JAX training states of an SBX model, by where they live (those the algorithm has).
+_JAX_STATES = ("policy.actor_state", "policy.qf_state", "policy.qf1_state", "policy.qf2_state", "ent_coef_state",
+               "key", "policy.key", "policy.noise_key")
 
 
-def make_model(config: ExpertConfig) -> SAC | TQC:
+def is_jax(config_or_model) -> bool:
+    algorithm = getattr(config_or_model, "algorithm", None)
+    return algorithm.startswith("sbx-") if isinstance(algorithm, str) else \
+        type(config_or_model).__module__.startswith("sbx.")
+
+
+def make_model(config: ExpertConfig):
     if config.algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm must be one of {list(ALGORITHMS)}, got {config.algorithm!r}")
+    if is_jax(config):
+        try:
+            import sbx
+        except ImportError as error:
+            raise SystemExit(f"--algorithm {config.algorithm} needs SBX and JAX (requirements/full.txt: sbx-rl, "
+                             f"jax): {error}") from error
+        algorithm = getattr(sbx, ALGORITHMS[config.algorithm][0])
+        device = {}
+    else:
+        algorithm = {"sac": SAC, "tqc": TQC}[config.algorithm]
+        device = {"device": "cpu"}
     env = ImplantEnv(config.env)
-    return ALGORITHMS[config.algorithm][0](
+    return algorithm(
         "MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=config.buffer_size,
         batch_size=config.batch_size, learning_starts=config.learning_starts, gamma=config.gamma, tau=config.tau,
-        policy_kwargs={"net_arch": list(config.net_arch)}, seed=config.seed, verbose=0, device="cpu",
+        policy_kwargs={"net_arch": list(config.net_arch)}, seed=config.seed, verbose=0, **device,
     )
 
 
-def save_checkpoint(model: SAC, out: Path, wall_time: float) -> None:
+def _jax_leaves(model, names) -> dict[str, torch.Tensor]:
+    """The arrays of an SBX model's training states, flattened in JAX's order, as tensors named ``path/i``."""
+    import jax
+
+    found = {}
+    for name in names:
+        owner, _, attribute = name.rpartition(".")
+        holder = model.policy if owner == "policy" else model
+        if hasattr(holder, attribute):
+            for i, leaf in enumerate(jax.tree_util.tree_leaves(getattr(holder, attribute))):
+                found[f"{name}/{i}"] = torch.from_numpy(np.array(leaf))
+    return found
+
+
+def _set_jax_leaves(model, names, saved: dict[str, torch.Tensor]) -> None:
+    """Put saved arrays back into a freshly built SBX model of the same configuration."""
+    import jax
+    import jax.numpy as jnp
+
+    for name in names:
+        owner, _, attribute = name.rpartition(".")
+        holder = model.policy if owner == "policy" else model
+        if not hasattr(holder, attribute):
+            continue
+        leaves, structure = jax.tree_util.tree_flatten(getattr(holder, attribute))
+        restored = [saved.get(f"{name}/{i}") for i in range(len(leaves))]
+        if any(r is None or tuple(r.shape) != tuple(np.shape(leaf)) for r, leaf in zip(restored, leaves)):
+            raise ValueError(f"the checkpoint's {name} does not fit this model (another architecture?)")
+        setattr(holder, attribute, jax.tree_util.tree_unflatten(
+            structure, [jnp.asarray(r.numpy(), dtype=jnp.asarray(leaf).dtype) for r, leaf in zip(restored, leaves)]))
+
+
+def _weights(model) -> dict:
+    """Weights, optimisers and entropy coefficient (what a checkpoint holds besides counters and the buffer)."""
+    if is_jax(model):
+        return _jax_leaves(model, _JAX_STATES)
+    return {"policy": model.policy.state_dict(),
+            "actor_optimizer": model.actor.optimizer.state_dict(),
+            "critic_optimizer": model.critic.optimizer.state_dict(),
+            "log_ent_coef": model.log_ent_coef.detach().clone(),
+            "ent_coef_optimizer": model.ent_coef_optimizer.state_dict()}
+
+
+def load_weights(model, state: dict) -> None:
+    if is_jax(model):
+        _set_jax_leaves(model, _JAX_STATES, state)
+        return
+    model.policy.load_state_dict(state["policy"])
+    model.actor.optimizer.load_state_dict(state["actor_optimizer"])
+    model.critic.optimizer.load_state_dict(state["critic_optimizer"])
+    with torch.no_grad():
+        model.log_ent_coef.copy_(state["log_ent_coef"])
+    model.ent_coef_optimizer.load_state_dict(state["ent_coef_optimizer"])
+
+
+def actor_weights(model) -> dict:
+    """The actor alone (what ``best_actor.pt`` keeps)."""
+    return _jax_leaves(model, ["policy.actor_state"]) if is_jax(model) else {"actor": model.actor.state_dict()}
+
+
+def load_actor_weights(model, state: dict) -> None:
+    if is_jax(model):
+        _set_jax_leaves(model, ["policy.actor_state"], state)
+    else:
+        model.actor.load_state_dict(state["actor"])
+
+
+def save_checkpoint(model, out: Path, wall_time: float) -> None:
     """Save everything needed to continue training: weights, optimisers, entropy coefficient, buffer."""
     state = {
-        "policy": model.policy.state_dict(),
-        "actor_optimizer": model.actor.optimizer.state_dict(),
-        "critic_optimizer": model.critic.optimizer.state_dict(),
-        "log_ent_coef": model.log_ent_coef.detach().clone(),
-        "ent_coef_optimizer": model.ent_coef_optimizer.state_dict(),
+        **_weights(model),
         "num_timesteps": torch.tensor(model.num_timesteps),
         "n_updates": torch.tensor(model._n_updates),
         "wall_time": torch.tensor(wall_time),
@@ -77,16 +167,11 @@ def save_checkpoint(model: SAC, out: Path, wall_time: float) -> None:
     atomic_save(out / CHECKPOINT, lambda p: torch.save(state, p))
 
 
-def load_checkpoint(model: SAC, out: Path) -> tuple[float, bool]:
+def load_checkpoint(model, out: Path) -> tuple[float, bool]:
     """Restore a checkpoint written by :func:`save_checkpoint` into a freshly built model; returns its wall time
     and whether its replay buffer was there to restore."""
     state = torch.load(out / CHECKPOINT, weights_only=True)
-    model.policy.load_state_dict(state["policy"])
-    model.actor.optimizer.load_state_dict(state["actor_optimizer"])
-    model.critic.optimizer.load_state_dict(state["critic_optimizer"])
-    with torch.no_grad():
-        model.log_ent_coef.copy_(state["log_ent_coef"])
-    model.ent_coef_optimizer.load_state_dict(state["ent_coef_optimizer"])
+    load_weights(model, state)
     model.num_timesteps = int(state["num_timesteps"])
     model._n_updates = int(state["n_updates"])
     if not (out / BUFFER).exists():
@@ -99,7 +184,7 @@ def load_checkpoint(model: SAC, out: Path) -> tuple[float, bool]:
     return float(state["wall_time"]), True
 
 
-def refill_replay_buffer(model: SAC, steps: int) -> None:
+def refill_replay_buffer(model, steps: int) -> None:
     """Fill an empty replay buffer with ``steps`` transitions of the model's own (stochastic) policy, stored as
     SB3's ``learn`` stores them, so that a run restored without its buffer does not update on a handful of
     transitions (or on random actions, as SB3's warm-up would give it)."""
@@ -141,16 +226,24 @@ class CheckpointAndEvaluate(BaseCallback):
             if mean > self.best:
                 self.best = mean
                 atomic_save(self.out / "best_actor.pt",
-                            lambda p: torch.save({"actor": self.model.actor.state_dict(),
-                                                  "step": torch.tensor(step),
+                            lambda p: torch.save({**actor_weights(self.model), "step": torch.tensor(step),
                                                   "return_mean": torch.tensor(mean)}, p))
         if step % config.checkpoint_every == 0:
             save_checkpoint(self.model, self.out, self.stopwatch.elapsed)
         return True
 
 
-def train_expert(config: ExpertConfig, out: Path) -> SAC | TQC:
+def train_expert(config: ExpertConfig, out: Path):
     """Train (or resume training) an expert into ``out``."""
+    if is_jax(config) and config.threads == 1:
+        with one_cpu(f"expert {config.env} {out}") as cpu:
+            if cpu is not None:
+                print(f"{config.algorithm} runs on CPU {cpu} (one thread per run: JAX keeps to the CPU it is given)")
+            return _train_expert(config, out)
+    return _train_expert(config, out)
+
+
+def _train_expert(config: ExpertConfig, out: Path):
     set_torch_threads(config.threads)
     claim_run_directory(out, asdict(config), _RESUMABLE)
     model = make_model(config)

@@ -49,6 +49,18 @@ def policy_from_sac_actor(actor, env: Environment) -> GaussianPolicy:
     return GaussianPolicy(mean, None, env.action_low, env.action_high, "tanh", log_std)
 
 
+def policy_from_sbx_actor(actor_params, env: Environment) -> GaussianPolicy:
+    """The squashed Gaussian policy of an SBX SAC/TQC actor: its Dense layers are the hidden ones (ReLU), then the
+    mean head and the log-std head; flax keeps each kernel as (in, out)."""
+    layers = actor_params["params"]
+    dense = [layers[f"Dense_{i}"] for i in range(len(layers))]
+    weights = [np.asarray(d["kernel"], dtype=np.float32).T.copy() for d in dense]
+    biases = [np.asarray(d["bias"], dtype=np.float32).copy() for d in dense]
+    mean = MLP(weights[:-1], biases[:-1], "relu")
+    log_std = MLP(weights[:-2] + weights[-1:], biases[:-2] + biases[-1:], "relu")
+    return GaussianPolicy(mean, None, env.action_low, env.action_high, "tanh", log_std)
+
+
 def bundle(env: Environment, kind: str, policy: GaussianPolicy, normalizer: ObservationNormalizer | None = None,
            reward: MLP | None = None, value: MLP | None = None, variant: str = "plain", gamma: float = 0.99,
            card: dict[str, Any] | None = None) -> ModelBundle:

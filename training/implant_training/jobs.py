@@ -41,7 +41,7 @@ class Budgets:
     tiny ones); each field is one of its options."""
 
     expert_steps: int = option(1_000_000, "the expert's environment steps")
-    expert_algorithm: str = option("sac", "the expert's algorithm", choices=("sac", "tqc"))
+    expert_algorithm: str = option("sac", "the expert's algorithm", choices=("sac", "tqc", "sbx-sac", "sbx-tqc"))
     expert_learning_starts: int = option(10_000, "the expert's random steps before its first update")
     expert_eval_every: int = option(10_000, "steps between the expert's evaluations (and checkpoints)")
     expert_buffer_size: int = option(1_000_000, "the expert's replay buffer")

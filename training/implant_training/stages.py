@@ -44,8 +44,8 @@ def export_expert(run: str | Path, out: str | Path, checkpoint: str = "best", ev
     import torch
 
     from implant_core.envs import Environment
-    from implant_training.expert import ALGORITHMS, CHECKPOINT, make_model
-    from implant_training.export import bundle, evaluate_bundle, make_card, policy_from_sac_actor
+    from implant_training.expert import ALGORITHMS, CHECKPOINT, is_jax, load_actor_weights, load_weights, make_model
+    from implant_training.export import bundle, evaluate_bundle, make_card, policy_from_sac_actor, policy_from_sbx_actor
     from implant_training.plots import copy_curves
 
     run = Path(run)
@@ -61,14 +61,16 @@ def export_expert(run: str | Path, out: str | Path, checkpoint: str = "best", ev
     model = make_model(config)
     state = torch.load(wanted, weights_only=True)
     if checkpoint == "best":
-        model.actor.load_state_dict(state["actor"])
+        load_actor_weights(model, state)
         steps = int(state["step"])
     else:
-        model.policy.load_state_dict(state["policy"])
+        load_weights(model, state)
         steps = int(state["num_timesteps"])
     wall = float(torch.load(run / CHECKPOINT, weights_only=True)["wall_time"])
     env = Environment(config.env)
-    result = bundle(env, "expert", policy_from_sac_actor(model.actor, env), gamma=config.gamma)
+    policy = policy_from_sbx_actor(model.policy.actor_state.params, env) if is_jax(model) else \
+        policy_from_sac_actor(model.actor, env)
+    result = bundle(env, "expert", policy, gamma=config.gamma)
     result.card = make_card(command=command,
                             training_command=f"implant-train expert --env {config.env} --seed {config.seed} "
                             f"--algorithm {config.algorithm} --steps {config.total_steps} --out {run.name}",

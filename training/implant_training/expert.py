@@ -57,6 +57,7 @@ _JAX_STATES = ("policy.actor_state", "policy.qf_state", "policy.qf1_state", "pol
 
 
 def is_jax(config_or_model) -> bool:
+    """Whether an expert configuration (``sbx-*``) or a model is SBX's, whose weights are JAX arrays."""
     algorithm = getattr(config_or_model, "algorithm", None)
     return algorithm.startswith("sbx-") if isinstance(algorithm, str) else \
         type(config_or_model).__module__.startswith("sbx.")

@@ -105,4 +105,7 @@ def test_a_bag_that_cannot_give_demonstrations_is_refused_with_the_reason(record
             continue
         assert all(sl.stop - sl.start == 80 for sl in demos.episode_slices())
         kept.append(len(demos.episode_starts))
-    assert kept == sorted(kept, reverse=True) and kept[0] >= 3 and 1 in kept and kept[-1] == 0, kept
+    # (Where the cuts fall between episodes depends on the file's chunks: from 4 whole episodes down to 0,
+    # some cut keeps some of them.)
+    assert kept == sorted(kept, reverse=True) and kept[0] >= 3 and any(0 < k < 4 for k in kept) \
+        and kept[-1] == 0, kept

@@ -126,8 +126,10 @@ def test_implant_run_brings_its_nodes_up_through_the_manager_node_which_a_script
 
     domain = next_domain_id()
     bundle = ModelBundle.random("HalfCheetah", seed=2, kind="gail").save(tmp_path / "cheetah")
+    # 300 steps (15 s of real time): long enough that the pause lands mid-episode on a loaded machine (CI once
+    # saw 100 steps hang after the resume, the episode's end and the pause having crossed).
     run = subprocess.Popen([str(Path(sys.prefix) / "bin" / "implant-run"), "--env", "HalfCheetah", "--bundle",
-                            str(bundle), "--method", "policy", "--mode", "realtime", "--steps", "100", "--episodes",
+                            str(bundle), "--method", "policy", "--mode", "realtime", "--steps", "300", "--episodes",
                             "1", "--perturbation", "none", "--set", f"domain_id={domain}", "--set", "record=false",
                             "--output", str(tmp_path / "run"), "--no-progress"],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -156,4 +158,4 @@ def test_implant_run_brings_its_nodes_up_through_the_manager_node_which_a_script
         caller.destroy_node()
         rclpy.shutdown(context=context)
     assert run.returncode == 0, output[-3000:]
-    assert "episode 1: return" in output and "over 100 steps (time_limit)" in output, output[-3000:]
+    assert "episode 1: return" in output and "over 300 steps (time_limit)" in output, output[-3000:]

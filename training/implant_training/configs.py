@@ -22,7 +22,7 @@ class ExpertConfig:
 
     env: str = option("Hopper", ENV_HELP, parse=environment)
     algorithm: str = option("sac", "sac (stable-baselines3), tqc (sb3-contrib: higher MuJoCo returns per step), or "
-                            "either in SBX (JAX): sbx-sac, sbx-tqc (about 2.8x the steps per second on a CPU core)",
+                            "either in SBX (JAX): sbx-sac, sbx-tqc (about 2.4x less CPU per step)",
                             choices=("sac", "tqc", "sbx-sac", "sbx-tqc"))
     total_steps: int = option(1_000_000, "environment steps in all (a resumed run may raise it)", flag="--steps")
     seed: int = option(0, "seed of the run")

@@ -3,9 +3,9 @@ resume after an interruption. TQC (SAC with a distributional critic that drops t
 reaches higher MuJoCo returns per environment step than SAC in sb3-contrib's and rl-zoo's benchmarks, which is
 what a 2-core machine needs to reach the paper's experts.
 
-``sbx-sac`` and ``sbx-tqc`` are the same algorithms in SBX (stable-baselines3 in JAX, by SB3's authors): on this
-project's CPU machine about 2.8 times the environment steps per second of sb3-contrib's TQC on one core (41 against
-15 on HalfCheetah, measured side by side), with the same hyperparameters; the export is the same bundle.
+``sbx-sac`` and ``sbx-tqc`` are the same algorithms in SBX (stable-baselines3 in JAX, by SB3's authors), with the
+same hyperparameters: on this project's CPU machine about 2.4 times less CPU per step than sb3-contrib's TQC (29
+against 70 ms per HalfCheetah step, both pinned to one core); the export is the same bundle.
 
 SB3's own ``save``/``load`` cloudpickles parts of the model; our checkpoints hold only tensors and arrays
 (``torch.save`` of state dicts read back with ``weights_only=True``, and an ``.npz`` replay buffer read with
@@ -85,14 +85,19 @@ def make_model(config: ExpertConfig):
     )
 
 
+def _where(model, name: str):
+    """The object and attribute a name of ``_JAX_STATES`` points at (``policy.x``: the policy's)."""
+    owner, _, attribute = name.rpartition(".")
+    return (model.policy if owner == "policy" else model), attribute
+
+
 def _jax_leaves(model, names) -> dict[str, torch.Tensor]:
     """The arrays of an SBX model's training states, flattened in JAX's order, as tensors named ``path/i``."""
     import jax
 
     found = {}
     for name in names:
-        owner, _, attribute = name.rpartition(".")
-        holder = model.policy if owner == "policy" else model
+        holder, attribute = _where(model, name)
         if hasattr(holder, attribute):
             for i, leaf in enumerate(jax.tree_util.tree_leaves(getattr(holder, attribute))):
                 found[f"{name}/{i}"] = torch.from_numpy(np.array(leaf))
@@ -105,8 +110,7 @@ def _set_jax_leaves(model, names, saved: dict[str, torch.Tensor]) -> None:
     import jax.numpy as jnp
 
     for name in names:
-        owner, _, attribute = name.rpartition(".")
-        holder = model.policy if owner == "policy" else model
+        holder, attribute = _where(model, name)
         if not hasattr(holder, attribute):
             continue
         leaves, structure = jax.tree_util.tree_flatten(getattr(holder, attribute))

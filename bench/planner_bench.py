@@ -5,8 +5,9 @@
 
 ``--before REV`` times the planner of an earlier commit against this checkout's, with portable and with native
 numerics (implant_core.networks), in the same process, decision by decision in alternation (the earlier
-implant_core is read with ``git archive`` into a temporary package), from the same state and bundle files, and
-prints the medians and their ratios to the earlier one instead of the table below.
+implant_core is read with ``git archive`` into a temporary package), from the same state and bundle files (a
+random bundle saved once where the environment has no shipped GAIL bundle, as Ant today), and prints the medians
+and their ratios to the earlier one instead of the table below.
 
 Every environment plans with the horizon its task file says (the paper's 50 for the three, Ant's 10) unless
 ``--horizon`` sets one for all; Ant's rows are the "bring your own robot" issue's speed target.
@@ -127,12 +128,11 @@ def compare_with(rev: str, args: argparse.Namespace) -> None:
         print(f"{'env':<12}{'B':>5}{'before':>9}{'portable':>10}{'native':>9}{'portable/before':>17}"
               f"{'native/before':>15}")
         for name in args.envs:
-            bundle, _, qpos, qvel, _ = bundle_and_state(name)
+            bundle, kind, qpos, qvel, features = bundle_and_state(name)
             horizon = args.horizon or Environment.named(name).spec.default_horizon
             path = shipped_bundle_path(MODELS, name, "gail")
-            if not (path / "bundle.json").exists():
-                print(f"{name:<12} (no shipped GAIL bundle: skipped)")
-                continue
+            if kind == "random":  # both planners load the same random bundle from a file
+                path = bundle.save(Path(tmp) / f"{name}_random")
             for budget in args.budgets:
                 def config(module, **extra):
                     return module.PlannerConfig(budget=budget, horizon=horizon, threads=args.threads,
@@ -146,12 +146,12 @@ def compare_with(rev: str, args: argparse.Namespace) -> None:
                 }
                 times: dict[str, list[float]] = {key: [] for key in planners}
                 for planner in planners.values():
-                    planner.decide(qpos, qvel)  # warm-up
+                    planner.decide(qpos, qvel, features=features)  # warm-up
                 for repeat in range(args.repeats):
                     keys = list(planners)
                     for key in keys[repeat % 3:] + keys[:repeat % 3]:  # the order rotates
                         start = time.perf_counter()
-                        planners[key].decide(qpos, qvel)
+                        planners[key].decide(qpos, qvel, features=features)
                         times[key].append(time.perf_counter() - start)
                 before, portable, native = (statistics.median(times[key]) for key in planners)
                 print(f"{name:<12}{budget:>5}{before * 1e3:>9.2f}{portable * 1e3:>10.2f}{native * 1e3:>9.2f}"

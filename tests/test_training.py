@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -198,6 +199,25 @@ def test_expert_resumes_from_a_checkpoint_without_its_replay_buffer(tmp_path, ca
     assert int(torch.load(tmp_path / "checkpoint.pt", weights_only=True)["num_timesteps"]) == 500
 
 
+def test_expert_stops_at_a_return_and_stays_stopped(tmp_path, capsys):
+    """--stop-at-return ends a run at the first evaluation that reaches it (checkpointed there), a run started again
+    with it is not trained further, and without it the same run goes on to --steps."""
+    from implant_training.cli import main
+
+    run = tmp_path / "run"
+    common = ["expert", "--env", "Hopper", "--algorithm", "sac", "--learning-starts", "100", "--buffer-size", "2000",
+              "--batch-size", "32", "--net-arch", "32", "32", "--eval-every", "150", "--eval-episodes", "1",
+              "--checkpoint-every", "10000", "--out", str(run)]
+    steps = lambda: int(torch.load(run / "checkpoint.pt", weights_only=True)["num_timesteps"])  # noqa: E731
+    main([*common, "--steps", "600", "--stop-at-return", "-1000"])
+    assert "reaches --stop-at-return -1000; the run ends here" in capsys.readouterr().out
+    assert steps() == 150 and len((run / "eval.csv").read_text().splitlines()) == 2  # header and one evaluation
+    main([*common, "--steps", "600", "--stop-at-return", "-1000"])
+    assert "not trained further" in capsys.readouterr().out and steps() == 150
+    main([*common, "--steps", "600"])
+    assert steps() == 600 and len((run / "eval.csv").read_text().splitlines()) == 5
+
+
 def test_export_expert_of_a_run_without_its_checkpoint_says_so(tmp_path):
     from implant_training.cli import UsageError, main
 
@@ -285,3 +305,34 @@ def test_interrupted_gail_run_resumes_from_its_checkpoint(demos, tmp_path):
     assert f"resuming {run} from step {interrupted_at}" in result.stdout
     card = json.loads((tmp_path / "bundle" / "bundle.json").read_text())["card"]
     assert card["steps"] >= interrupted_at + 1024
+
+
+def test_train_experts_script_runs_a_lane_to_its_targets_and_keeps_the_runs(tmp_path):
+    """scripts/train_experts.sh: a lane trains its runs one after the other, each to its target or --steps; `keep`
+    copies what each needs to resume (not its buffer), `status` reads it back, and a fresh RUNS resumes from it."""
+    script = Path(__file__).resolve().parents[1] / "scripts" / "train_experts.sh"
+    env = {**os.environ, "RUNS": str(tmp_path / "runs"), "KEEP": str(tmp_path / "kept"), "STEPS": "300",
+           "IMPLANT_TRAIN": str(Path(sys.executable).parent / "implant-train"),
+           "EXPERT_ARGS": "--learning-starts 100 --eval-every 100 --eval-episodes 1 --buffer-size 1000 "
+                          "--batch-size 32 --net-arch 32 32"}
+    subprocess.run(["bash", str(script), "lane", "Hopper:-1000", "Walker2d:1e9"], env=env, check=True, timeout=600)
+
+    def steps(folder):
+        return int(torch.load(folder / "checkpoint.pt", weights_only=True)["num_timesteps"])
+
+    runs = tmp_path / "runs"
+    assert steps(runs / "hopper_expert_sbx_tqc") == 100  # its first evaluation reached -1000
+    assert steps(runs / "walker2d_expert_sbx_tqc") == 300  # 1e9 is never reached: --steps
+    assert "the run ends here" in (runs / "hopper_expert_sbx_tqc.log").read_text()
+    subprocess.run(["bash", str(script), "keep"], env=env, check=True, timeout=60)
+    kept = tmp_path / "kept" / "walker2d_expert_sbx_tqc"
+    assert sorted(p.name for p in kept.iterdir()) == ["best_actor.pt", "checkpoint.pt", "config.json", "eval.csv"]
+    status = subprocess.run(["bash", str(script), "status"], env=env, check=True, timeout=60, capture_output=True,
+                            text=True).stdout
+    assert "walker2d_expert_sbx_tqc: last 300: " in status and "of target 1000000000.0" in status, status
+    assert "halfcheetah_expert_sbx_tqc: not started" in status
+    # On a fresh machine (no RUNS), the lane resumes the Hopper run from what was kept: reached, so not trained.
+    env["RUNS"] = str(tmp_path / "fresh")
+    subprocess.run(["bash", str(script), "lane", "Hopper:-1000"], env=env, check=True, timeout=600)
+    assert steps(tmp_path / "fresh" / "hopper_expert_sbx_tqc") == 100
+    assert "not trained further" in (tmp_path / "fresh" / "hopper_expert_sbx_tqc.log").read_text()

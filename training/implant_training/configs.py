@@ -36,6 +36,9 @@ class ExpertConfig:
     checkpoint_every: int = option(20_000, "steps between checkpoints (model and replay buffer)")
     eval_every: int = option(10_000, "steps between evaluations (the best actor is kept)")
     eval_episodes: int = option(5, "episodes per evaluation")
+    stop_at_return: float | None = option(None, "end the run at the first evaluation whose mean return reaches "
+                                                "this (default: train for --steps); a run that has reached it is "
+                                                "not trained further when started again")
     threads: int = option(1, "torch threads")
 
 

@@ -42,7 +42,7 @@ from implant_training.common import (
 from implant_training.configs import ExpertConfig
 
 # Settings a resumed run may change; every other one must match the run being resumed.
-_RESUMABLE = {"total_steps", "threads", "checkpoint_every", "eval_every", "eval_episodes"}
+_RESUMABLE = {"total_steps", "threads", "checkpoint_every", "eval_every", "eval_episodes", "stop_at_return"}
 CHECKPOINT = "checkpoint.pt"
 BUFFER = "replay_buffer.npz"
 _BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
@@ -233,9 +233,19 @@ class CheckpointAndEvaluate(BaseCallback):
                 atomic_save(self.out / "best_actor.pt",
                             lambda p: torch.save({**actor_weights(self.model), "step": torch.tensor(step),
                                                   "return_mean": torch.tensor(mean)}, p))
+            if reached(config, mean):
+                print(f"evaluation at step {step}: {mean:.1f} reaches --stop-at-return {config.stop_at_return:g}; "
+                      f"the run ends here")
+                save_checkpoint(self.model, self.out, self.stopwatch.elapsed)
+                return False  # SB3 ends learn()
         if step % config.checkpoint_every == 0:
             save_checkpoint(self.model, self.out, self.stopwatch.elapsed)
         return True
+
+
+def reached(config: ExpertConfig, mean_return: float) -> bool:
+    """Whether an evaluation's mean return ends a run with ``stop_at_return``."""
+    return config.stop_at_return is not None and mean_return >= config.stop_at_return
 
 
 def train_expert(config: ExpertConfig, out: Path):
@@ -262,6 +272,12 @@ def _train_expert(config: ExpertConfig, out: Path):
             refill_replay_buffer(model, config.learning_starts)
     stopwatch = Stopwatch(wall)
     remaining = config.total_steps - model.num_timesteps
+    evaluated = [float(row["return_mean"]) for row in CsvLog(out / "eval.csv", []).read()] \
+        if (out / "eval.csv").exists() else []
+    if any(reached(config, mean) for mean in evaluated):
+        print(f"{out} has reached --stop-at-return {config.stop_at_return:g} (best evaluation {max(evaluated):.1f}): "
+              f"not trained further")
+        remaining = 0
     if remaining > 0:
         callbacks = CallbackList([ProgressCallback(config.total_steps, f"{config.algorithm.upper()} {config.env}"),
                                   CheckpointAndEvaluate(config, out, stopwatch)])

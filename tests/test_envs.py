@@ -98,6 +98,29 @@ def test_batched_state_functions_match_single_states(name):
     assert env.observation(qpos, qvel, features).shape == (len(states), env.obs_dim)
 
 
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_health_of_one_state_is_the_batched_rule(name):
+    """is_healthy of one state (Python floats, the simulator's per-step path) agrees with the batched rule the
+    planner uses, near each range's edges, at them, and with NaN and infinite entries."""
+    env = Environment(name)
+    rng = np.random.default_rng(3)
+    base = np.concatenate([env.init_qpos, env.init_qvel])
+    edges = [b for r in env.spec.healthy for b in (r.low, r.high) if np.isfinite(b)] or [0.0]
+    states = []
+    for _ in range(600):
+        state = base + rng.normal(0, rng.choice([0.01, 0.3, 3.0, 300.0]), base.size)
+        for _ in range(rng.integers(0, 3)):  # entries put on an edge, or made NaN or infinite
+            state[rng.integers(state.size)] = rng.choice([*edges, np.nan, np.inf, -np.inf])
+        states.append(state)
+    states = np.array(states)
+    qpos, qvel = states[:, :env.nq], states[:, env.nq:]
+    batched = env.is_healthy(qpos, qvel)
+    one = np.array([env.is_healthy(p, v) for p, v in zip(qpos, qvel)])
+    assert np.array_equal(one, batched)
+    if env.spec.healthy:
+        assert 0.05 < batched.mean() < 0.95, "both healthy and unhealthy states were compared"
+
+
 def test_unstable_simulation_ends_the_episode_as_truncated():
     sim = Simulation("Hopper", seed=0)
     sim.reset()

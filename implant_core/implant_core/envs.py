@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import math
 import os
 from dataclasses import dataclass
 from importlib import resources
@@ -35,6 +36,7 @@ _INSTABILITY_WARNINGS = {
     "bad_qvel": mujoco.mjtWarning.mjWARN_BADQVEL,
     "bad_qpos": mujoco.mjtWarning.mjWARN_BADQPOS,
 }
+_INSTABILITY_INDEX = np.array([int(w) for w in _INSTABILITY_WARNINGS.values()])
 
 
 class TaskFileError(ValueError):
@@ -659,21 +661,42 @@ class Environment:
 
     def is_healthy(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """Gymnasium's health rule (the task file's ranges); always True for environments that never terminate."""
+        if np.ndim(qpos) == 1:
+            return np.bool_(self._is_healthy_one(np.asarray(qpos).tolist(), np.asarray(qvel).tolist()))
         healthy = np.ones(qpos.shape[:-1], dtype=bool)
         if self._healthy_finite:
             healthy &= np.isfinite(qpos).all(axis=-1) & np.isfinite(qvel).all(axis=-1)
+        state = np.concatenate((qpos, qvel), axis=-1) if self._healthy_state else None
         for start, bounds, closed in self._healthy_state:
-            state = np.concatenate((qpos, qvel), axis=-1)[..., start:]
-            healthy &= np.all(_within(state, bounds, closed), axis=-1)
+            healthy &= np.all(_within(state[..., start:], bounds, closed), axis=-1)
         for index, bounds, closed in self._healthy_qpos:
             healthy &= _within(qpos[..., index], bounds, closed)
         return healthy
 
-    def terminated(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        """Whether the state ends the episode (unhealthy in an environment that terminates)."""
+    def _is_healthy_one(self, qpos: list[float], qvel: list[float]) -> bool:
+        """:meth:`is_healthy` of one state, in Python floats: a simulator step pays each numpy call's overhead,
+        for a dozen numbers (the rule is the same; tests/test_envs.py compares the two on random states)."""
+        if self._healthy_finite and not all(map(math.isfinite, qpos + qvel)):
+            return False
+        for start, (low, high), closed in self._healthy_state:
+            part = (qpos + qvel)[start:]
+            if any(map(math.isnan, part)):  # NaN is in no range (min and max would skip it)
+                return False
+            smallest, largest = min(part), max(part)
+            if not ((low <= smallest and largest <= high) if closed else (low < smallest and largest < high)):
+                return False
+        for index, (low, high), closed in self._healthy_qpos:
+            x = qpos[index]
+            if not ((low <= x <= high) if closed else (low < x < high)):
+                return False
+        return True
+
+    def terminated(self, qpos: np.ndarray, qvel: np.ndarray, healthy: np.ndarray | None = None) -> np.ndarray:
+        """Whether the state ends the episode (unhealthy in an environment that terminates); ``healthy``: its
+        :meth:`is_healthy`, where the caller has it already."""
         if not self.spec.terminates:
             return np.zeros(qpos.shape[:-1], dtype=bool)
-        return ~self.is_healthy(qpos, qvel)
+        return ~(self.is_healthy(qpos, qvel) if healthy is None else healthy)
 
     def forward_position(self, data: Any) -> float:
         """Where the forward velocity is measured, in an MjData: the slide joint's qpos, or the body's origin
@@ -688,10 +711,11 @@ class Environment:
     def reward(
         self, x_before: np.ndarray, qpos_after: np.ndarray, qvel_after: np.ndarray, action: np.ndarray,
         *, x_after: np.ndarray | None = None, contact_forces: np.ndarray | None = None,
+        healthy: np.ndarray | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """The true reward of one step, from the forward position before and after it (after: the slide
         joint's qpos in ``qpos_after`` unless given) and the state after it; ``contact_forces`` (cfrc_ext) when
-        the task has a contact cost.
+        the task has a contact cost; ``healthy``: the state's :meth:`is_healthy`, where the caller has it already.
 
         :return: the reward and its terms (``reward_forward``, ``reward_ctrl``, ``reward_survive``, ``x_velocity``;
             ``reward_contact`` with a contact cost).
@@ -702,7 +726,7 @@ class Environment:
         x_velocity = (x_after - x_before) / self.dt
         forward = spec.forward_reward_weight * x_velocity
         ctrl_cost = spec.ctrl_cost_weight * np.sum(np.square(action), axis=-1)
-        survive = self.is_healthy(qpos_after, qvel_after) * spec.healthy_reward
+        survive = (self.is_healthy(qpos_after, qvel_after) if healthy is None else healthy) * spec.healthy_reward
         terms = {"x_velocity": x_velocity, "reward_forward": forward, "reward_ctrl": -ctrl_cost,
                  "reward_survive": survive}
         if not spec.contact_cost_weight:
@@ -832,23 +856,26 @@ class Simulation:
         action = np.asarray(action)
         if action.shape != (self.env.nu,):
             raise ValueError(f"{self.env.name} expects an action of shape ({self.env.nu},), got {action.shape}")
-        warnings_before = {k: int(data.warning[w].number) for k, w in _INSTABILITY_WARNINGS.items()}
+        warnings_before = data.warning.number[_INSTABILITY_INDEX]
         x_before = self.env.forward_position(data)
         data.ctrl[:] = action
         mujoco.mj_step(model, data, nstep=self.env.spec.frame_skip)
         mujoco.mj_rnePostConstraint(model, data)
         costed = data.ctrl if self.env.spec.ctrl_cost_of == "ctrl" else action
-        reward, terms = self.env.reward(x_before, data.qpos, data.qvel, costed,
-                                        x_after=self.env.forward_position(data),
-                                        contact_forces=data.cfrc_ext if self.env.spec.contact_cost_weight else None)
+        qpos, qvel = data.qpos, data.qvel
+        healthy = self.env.is_healthy(qpos, qvel)  # once, for the survival reward and termination
+        reward, terms = self.env.reward(x_before, qpos, qvel, costed, x_after=self.env.forward_position(data),
+                                        contact_forces=data.cfrc_ext if self.env.spec.contact_cost_weight else None,
+                                        healthy=healthy)
         reward = float(reward)
-        terminated = bool(self.env.terminated(data.qpos, data.qvel))
+        terminated = bool(self.env.terminated(qpos, qvel, healthy))
         self.step_index += 1
         self.episode_return += reward
         info: dict[str, Any] = {k: float(v) for k, v in terms.items()}
         info["x_position"] = float(data.qpos[0])
-        unstable = [k for k, w in _INSTABILITY_WARNINGS.items() if int(data.warning[w].number) > warnings_before[k]]
-        if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+        risen = data.warning.number[_INSTABILITY_INDEX] > warnings_before
+        unstable = [k for k, up in zip(_INSTABILITY_WARNINGS, risen) if up]
+        if not all(map(math.isfinite, qpos.tolist() + qvel.tolist())):  # a tenth of np.isfinite's cost here
             unstable.append("non_finite_state")
         truncated = False
         if unstable:

@@ -133,6 +133,8 @@ def compare_with(rev: str, args: argparse.Namespace) -> None:
             path = shipped_bundle_path(MODELS, name, "gail")
             if kind == "random":  # both planners load the same random bundle from a file
                 path = bundle.save(Path(tmp) / f"{name}_random")
+            # Only a task that observes MjData rows passes them: earlier planners have no features= at all.
+            observed = {"features": features} if features.size else {}
             for budget in args.budgets:
                 def config(module, **extra):
                     return module.PlannerConfig(budget=budget, horizon=horizon, threads=args.threads,
@@ -146,12 +148,12 @@ def compare_with(rev: str, args: argparse.Namespace) -> None:
                 }
                 times: dict[str, list[float]] = {key: [] for key in planners}
                 for planner in planners.values():
-                    planner.decide(qpos, qvel, features=features)  # warm-up
+                    planner.decide(qpos, qvel, **observed)  # warm-up
                 for repeat in range(args.repeats):
                     keys = list(planners)
                     for key in keys[repeat % 3:] + keys[:repeat % 3]:  # the order rotates
                         start = time.perf_counter()
-                        planners[key].decide(qpos, qvel, features=features)
+                        planners[key].decide(qpos, qvel, **observed)
                         times[key].append(time.perf_counter() - start)
                 before, portable, native = (statistics.median(times[key]) for key in planners)
                 print(f"{name:<12}{budget:>5}{before * 1e3:>9.2f}{portable * 1e3:>10.2f}{native * 1e3:>9.2f}"

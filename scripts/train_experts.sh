@@ -8,6 +8,7 @@
 #   scripts/train_experts.sh start     # both lanes in the background; a finished run is skipped, the others resume
 #   scripts/train_experts.sh status    # each run's last and best evaluation, and whether it is training now
 #   scripts/train_experts.sh pause     # SIGSTOP for a benchmark, a real-time measurement or CI; `resume` after it
+#   scripts/train_experts.sh stop      # end the lanes and their runs (each resumes from its last checkpoint)
 #   scripts/train_experts.sh keep      # copy what a run needs to resume (not its buffer) to training/checkpoints/
 #
 # Runs live in $RUNS (default training_runs/, ignored by git) with their replay buffers; on a fresh machine a run
@@ -17,11 +18,15 @@
 #     scripts/train_experts.sh lane Hopper:-1000 Walker2d:1e9     # one lane in the foreground
 # The best actor of a finished run is checked over 50 fresh episodes by `implant-eval experts` after its export.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+SELF=$(realpath "$0")
+# RUNS and KEEP given relative to where the script is called from; by default the repository's own folders.
+[ -n "${RUNS:-}" ] && RUNS=$(realpath -m "$RUNS")
+[ -n "${KEEP:-}" ] && KEEP=$(realpath -m "$KEEP")
+cd "$(dirname "$SELF")/.."
 RUNS=${RUNS:-training_runs}
+KEEP=${KEEP:-training/checkpoints}
 TRAIN=${IMPLANT_TRAIN:-.venv/bin/implant-train}
 STEPS=${STEPS:-1000000}
-KEEP=${KEEP:-training/checkpoints}
 read -r -a EXTRA <<< "${EXPERT_ARGS:-}"
 LANE1="HalfCheetah:9892 Walker2d:4585"
 LANE2="Ant:4000 Hopper:3570"
@@ -45,20 +50,29 @@ lane() {
   for item in "$@"; do train_one "${item%%:*}" "${item##*:}" || echo "$(date -Is) ${item%%:*} failed" >&2; done
 }
 
-trainers() { pgrep -f "implant-train expert --env .* --out $RUNS/" || true; }
+# The runs of this script's lanes in $RUNS (by their --out, which ends the name or is followed by an option).
+trainers() { pgrep -f -- "implant-train expert --env .* --out $RUNS/[a-z0-9]+_expert_sbx_tqc( |\$)" || true; }
+trainer_of() { pgrep -f -- "implant-train expert --env $1 .*--out $RUNS/$(run_name "$1")( |\$)" | head -n 1 || true; }
+lanes() { pgrep -f -- "train_experts.sh lane " || true; }
 
 case "${1:-status}" in
   start)
     mkdir -p "$RUNS"
-    if [ -n "$(trainers)" ]; then echo "experts are training already (pids $(trainers | xargs)): see status"; exit 1; fi
+    if [ -n "$(trainers)$(lanes)" ]; then
+      echo "experts are training already (pids $(trainers | xargs) $(lanes | xargs)): see status"; exit 1
+    fi
     # shellcheck disable=SC2086
-    nohup bash "$0" lane $LANE1 > "$RUNS/lane1.log" 2>&1 &
+    nohup bash "$SELF" lane $LANE1 > "$RUNS/lane1.log" 2>&1 &
     # shellcheck disable=SC2086
-    nohup bash "$0" lane $LANE2 > "$RUNS/lane2.log" 2>&1 &
+    nohup bash "$SELF" lane $LANE2 > "$RUNS/lane2.log" 2>&1 &
     echo "lane 1 ($LANE1) and lane 2 ($LANE2) started; logs in $RUNS/" ;;
   lane) shift; lane "$@" ;;
   pause) for pid in $(trainers); do kill -STOP "$pid"; done; echo "paused: $(trainers | xargs)" ;;
   resume) for pid in $(trainers); do kill -CONT "$pid"; done; echo "resumed: $(trainers | xargs)" ;;
+  stop)  # the lanes first, so that none starts its next run; a run loses what it did since its last checkpoint
+    for pid in $(lanes); do kill "$pid"; done
+    for pid in $(trainers); do kill -CONT "$pid"; kill "$pid"; done
+    echo "stopped" ;;
   keep)
     for item in $LANE1 $LANE2; do
       name=$(run_name "${item%%:*}")
@@ -79,9 +93,9 @@ case "${1:-status}" in
         state=$(awk -F, -v target="$target" 'NR > 1 { last = $1 ": " $2; if ($2 + 0 > best + 0 || NR == 2) best = $2 }
                 END { printf "last %s, best %s of target %s", last, best, target }' "$csv")
       fi
-      pid=$(pgrep -f "implant-train expert --env ${item%%:*} .*--out $RUNS/$name" || true)
+      pid=$(trainer_of "${item%%:*}")
       status=""; [ -n "$pid" ] && status=" (training, pid $pid, $(ps -o stat= -p "$pid" | grep -q T && echo paused || echo running))"
       echo "$name: $state$status"
     done ;;
-  *) echo "usage: $0 start|status|pause|resume|keep" >&2; exit 2 ;;
+  *) echo "usage: $0 start|status|pause|resume|stop|keep" >&2; exit 2 ;;
 esac

@@ -315,7 +315,9 @@ def test_train_experts_script_runs_a_lane_to_its_targets_and_keeps_the_runs(tmp_
            "IMPLANT_TRAIN": str(Path(sys.executable).parent / "implant-train"),
            "EXPERT_ARGS": "--learning-starts 100 --eval-every 100 --eval-episodes 1 --buffer-size 1000 "
                           "--batch-size 32 --net-arch 32 32"}
-    subprocess.run(["bash", str(script), "lane", "Hopper:-1000", "Walker2d:1e9"], env=env, check=True, timeout=600)
+    # Called from elsewhere than the repository, as a user might.
+    subprocess.run(["bash", str(script), "lane", "Hopper:-1000", "Walker2d:1e9"], env=env, check=True, timeout=600,
+                   cwd=tmp_path)
 
     def steps(folder):
         return int(torch.load(folder / "checkpoint.pt", weights_only=True)["num_timesteps"])
@@ -335,4 +337,5 @@ def test_train_experts_script_runs_a_lane_to_its_targets_and_keeps_the_runs(tmp_
     env["RUNS"] = str(tmp_path / "fresh")
     subprocess.run(["bash", str(script), "lane", "Hopper:-1000"], env=env, check=True, timeout=600)
     assert steps(tmp_path / "fresh" / "hopper_expert_sbx_tqc") == 100
-    assert "not trained further" in (tmp_path / "fresh" / "hopper_expert_sbx_tqc.log").read_text()
+    log = (tmp_path / "fresh" / "hopper_expert_sbx_tqc.log").read_text()
+    assert "not trained further" in log and "refills the replay buffer" not in log

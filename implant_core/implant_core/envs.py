@@ -661,8 +661,9 @@ class Environment:
 
     def is_healthy(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """Gymnasium's health rule (the task file's ranges); always True for environments that never terminate."""
-        if np.ndim(qpos) == 1:
-            return np.bool_(self._is_healthy_one(np.asarray(qpos).tolist(), np.asarray(qvel).tolist()))
+        qpos, qvel = np.asarray(qpos), np.asarray(qvel)
+        if qpos.ndim == 1 and qpos.dtype == qvel.dtype == np.float64:  # what MjData holds
+            return np.bool_(self._is_healthy_one(qpos.tolist(), qvel.tolist()))
         healthy = np.ones(qpos.shape[:-1], dtype=bool)
         if self._healthy_finite:
             healthy &= np.isfinite(qpos).all(axis=-1) & np.isfinite(qvel).all(axis=-1)
@@ -674,8 +675,9 @@ class Environment:
         return healthy
 
     def _is_healthy_one(self, qpos: list[float], qvel: list[float]) -> bool:
-        """:meth:`is_healthy` of one state, in Python floats: a simulator step pays each numpy call's overhead,
-        for a dozen numbers (the rule is the same; tests/test_envs.py compares the two on random states)."""
+        """:meth:`is_healthy` of one float64 state, in Python floats: a simulator step pays each numpy call's
+        overhead, for a dozen numbers (the rule is the same; tests/test_envs.py compares the two on random
+        states)."""
         if self._healthy_finite and not all(map(math.isfinite, qpos + qvel)):
             return False
         for start, (low, high), closed in self._healthy_state:
@@ -696,7 +698,7 @@ class Environment:
         :meth:`is_healthy`, where the caller has it already."""
         if not self.spec.terminates:
             return np.zeros(qpos.shape[:-1], dtype=bool)
-        return ~(self.is_healthy(qpos, qvel) if healthy is None else healthy)
+        return np.logical_not(self.is_healthy(qpos, qvel) if healthy is None else healthy)
 
     def forward_position(self, data: Any) -> float:
         """Where the forward velocity is measured, in an MjData: the slide joint's qpos, or the body's origin

@@ -234,18 +234,18 @@ class CheckpointAndEvaluate(BaseCallback):
                             lambda p: torch.save({**actor_weights(self.model), "step": torch.tensor(step),
                                                   "return_mean": torch.tensor(mean)}, p))
             if reached(config, mean):
-                print(f"evaluation at step {step}: {mean:.1f} reaches --stop-at-return {config.stop_at_return:g}; "
+                print(f"evaluation at step {step}: {mean:.2f} reaches --stop-at-return {config.stop_at_return:g}; "
                       f"the run ends here")
-                save_checkpoint(self.model, self.out, self.stopwatch.elapsed)
-                return False  # SB3 ends learn()
+                return False  # SB3 ends learn(), and train_expert checkpoints
         if step % config.checkpoint_every == 0:
             save_checkpoint(self.model, self.out, self.stopwatch.elapsed)
         return True
 
 
 def reached(config: ExpertConfig, mean_return: float) -> bool:
-    """Whether an evaluation's mean return ends a run with ``stop_at_return``."""
-    return config.stop_at_return is not None and mean_return >= config.stop_at_return
+    """Whether an evaluation's mean return ends a run with ``stop_at_return`` (as eval.csv holds it, to 0.01: a
+    run and its restart decide alike)."""
+    return config.stop_at_return is not None and round(mean_return, 2) >= config.stop_at_return
 
 
 def train_expert(config: ExpertConfig, out: Path):
@@ -261,7 +261,16 @@ def train_expert(config: ExpertConfig, out: Path):
 def _train_expert(config: ExpertConfig, out: Path):
     set_torch_threads(config.threads)
     claim_run_directory(out, asdict(config), _RESUMABLE)
+    evaluated = [float(row["return_mean"]) for row in CsvLog(out / "eval.csv", []).read()] \
+        if (out / "eval.csv").exists() else []
     model = make_model(config)
+    if any(reached(config, mean) for mean in evaluated) and (out / CHECKPOINT).exists():
+        state = torch.load(out / CHECKPOINT, weights_only=True)  # restored as it is: no buffer, no refill
+        load_weights(model, state)
+        model.num_timesteps = int(state["num_timesteps"])
+        print(f"{out} has reached --stop-at-return {config.stop_at_return:g} (best evaluation {max(evaluated):.2f}): "
+              f"not trained further")
+        return model
     wall = 0.0
     if (out / CHECKPOINT).exists():
         wall, with_buffer = load_checkpoint(model, out)
@@ -272,12 +281,6 @@ def _train_expert(config: ExpertConfig, out: Path):
             refill_replay_buffer(model, config.learning_starts)
     stopwatch = Stopwatch(wall)
     remaining = config.total_steps - model.num_timesteps
-    evaluated = [float(row["return_mean"]) for row in CsvLog(out / "eval.csv", []).read()] \
-        if (out / "eval.csv").exists() else []
-    if any(reached(config, mean) for mean in evaluated):
-        print(f"{out} has reached --stop-at-return {config.stop_at_return:g} (best evaluation {max(evaluated):.1f}): "
-              f"not trained further")
-        remaining = 0
     if remaining > 0:
         callbacks = CallbackList([ProgressCallback(config.total_steps, f"{config.algorithm.upper()} {config.env}"),
                                   CheckpointAndEvaluate(config, out, stopwatch)])

@@ -436,10 +436,22 @@ class SimNode(ManagedNode):
             f"{self.env.name} in {self.mode} mode, seed {self.seed}, dt {self.env.dt * 1e3:.1f} ms, "
             f"command order {list(self.env.actuator_names[i] for i in self.command_order)}")
 
+    def await_matched_subscribers(self, timeout_s: float = 2.0) -> None:
+        """Wait (at most ``timeout_s``) until the episode's publishers have matched every subscriber the graph
+        shows: the graph can list a recorder's subscription before DDS has matched it to a new publisher, and an
+        episode's first step message, published once, would then be missing from the bag."""
+        publishers = [self.episode_pub, self.joint_state_pub, self.odometry_pub, self.complement_pub]
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and any(
+                pub is not None and pub.get_subscription_count() < self.count_subscribers(pub.topic_name)
+                for pub in publishers):
+            time.sleep(0.005)
+
     def activate(self) -> None:
         # The waiting state (and its episode's start) go out now that the publishers are enabled; a simulator
         # that holds (start_on_reset, or its episodes are over) publishes nothing until a reset request.
         if not self.episode_over:
+            self.await_matched_subscribers()
             self.publish_state()
             if self.sim.step_index == 0:
                 self.publish_episode_step(None, reason="reset")
@@ -648,6 +660,7 @@ class SimNode(ManagedNode):
             return response
         self.tick += 2  # a period is skipped, as at an auto-reset: no node takes the new state for a successor
         self.episodes_ended = 0
+        self.await_matched_subscribers()
         self.start_episode(int(request.seed) if request.use_seed else None)
         response.success = True
         response.message = f"episode {self.episode} started"

@@ -678,10 +678,11 @@ class Environment:
         """:meth:`is_healthy` of one float64 state, in Python floats: a simulator step pays each numpy call's
         overhead, for a dozen numbers (the rule is the same; tests/test_envs.py compares the two on random
         states)."""
-        if self._healthy_finite and not all(map(math.isfinite, qpos + qvel)):
+        state = qpos + qvel
+        if self._healthy_finite and not all(map(math.isfinite, state)):
             return False
         for start, (low, high), closed in self._healthy_state:
-            part = (qpos + qvel)[start:]
+            part = state[start:]
             if any(map(math.isnan, part)):  # NaN is in no range (min and max would skip it)
                 return False
             smallest, largest = min(part), max(part)

@@ -172,14 +172,14 @@ def save_checkpoint(model, out: Path, wall_time: float) -> None:
     atomic_save(out / CHECKPOINT, lambda p: torch.save(state, p))
 
 
-def load_checkpoint(model, out: Path) -> tuple[float, bool]:
-    """Restore a checkpoint written by :func:`save_checkpoint` into a freshly built model; returns its wall time
-    and whether its replay buffer was there to restore."""
+def load_checkpoint(model, out: Path, buffer: bool = True) -> tuple[float, bool]:
+    """Restore a checkpoint written by :func:`save_checkpoint` into a freshly built model (``buffer=False``: not
+    its replay buffer); returns its wall time and whether its replay buffer was restored."""
     state = torch.load(out / CHECKPOINT, weights_only=True)
     load_weights(model, state)
     model.num_timesteps = int(state["num_timesteps"])
     model._n_updates = int(state["n_updates"])
-    if not (out / BUFFER).exists():
+    if not buffer or not (out / BUFFER).exists():
         return float(state["wall_time"]), False
     with np.load(out / BUFFER, allow_pickle=False) as saved:
         buffer = model.replay_buffer
@@ -265,9 +265,7 @@ def _train_expert(config: ExpertConfig, out: Path):
         if (out / "eval.csv").exists() else []
     model = make_model(config)
     if any(reached(config, mean) for mean in evaluated) and (out / CHECKPOINT).exists():
-        state = torch.load(out / CHECKPOINT, weights_only=True)  # restored as it is: no buffer, no refill
-        load_weights(model, state)
-        model.num_timesteps = int(state["num_timesteps"])
+        load_checkpoint(model, out, buffer=False)  # restored as it is: no buffer, no refill
         print(f"{out} has reached --stop-at-return {config.stop_at_return:g} (best evaluation {max(evaluated):.2f}): "
               f"not trained further")
         return model

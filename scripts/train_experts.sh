@@ -1,38 +1,69 @@
 #!/usr/bin/env bash
-# The experts being trained for issues #26 (the paper's three at its level) and #30 (Ant), in two lanes of one CPU
-# each (TQC in SBX, nice 19), each run until its evaluation reaches its target or 1M steps, then the lane's next:
+# The experts being trained for issues #26 (the paper's three at its level) and #30 (Ant), and what follows each of
+# them, in two lanes of one CPU each (nice 19). An item of a lane is an environment and the return its expert
+# trains to (TQC in SBX, an evaluation every 10k steps, at most 1M steps); once it is there the lane goes on with
+# the steps named in FOLLOW (default "check models grid"), then with its next item:
 #
 #   lane 1: HalfCheetah to the paper's mean 9892, then Walker2d to 4585
 #   lane 2: Ant to 4000 (rl-zoo's TQC / SAC at 1M steps: 3339 / 4616), then Hopper to 3570
 #
-#   scripts/train_experts.sh start     # both lanes in the background; a finished run is skipped, the others resume
-#   scripts/train_experts.sh status    # each run's last and best evaluation, and whether it is training now
+#   check   the best actor exported and run on 50 fresh seeds (7000-7049; `implant-eval experts`: mean, worst
+#           episode, target 0.95 x the paper's); an expert that misses it trains on (to 1.03 x its best
+#           evaluation, again and again until it passes or reaches 1M steps)
+#   models  `implant-train pipeline` from that expert: demonstrations, BC, GAIL and its variants for training runs
+#           0, 1, 2 (Ant: demonstrations, BC, GAIL, run 0; #30)
+#   grid    `implant-eval sweep` over them (every method and setting, evaluation seeds 0-4, the three runs; Ant:
+#           Expert, GAIL, IMPLANT clean and under motor noise 0.1 / 0.2), the horizon study (H 0, 10, 50, 100 at
+#           B = 10, clean and motor 0.2, over the runs) and the tables
+#
+# Every step resumes where it stopped (runs from their checkpoints, the pipeline and the sweeps skip what they
+# have), so `start` after a stop, a session's end or a fresh machine goes on where things were. Products go to
+# $NEXT (default $RUNS/next): checks/<run>_at_<step>/, models/, runs/ (GAIL's checkpoints), results/<env>/, one log
+# per environment; they replace models/ and results/ by hand, with the pinned returns, once every item is done.
+#
+#   scripts/train_experts.sh start     # both lanes in the background; what is done is skipped, the rest resumes
+#   scripts/train_experts.sh status    # each run's last and best evaluation, its checks, models and cells
 #   scripts/train_experts.sh pause     # SIGSTOP for a benchmark, a real-time measurement or CI; `resume` after it
-#   scripts/train_experts.sh stop      # end the lanes and their runs (each resumes from its last checkpoint)
-#   scripts/train_experts.sh keep      # copy what a run needs to resume (not its buffer) to training/checkpoints/
+#   scripts/train_experts.sh stop      # end the lanes and their jobs (each resumes from its last checkpoint)
+#   scripts/train_experts.sh keep      # copy what the runs need to resume (not their buffers) and $NEXT's
+#                                      # products (not GAIL's checkpoints) to training/checkpoints/
 #
 # Runs live in $RUNS (default training_runs/, ignored by git) with their replay buffers; on a fresh machine a run
 # resumes from what `keep` put in $KEEP (default training/checkpoints/; it then refills its buffer first). Logs:
-# $RUNS/<run>.log. STEPS (default 1000000) and EXPERT_ARGS (more `implant-train expert` options) make a smoke run:
+# $RUNS/<run>.log. STEPS (default 1000000) and EXPERT_ARGS (more `implant-train expert` options) make a smoke run;
+# CHECK_SEEDS, TRAINING_SEEDS, PIPELINE_ARGS, SWEEP_ARGS and ABLATION_ARGS (appended to their commands, so they
+# override the defaults) likewise:
 #   RUNS=/tmp/runs KEEP=/tmp/kept STEPS=300 EXPERT_ARGS="--learning-starts 100 --eval-every 100 --eval-episodes 1" \
-#     scripts/train_experts.sh lane Hopper:-1000 Walker2d:1e9     # one lane in the foreground
-# The best actor of a finished run is checked over 50 fresh episodes by `implant-eval experts` after its export.
+#     FOLLOW=none scripts/train_experts.sh lane Hopper:-1000 Walker2d:1e9     # one lane in the foreground
 set -euo pipefail
 SELF=$(realpath "$0")
-# RUNS and KEEP given relative to where the script is called from; by default the repository's own folders.
+# RUNS, KEEP and NEXT given relative to where the script is called from; by default the repository's own folders.
 [ -n "${RUNS:-}" ] && RUNS=$(realpath -m "$RUNS")
 [ -n "${KEEP:-}" ] && KEEP=$(realpath -m "$KEEP")
+[ -n "${NEXT:-}" ] && NEXT=$(realpath -m "$NEXT")
 cd "$(dirname "$SELF")/.."
 RUNS=${RUNS:-training_runs}
 KEEP=${KEEP:-training/checkpoints}
+NEXT=${NEXT:-$RUNS/next}
 TRAIN=${IMPLANT_TRAIN:-.venv/bin/implant-train}
+EVAL=${IMPLANT_EVAL:-$(dirname "$TRAIN")/implant-eval}
+PYTHON=${IMPLANT_PYTHON:-$(dirname "$TRAIN")/python}
 STEPS=${STEPS:-1000000}
+FOLLOW=${FOLLOW:-check models grid}
 read -r -a EXTRA <<< "${EXPERT_ARGS:-}"
+read -r -a CHECK_SEED_LIST <<< "${CHECK_SEEDS:-$(seq -s ' ' 7000 7049)}"
+read -r -a TRAINING_SEED_LIST <<< "${TRAINING_SEEDS:-0 1 2}"
+read -r -a PIPELINE_EXTRA <<< "${PIPELINE_ARGS:-}"
+read -r -a SWEEP_EXTRA <<< "${SWEEP_ARGS:-}"
+read -r -a ABLATION_EXTRA <<< "${ABLATION_ARGS:-}"
 LANE1="HalfCheetah:9892 Walker2d:4585"
 LANE2="Ant:4000 Hopper:3570"
 KEPT=(checkpoint.pt best_actor.pt eval.csv config.json)
 
-run_name() { echo "$(echo "$1" | tr '[:upper:]' '[:lower:]')_expert_sbx_tqc"; }
+run_name() { echo "$(folder_of "$1")_expert_sbx_tqc"; }
+folder_of() { echo "$1" | tr '[:upper:]' '[:lower:]'; }  # models/<folder>/, results/<folder>/
+follows() { [[ " $FOLLOW " == *" $1 "* ]]; }
+quietly() { OMP_NUM_THREADS=1 nice -n 19 "$@"; }
 
 train_one() {  # env target
   local name dir
@@ -42,60 +73,194 @@ train_one() {  # env target
     for f in "${KEPT[@]}"; do [ -e "$KEEP/$name/$f" ] && cp "$KEEP/$name/$f" "$dir/"; done
   fi
   mkdir -p "$RUNS"
-  OMP_NUM_THREADS=1 nice -n 19 "$TRAIN" expert --env "$1" --algorithm sbx-tqc --steps "$STEPS" --threads 1 \
+  quietly "$TRAIN" expert --env "$1" --algorithm sbx-tqc --steps "$STEPS" --threads 1 \
     --checkpoint-every 10000 --stop-at-return "$2" --out "$dir" "${EXTRA[@]}" >> "$dir.log" 2>&1
 }
 
-lane() {
-  for item in "$@"; do train_one "${item%%:*}" "${item##*:}" || echo "$(date -Is) ${item%%:*} failed" >&2; done
+# One number of a run, read with the project's own Python: best_step, steps (trained so far), best_return.
+run_fact() {  # fact run-directory
+  "$PYTHON" - "$1" "$2" <<'PY'
+import csv, sys
+from pathlib import Path
+import torch
+fact, run = sys.argv[1], Path(sys.argv[2])
+if fact == "best_step":
+    print(int(torch.load(run / "best_actor.pt", weights_only=True)["step"]))
+elif fact == "steps":
+    print(int(torch.load(run / "checkpoint.pt", weights_only=True)["num_timesteps"]))
+else:
+    print(max(float(r["return_mean"]) for r in csv.DictReader((run / "eval.csv").open())))
+PY
 }
 
-# The runs of this script's lanes in $RUNS (by their --out, which ends the name or is followed by an option).
+# pass, fail, or none (no paper's return to hold it to: Ant) for the check in $1.
+verdict() {
+  "$PYTHON" -c 'import json, sys; row = json.load(open(sys.argv[1]))[0]
+print({True: "pass", False: "fail"}.get(row.get("meets_target"), "none"))' "$1/experts.json"
+}
+
+check_one() {  # env -> prints the check's folder: the best actor, exported, on the fresh seeds
+  local env=$1 name dir check folder
+  name=$(run_name "$env"); dir="$RUNS/$name"; folder=$(folder_of "$env")
+  check="$NEXT/checks/${name}_at_$(run_fact best_step "$dir")"
+  if [ ! -e "$check/experts.json" ]; then
+    rm -rf "$check/models"
+    quietly "$TRAIN" export-expert --run "$dir" --out "$check/models/$folder/expert" --eval-episodes 10 >&2 &&
+      quietly "$EVAL" sweep --envs "$env" --methods Expert --settings clean --seeds "${CHECK_SEED_LIST[@]}" \
+        --models "$check/models" --results "$check/fresh" --num-cpus 1 >&2 &&
+      quietly "$EVAL" experts --models "$check/models" --fresh "$check/fresh" --out "$check" >&2 || return 1
+  fi
+  echo "$check"
+}
+
+expert_one() {  # env target -> prints the passed (or last) check's folder
+  local env=$1 target=$2 name dir check result steps before=-1
+  name=$(run_name "$env"); dir="$RUNS/$name"
+  while :; do
+    # (Lanes run their items in an `||` list, where bash's errexit is off: every failure is returned by hand.)
+    train_one "$env" "$target" || return 1
+    follows check || return 0
+    check=$(check_one "$env") && result=$(verdict "$check") && steps=$(run_fact steps "$dir") || return 1
+    echo "$(date -Is) $env: check of $(basename "$check"): $result" >&2
+    if [ "$result" != fail ] || [ "$steps" -ge "$STEPS" ] || [ "$steps" = "$before" ]; then break; fi
+    before=$steps
+    # On past the best evaluation so far, so that a new best actor is exported and checked.
+    target=$(awk -v best="$(run_fact best_return "$dir")" \
+      'BEGIN { up = 0.03 * (best < 0 ? -best : best); printf "%.1f", best + (up > 1 ? up : 1) }')
+    echo "$(date -Is) $env: the expert misses the target on fresh seeds: training on to $target" >&2
+  done
+  echo "$check"
+}
+
+models_one() {  # env check-folder
+  local env=$1 folder seeds stages
+  folder=$(folder_of "$env")
+  if [ ! -e "$NEXT/models/$folder/expert/bundle.json" ]; then
+    mkdir -p "$NEXT/models/$folder" && cp -r "$2/models/$folder/expert" "$NEXT/models/$folder/" || return 1
+  fi
+  if [ "$env" = Ant ]; then seeds=(0); stages=(demos bc gail)
+  else seeds=("${TRAINING_SEED_LIST[@]}"); stages=(demos bc gail variants); fi
+  quietly "$TRAIN" pipeline --env "$env" --seeds "${seeds[@]}" --stages "${stages[@]}" --models "$NEXT/models" \
+    --runs "$NEXT/runs" --num-cpus 1 --gail-envs 8 --no-progress "${PIPELINE_EXTRA[@]}"
+}
+
+grid_one() {  # env
+  local env=$1 results
+  results="$NEXT/results/$(folder_of "$env")"
+  if [ "$env" = Ant ]; then
+    quietly "$EVAL" sweep --envs Ant --methods Expert GAIL IMPLANT --settings clean "motor 0.1" "motor 0.2" \
+      --seeds 0 1 2 3 4 --models "$NEXT/models" --results "$results" --num-cpus 1 "${SWEEP_EXTRA[@]}" || return 1
+  else
+    quietly "$EVAL" sweep --envs "$env" --seeds 0 1 2 3 4 --training-seeds "${TRAINING_SEED_LIST[@]}" \
+      --models "$NEXT/models" --results "$results" --num-cpus 1 "${SWEEP_EXTRA[@]}" || return 1
+    quietly "$EVAL" ablation --env "$env" --horizons 0 10 50 100 --budget 10 --settings clean "motor 0.2" \
+      --seeds 0 1 2 3 4 --training-seeds "${TRAINING_SEED_LIST[@]}" --models "$NEXT/models" \
+      --results "$results" --num-cpus 1 "${ABLATION_EXTRA[@]}" || return 1
+  fi
+  quietly "$EVAL" tables --results "$results" --title "IMPLANT on this stack: $env (new experts)"
+}
+
+item() {  # env target: the expert, then what FOLLOW names
+  local env=$1 log check
+  follows check || { expert_one "$env" "$2"; return; }
+  log="$NEXT/$(folder_of "$env").log"
+  mkdir -p "$NEXT"
+  check=$(expert_one "$env" "$2" 2>> "$log") || return 1
+  follows models && [ -n "$check" ] || return 0
+  models_one "$env" "$check" >> "$log" 2>&1 || return 1
+  follows grid || return 0
+  grid_one "$env" >> "$log" 2>&1
+}
+
+lane() {
+  for entry in "$@"; do item "${entry%%:*}" "${entry##*:}" || echo "$(date -Is) ${entry%%:*} failed" >&2; done
+}
+
+# The processes of this script's lanes: the expert runs in $RUNS (by their --out, which ends the name or is
+# followed by an option) and the pipelines and sweeps writing into $NEXT.
 trainers() { pgrep -f -- "implant-train expert --env .* --out $RUNS/[a-z0-9]+_expert_sbx_tqc( |\$)" || true; }
 trainer_of() { pgrep -f -- "implant-train expert --env $1 .*--out $RUNS/$(run_name "$1")( |\$)" | head -n 1 || true; }
+followers() { pgrep -f -- "implant-(train|eval) [a-z-]+ .*$NEXT/" || true; }
 lanes() { pgrep -f -- "train_experts.sh lane " || true; }
+jobs_of_lanes() { { trainers; followers; } | sort -u; }
+# Ray's workers are children of the pipeline's or the sweep's process: they are paused and resumed with them.
+with_children() {
+  for pid in "$@"; do
+    echo "$pid"
+    for child in $(pgrep -P "$pid" || true); do with_children "$child"; done
+  done
+}
 
-case "${1:-status}" in
-  start)
-    mkdir -p "$RUNS"
-    if [ -n "$(trainers)$(lanes)" ]; then
-      echo "experts are training already (pids $(trainers | xargs) $(lanes | xargs)): see status"; exit 1
-    fi
-    # shellcheck disable=SC2086
-    nohup bash "$SELF" lane $LANE1 > "$RUNS/lane1.log" 2>&1 &
-    # shellcheck disable=SC2086
-    nohup bash "$SELF" lane $LANE2 > "$RUNS/lane2.log" 2>&1 &
-    echo "lane 1 ($LANE1) and lane 2 ($LANE2) started; logs in $RUNS/" ;;
-  lane) shift; lane "$@" ;;
-  pause) for pid in $(trainers); do kill -STOP "$pid"; done; echo "paused: $(trainers | xargs)" ;;
-  resume) for pid in $(trainers); do kill -CONT "$pid"; done; echo "resumed: $(trainers | xargs)" ;;
-  stop)  # the lanes first, so that none starts its next run; a run loses what it did since its last checkpoint
-    for pid in $(lanes); do kill "$pid"; done
-    for pid in $(trainers); do kill -CONT "$pid"; kill "$pid"; done
-    echo "stopped" ;;
-  keep)
-    for item in $LANE1 $LANE2; do
-      name=$(run_name "${item%%:*}")
-      [ -e "$RUNS/$name/checkpoint.pt" ] || continue
-      mkdir -p "$KEEP/$name"
-      for f in "${KEPT[@]}"; do [ -e "$RUNS/$name/$f" ] && cp "$RUNS/$name/$f" "$KEEP/$name/"; done
-      echo "kept $name"
-    done ;;
-  status)
-    for item in $LANE1 $LANE2; do
-      name=$(run_name "${item%%:*}"); csv="$RUNS/$name/eval.csv"
-      [ -e "$csv" ] || csv="$KEEP/$name/eval.csv"
-      state="not started"
-      # The run's own target (config.json), else the lane's.
-      target=$(sed -n 's/.*"stop_at_return": *\([^,}]*\).*/\1/p' "$(dirname "$csv")/config.json" 2>/dev/null || true)
-      [ -n "$target" ] && [ "$target" != null ] || target=${item##*:}
-      if [ -e "$csv" ]; then
-        state=$(awk -F, -v target="$target" 'NR > 1 { last = $1 ": " $2; if ($2 + 0 > best + 0 || NR == 2) best = $2 }
-                END { printf "last %s, best %s of target %s", last, best, target }' "$csv")
+# The commands, read whole before any runs: a lane runs for hours, and bash would read on in a script edited
+# meanwhile from where it was.
+main() {
+  case "${1:-status}" in
+    start)
+      mkdir -p "$RUNS"
+      if [ -n "$(jobs_of_lanes)$(lanes)" ]; then
+        echo "experts are training already (pids $(jobs_of_lanes | xargs) $(lanes | xargs)): see status"; exit 1
       fi
-      pid=$(trainer_of "${item%%:*}")
-      status=""; [ -n "$pid" ] && status=" (training, pid $pid, $(ps -o stat= -p "$pid" | grep -q T && echo paused || echo running))"
-      echo "$name: $state$status"
-    done ;;
-  *) echo "usage: $0 start|status|pause|resume|stop|keep" >&2; exit 2 ;;
-esac
+      if [ ! -e "$NEXT" ] && [ -e "$KEEP/next" ]; then mkdir -p "$(dirname "$NEXT")"; cp -r "$KEEP/next" "$NEXT"; fi
+      # shellcheck disable=SC2086
+      nohup bash "$SELF" lane $LANE1 > "$RUNS/lane1.log" 2>&1 &
+      # shellcheck disable=SC2086
+      nohup bash "$SELF" lane $LANE2 > "$RUNS/lane2.log" 2>&1 &
+      echo "lane 1 ($LANE1) and lane 2 ($LANE2) started; logs in $RUNS/ and $NEXT/" ;;
+    lane) shift; lane "$@" ;;
+    # shellcheck disable=SC2046
+    pause) pids=$(with_children $(jobs_of_lanes) | xargs); [ -z "$pids" ] || kill -STOP $pids; echo "paused: $pids" ;;
+    # shellcheck disable=SC2046
+    resume) pids=$(with_children $(jobs_of_lanes) | xargs); [ -z "$pids" ] || kill -CONT $pids; echo "resumed: $pids" ;;
+    stop)  # the lanes first, so that none starts its next job; a run loses what it did since its last checkpoint
+      for pid in $(lanes); do kill "$pid"; done
+      for pid in $(with_children $(jobs_of_lanes)); do kill -CONT "$pid"; kill "$pid" 2> /dev/null || true; done
+      echo "stopped" ;;
+    keep)
+      for entry in $LANE1 $LANE2; do
+        name=$(run_name "${entry%%:*}")
+        [ -e "$RUNS/$name/checkpoint.pt" ] || continue
+        mkdir -p "$KEEP/$name"
+        for f in "${KEPT[@]}"; do [ -e "$RUNS/$name/$f" ] && cp "$RUNS/$name/$f" "$KEEP/$name/"; done
+        echo "kept $name"
+      done
+      if [ -d "$NEXT" ]; then  # the products, without GAIL's checkpoints (a GAIL job without them starts again)
+        mkdir -p "$KEEP/next"
+        tar -C "$NEXT" --exclude=./runs -cf - . | tar -C "$KEEP/next" -xf -
+        echo "kept $NEXT's products in $KEEP/next"
+      fi ;;
+    status)
+      for entry in $LANE1 $LANE2; do
+        env=${entry%%:*}; name=$(run_name "$env"); csv="$RUNS/$name/eval.csv"; folder=$(folder_of "$env")
+        [ -e "$csv" ] || csv="$KEEP/$name/eval.csv"
+        state="not started"
+        # The run's own target (config.json), else the lane's.
+        target=$(sed -n 's/.*"stop_at_return": *\([^,}]*\).*/\1/p' "$(dirname "$csv")/config.json" 2>/dev/null || true)
+        [ -n "$target" ] && [ "$target" != null ] || target=${entry##*:}
+        if [ -e "$csv" ]; then
+          state=$(awk -F, -v target="$target" 'NR > 1 { last = $1 ": " $2; if ($2 + 0 > best + 0 || NR == 2) best = $2 }
+                  END { printf "last %s, best %s of target %s", last, best, target }' "$csv")
+        fi
+        pid=$(trainer_of "$env")
+        status=""; [ -n "$pid" ] && status=" (training, pid $pid, $(ps -o stat= -p "$pid" | grep -q T && echo paused || echo running))"
+        echo "$name: $state$status"
+        for check in "$NEXT/checks/${name}_at_"*/experts.json; do
+          [ -e "$check" ] || continue
+          "$PYTHON" - "$check" "$(basename "$(dirname "$check")")" <<'PY'
+import json, sys
+r = json.load(open(sys.argv[1]))[0]
+line = (f"  check {sys.argv[2]}: {len(r.get('fresh_returns', []))} fresh episodes, mean {r['fresh_mean']:.0f}, "
+        f"worst {r['fresh_min']:.0f}")
+if r.get("target"):
+    line += f", target {r['target']:.0f}: {'met' if r.get('meets_target') else 'missed'}"
+print(line)
+PY
+        done
+        bundles=$( (find "$NEXT/models/$folder" -name bundle.json 2> /dev/null || true) | wc -l)
+        cells=$( (find "$NEXT/results/$folder/cells" -name '*.json' 2> /dev/null || true) | wc -l)
+        [ "$bundles$cells" = 00 ] || echo "  $NEXT/models/$folder: $bundles bundles; $NEXT/results/$folder: $cells cells"
+      done ;;
+    *) echo "usage: $0 start|status|pause|resume|stop|keep" >&2; exit 2 ;;
+  esac
+}
+
+main "$@"; exit $?

@@ -307,14 +307,19 @@ def test_interrupted_gail_run_resumes_from_its_checkpoint(demos, tmp_path):
     assert card["steps"] >= interrupted_at + 1024
 
 
+TRAIN_EXPERTS = Path(__file__).resolve().parents[1] / "scripts" / "train_experts.sh"
+# scripts/train_experts.sh on budgets of seconds.
+TINY_EXPERTS = {"STEPS": "300", "IMPLANT_TRAIN": str(Path(sys.executable).parent / "implant-train"),
+                "EXPERT_ARGS": "--learning-starts 100 --eval-every 100 --eval-episodes 1 --buffer-size 1000 "
+                               "--batch-size 32 --net-arch 32 32"}
+
+
 def test_train_experts_script_runs_a_lane_to_its_targets_and_keeps_the_runs(tmp_path):
     """scripts/train_experts.sh: a lane trains its runs one after the other, each to its target or --steps; `keep`
     copies what each needs to resume (not its buffer), `status` reads it back, and a fresh RUNS resumes from it."""
-    script = Path(__file__).resolve().parents[1] / "scripts" / "train_experts.sh"
-    env = {**os.environ, "RUNS": str(tmp_path / "runs"), "KEEP": str(tmp_path / "kept"), "STEPS": "300",
-           "IMPLANT_TRAIN": str(Path(sys.executable).parent / "implant-train"),
-           "EXPERT_ARGS": "--learning-starts 100 --eval-every 100 --eval-episodes 1 --buffer-size 1000 "
-                          "--batch-size 32 --net-arch 32 32"}
+    script = TRAIN_EXPERTS
+    env = {**os.environ, **TINY_EXPERTS, "RUNS": str(tmp_path / "runs"), "KEEP": str(tmp_path / "kept"),
+           "FOLLOW": "none"}
     # Called from elsewhere than the repository, as a user might.
     subprocess.run(["bash", str(script), "lane", "Hopper:-1000", "Walker2d:1e9"], env=env, check=True, timeout=600,
                    cwd=tmp_path)
@@ -339,3 +344,50 @@ def test_train_experts_script_runs_a_lane_to_its_targets_and_keeps_the_runs(tmp_
     assert steps(tmp_path / "fresh" / "hopper_expert_sbx_tqc") == 100
     log = (tmp_path / "fresh" / "hopper_expert_sbx_tqc.log").read_text()
     assert "not trained further" in log and "refills the replay buffer" not in log
+
+
+@pytest.mark.timeout(900)
+def test_train_experts_script_checks_an_expert_then_makes_its_models_and_grid(tmp_path):
+    """What follows an expert in a lane: its best actor checked on fresh seeds (a miss trains it on, here to
+    --steps), then the pipeline's models from it and the sweep, the horizon study and the tables over them; each
+    step skips what it has when the lane is started again."""
+    env = {**os.environ, **TINY_EXPERTS, "RUNS": str(tmp_path / "runs"), "KEEP": str(tmp_path / "kept"),
+           "CHECK_SEEDS": "7000 7001", "TRAINING_SEEDS": "0 1",
+           "PIPELINE_ARGS": "--eval-episodes 1 --demo-episodes 4 --bc-steps 50 --gail-steps 1024 "
+                            "--variant-steps 512 --n-steps 512 --gail-envs 1",
+           "SWEEP_ARGS": "--methods BC GAIL IMPLANT --settings clean --seeds 0 --max-steps 5",
+           "ABLATION_ARGS": "--horizons 0 2 --settings clean --seeds 0 --max-steps 5"}
+    lane = subprocess.run(["bash", str(TRAIN_EXPERTS), "lane", "Hopper:-1000"], env=env, timeout=800,
+                          capture_output=True, text=True)
+    next_ = tmp_path / "runs" / "next"
+    log = (next_ / "hopper.log").read_text()
+    assert lane.returncode == 0 and "Hopper failed" not in lane.stderr, lane.stderr[-3000:] + log[-3000:]
+    run = tmp_path / "runs" / "hopper_expert_sbx_tqc"
+    # The first check (the actor of step 100) misses the paper's target: the run trains on to --steps.
+    checks = sorted(p.name for p in (next_ / "checks").iterdir())
+    assert checks[0] == "hopper_expert_sbx_tqc_at_100", checks
+    assert "check of hopper_expert_sbx_tqc_at_100: fail" in log and "training on to" in log, log[-3000:]
+    assert int(torch.load(run / "checkpoint.pt", weights_only=True)["num_timesteps"]) == 300
+    last_check = json.loads((next_ / "checks" / checks[-1] / "experts.json").read_text())[0]
+    assert len(last_check["fresh_returns"]) == 2 and last_check["meets_target"] is False
+    models = next_ / "models" / "hopper"
+    expert = json.loads((models / "expert" / "bundle.json").read_text())["card"]
+    assert expert["steps"] == int(checks[-1].rsplit("_", 1)[1])  # the checked actor is the one shipped
+    for agent in ("bc", "gail", "gail_expert_noise", "gail_action_nuisance", "seed1/gail", "seed1/bc_dropout"):
+        assert (models / agent / "bundle.json").exists(), agent
+    cells = [json.loads(p.read_text()) for p in (next_ / "results" / "hopper" / "cells").glob("*.json")]
+    grid = {(c["method"], c["training_seed"], c.get("horizon")) for c in cells}
+    assert {("GAIL", 1, None), ("IMPLANT", 0, None), ("IMPLANT", 1, 2), ("IMPLANT", 0, 0)} <= grid, grid
+    assert (next_ / "results" / "hopper" / "results.md").exists()
+    status = subprocess.run(["bash", str(TRAIN_EXPERTS), "status"], env=env, capture_output=True, text=True,
+                            timeout=120, check=True).stdout
+    assert "check hopper_expert_sbx_tqc_at_100: 2 fresh episodes" in status and "missed" in status, status
+    # Started again, every step finds its products: nothing is trained or evaluated anew.
+    again = subprocess.run(["bash", str(TRAIN_EXPERTS), "lane", "Hopper:-1000"], env=env, timeout=600,
+                           capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert len(list((next_ / "results" / "hopper" / "cells").glob("*.json"))) == len(cells)
+    assert sorted(p.name for p in (next_ / "checks").iterdir()) == checks
+    subprocess.run(["bash", str(TRAIN_EXPERTS), "keep"], env=env, check=True, timeout=120)
+    kept = tmp_path / "kept" / "next"
+    assert (kept / "models" / "hopper" / "gail" / "bundle.json").exists() and not (kept / "runs").exists()

@@ -132,8 +132,6 @@ def main(argv: list[str] | None = None) -> int:
     sweep.add_argument("--methods", nargs="+", default=list(METHODS))
     sweep.add_argument("--settings", nargs="+", default=list(SETTINGS))
     sweep.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4], help="evaluation seeds")
-    sweep.add_argument("--training-seeds", nargs="+", type=int, default=[0],
-                       help="training runs whose bundles to evaluate (0: models/<env>/..., k: models/<env>/seed<k>/)")
     ablation = sub.add_parser("ablation", help="IMPLANT's horizon ablation (Figure 3)", epilog=names,
                               formatter_class=defaults)
     ablation.add_argument("--env", default="Hopper")
@@ -142,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
     ablation.add_argument("--settings", nargs="+", default=["clean", "motor 0.1", "transition 0.005"])
     ablation.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     for p in (sweep, ablation):
+        p.add_argument("--training-seeds", nargs="+", type=int, default=[0],
+                       help="training runs whose bundles to evaluate (0: models/<env>/..., k: models/<env>/seed<k>/)")
         p.add_argument("--results", required=True, help="results folder (cells/ inside; resumable)")
         p.add_argument("--models", default=None, help="models folder (default: $IMPLANT_MODELS, else ./models "
                        "where there is one, else the checkout's shipped models)")
@@ -188,7 +188,8 @@ def _run(args: argparse.Namespace) -> int:
                      max_steps=args.max_steps, training_seeds=args.training_seeds)
     else:
         cells = grid([canonical_env_name(args.env)], ["IMPLANT"], settings, args.seeds,
-                     budget=args.budget, horizons=args.horizons, max_steps=args.max_steps)
+                     budget=args.budget, horizons=args.horizons, max_steps=args.max_steps,
+                     training_seeds=args.training_seeds)
     missing = [cell for cell in cells if not available(cell, models)]
     if len(missing) == len(cells):
         raise ValueError(f"no bundle for any of the {len(cells)} cells in {models} (the first: "

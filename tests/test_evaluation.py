@@ -169,6 +169,33 @@ def test_training_run_means_and_their_95_percent_interval():
     assert aggregate(results)[("Hopper", "clean", "IMPLANT", None)] == [1195.0, 1205.0], "training seed 0 alone"
 
 
+def test_the_horizon_study_over_training_runs(tmp_path):
+    from implant_eval.cli import main
+    from implant_eval.tables import horizon_plot, horizon_table
+
+    one_run, three_runs = [], []
+    for horizon, base in ((0, 1000.0), (10, 1500.0)):
+        for seed, jitter in enumerate((-10.0, 10.0)):
+            cell = {**_record("Hopper", "IMPLANT", "clean", seed, base + jitter), "horizon": horizon}
+            one_run.append({**cell, "training_seed": 0})
+            three_runs += [{**cell, "episode_return": base + jitter + 30.0 * run, "training_seed": run}
+                           for run in (0, 1, 2)]
+    # One training run: over evaluation seeds (standard error); several: each run's mean, the t interval over them.
+    assert "| clean | 1000 ± 7 (n=2) | 1500 ± 7 (n=2) |" in horizon_table(one_run, "Hopper")
+    table = horizon_table(three_runs, "Hopper")
+    assert "| setting | H = 0 | H = 10 |" in table
+    assert f"1030 ± {4.303 * 30 / 3 ** 0.5:.0f} [1000, 1030, 1060; 3 runs × 2]" in table, table
+    assert horizon_table(three_runs, "Walker2d") == ""
+    assert horizon_plot(three_runs, "Hopper", tmp_path).exists()
+    results = tmp_path / "results"
+    (results / "cells").mkdir(parents=True)
+    for i, record in enumerate(three_runs):
+        (results / "cells" / f"{i}.json").write_text(json.dumps(record))
+    assert main(["tables", "--results", str(results)]) == 0
+    assert "[1500, 1530, 1560; 3 runs × 2]" in (results / "horizon.md").read_text()
+    assert "Hopper: the horizon study" in (results / "summary.md").read_text()
+
+
 def _expert(models, environment, steps, card_return, curve):
     bundle = ModelBundle.random(environment, seed=1, kind="expert")
     bundle.card = {"algorithm": "TQC (sb3-contrib)", "steps": steps, "training_wall_time_s": 9999,

@@ -53,6 +53,7 @@ def _tables(args: argparse.Namespace) -> None:
     from implant_eval.tables import (
         compact_table,
         horizon_plot,
+        horizon_table,
         improvement,
         improvement_over_training_seeds,
         robustness_plot,
@@ -77,10 +78,18 @@ def _tables(args: argparse.Namespace) -> None:
         text = "".join(f"## {env}: mean over training runs ± 95 % interval [each run's mean; runs × evaluation "
                        f"seeds]\n\n{table}\n" for env, table in over_runs.items())
         (out / "training_seeds.md").write_text(text)
+    horizons = {env: horizon_table(results, env) for env in envs}
+    horizons = {env: text for env, text in horizons.items() if text}
+    if horizons:
+        (out / "horizon.md").write_text("".join(
+            f"## {env}: IMPLANT's return against the planning horizon H (B = 10)\n\n{table}\n"
+            for env, table in horizons.items()))
     (out / "summary.md").write_text("".join(f"## {env}: over training runs (mean ± 95 % t interval over runs)\n\n"
                                             f"{over_runs[env]}\n" if env in over_runs
                                             else "" for env in envs)
-                                    + "".join(f"## {env}\n\n" + compact_table(results, env) + "\n" for env in envs))
+                                    + "".join(f"## {env}\n\n" + compact_table(results, env) + "\n"
+                                              + (f"### {env}: the horizon study\n\n{horizons[env]}\n"
+                                                 if env in horizons else "") for env in envs))
     perturbed_settings = [s for s in SETTINGS if s != "clean"]
     # The dynamics perturbations without the causal-confusion ones, whose low baselines make large ratios.
     parts = {"clean": ["clean"], "perturbed": perturbed_settings,

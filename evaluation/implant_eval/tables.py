@@ -360,30 +360,77 @@ def robustness_plot(results: list[dict], environment: str, out: Path) -> Path | 
     return path
 
 
+def by_horizon(results: list[dict], environment: str) -> dict[tuple[str, int], dict[int, list[float]]]:
+    """(setting, horizon) -> {training seed: IMPLANT's episode returns over evaluation seeds}: the cells of the
+    horizon ablation (``implant-eval ablation``) of one environment."""
+    table: dict[tuple, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for r in results:
+        if r.get("horizon") is not None and r["environment"] == environment and r["method"] == "IMPLANT":
+            table[(r["setting"], r["horizon"])][r.get("training_seed", 0)].append(r["episode_return"])
+    return table
+
+
+def _horizon_point(runs: dict[int, list[float]]) -> tuple[float, float, str]:
+    """Mean, error bar and what the bar is: over training runs where there are several (the mean of each run's
+    mean, its 95 % t interval), else over evaluation seeds (standard error)."""
+    if len(runs) > 1:
+        mean, half = mean_interval([np.mean(v) for _, v in sorted(runs.items())])
+        return mean, half, "95 % interval over training runs"
+    (values,) = runs.values()
+    return float(np.mean(values)), float(np.std(values) / np.sqrt(len(values))), "standard error over evaluation seeds"
+
+
+def horizon_table(results: list[dict], environment: str) -> str:
+    """The horizon study as a table: settings as rows, H as columns; over training runs where the ablation has
+    several (mean ± 95 % interval [each run's mean; runs × evaluation seeds]), else over evaluation seeds."""
+    table = by_horizon(results, environment)
+    if not table:
+        return ""
+    horizons = sorted({h for _, h in table})
+    settings = [s for s in _SETTING_ORDER if any(k[0] == s for k in table)]
+    lines = ["| setting | " + " | ".join(f"H = {h}" for h in horizons) + " |", "|---|" + "---|" * len(horizons)]
+    for setting in settings:
+        cells = []
+        for h in horizons:
+            runs = table.get((setting, h))
+            if not runs:
+                cells.append("–")
+                continue
+            mean, half, _ = _horizon_point(runs)
+            evaluations = "/".join(map(str, sorted({len(v) for v in runs.values()})))
+            if len(runs) > 1:
+                per_run = ", ".join(f"{np.mean(v):.0f}" for _, v in sorted(runs.items()))
+                cells.append(f"{mean:.0f} ± {half:.0f} [{per_run}; {len(runs)} runs × {evaluations}]")
+            else:
+                cells.append(f"{mean:.0f} ± {half:.0f} (n={evaluations})")
+        lines.append(f"| {setting} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def horizon_plot(results: list[dict], environment: str, out: Path) -> Path | None:
-    """Figure 3: IMPLANT's normalised return against the planning horizon H, per setting."""
+    """Figure 3: IMPLANT's normalised return against the planning horizon H, per setting; over training runs where
+    the ablation has several."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [r for r in results if r.get("horizon") is not None and r["environment"] == environment]
-    if not rows:
+    table = by_horizon(results, environment)
+    if not table:
         return None
     expert = aggregate(results).get((environment, "clean", "Expert", None))
     scale = float(np.mean(expert)) if expert else 1.0
-    table = aggregate(rows)
     fig, ax = plt.subplots(figsize=(6, 3.8))
-    for setting in sorted({k[1] for k in table}, key=_SETTING_ORDER.index):
-        hs = sorted(h for (e, s, m, h) in table if s == setting)
-        ys = [np.mean(table[(environment, setting, "IMPLANT", h)]) / scale for h in hs]
-        es = [np.std(table[(environment, setting, "IMPLANT", h)]) / np.sqrt(len(table[(environment, setting,
-                                                                                      "IMPLANT", h)])) / scale
-              for h in hs]
-        ax.errorbar(hs, ys, yerr=es, marker="o", capsize=2, label=setting)
+    bars = set()
+    for setting in sorted({s for s, _ in table}, key=_SETTING_ORDER.index):
+        hs = sorted(h for s, h in table if s == setting)
+        points = [_horizon_point(table[(setting, h)]) for h in hs]
+        bars |= {what for _, _, what in points}
+        ax.errorbar(hs, [m / scale for m, _, _ in points], yerr=[e / scale for _, e, _ in points], marker="o",
+                    capsize=2, label=setting)
     ax.set_xlabel("planning horizon H (B = 10)")
     ax.set_ylabel("return / expert return" if expert else "return")
-    ax.set_title(f"{environment}: effect of the horizon")
+    ax.set_title(f"{environment}: effect of the horizon (bars: {'; '.join(sorted(bars))})", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()

@@ -249,7 +249,7 @@ main() {
 import json, sys
 r = json.load(open(sys.argv[1]))[0]
 line = (f"  check {sys.argv[2]}: {len(r.get('fresh_returns', []))} fresh episodes, mean {r['fresh_mean']:.0f}, "
-        f"worst {r['fresh_min']:.0f}")
+        f"worst {r['fresh_min']:.0f}, {r.get('fresh_falls', '?')} falls")
 if r.get("target"):
     line += f", target {r['target']:.0f}: {'met' if r.get('meets_target') else 'missed'}"
 print(line)

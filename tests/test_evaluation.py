@@ -207,8 +207,10 @@ def _expert(models, environment, steps, card_return, curve):
 
 
 def _fresh(environment, returns, method="Expert"):
+    """Fresh-seed cells; an episode under 3000 is one that fell (ended by the termination rule)."""
     return [{"environment": environment, "method": method, "setting": "clean", "seed": 7000 + i,
-             "training_seed": 0, "episode_return": value} for i, value in enumerate(returns)]
+             "training_seed": 0, "episode_return": value, "reason": "unhealthy" if value < 3000 else "time_limit"}
+            for i, value in enumerate(returns)]
 
 
 def test_experts_report_says_which_expert_meets_the_papers_target(tmp_path, capsys):
@@ -235,7 +237,7 @@ def test_experts_report_says_which_expert_meets_the_papers_target(tmp_path, caps
     assert walker["fresh_mean"] == pytest.approx(4525.0)
     assert walker["fresh_mean"] > walker["target"]
     assert walker["fresh_min"] > 0.5 * walker["target"]
-    assert walker["meets_target"] is False
+    assert walker["meets_target"] is False and walker["fresh_falls"] == 1 and hopper["fresh_falls"] == 0
     assert walker["curve"][1] == (200_000, 4500.0, 1260.0) and walker["wall_time_to_checkpoint_s"] == 1260.0
     assert halfcheetah["meets_target"] is False and halfcheetah["fresh_mean"] == pytest.approx(5050.0)
 
@@ -246,7 +248,8 @@ def test_experts_report_says_which_expert_meets_the_papers_target(tmp_path, caps
     assert main(["experts", "--models", str(models), "--fresh", str(results), "--out", str(out)]) == 0
     text = (out / "experts.md").read_text()
     assert ("| Hopper | TQC (sb3-contrib) | 300k (of 300k) | 30 min | 3450 (100..109) | 3420 (3400; 7000–7002) | "
-            "3570 | 3392 | 96 % | yes |") in text
+            "0 of 3 | 3570 | 3392 | 96 % | yes |") in text
+    assert "| 4525 (2200; 7000–7003) | 1 of 4 |" in text
     assert "| Walker2d | TQC (sb3-contrib) | 200k (of 250k) | 21 min |" in text
     assert text.count("| no |") == 2
     assert [r["environment"] for r in json.loads((out / "experts.json").read_text())] == [

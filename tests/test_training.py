@@ -381,7 +381,8 @@ def test_train_experts_script_checks_an_expert_then_makes_its_models_and_grid(tm
     assert (next_ / "results" / "hopper" / "results.md").exists()
     status = subprocess.run(["bash", str(TRAIN_EXPERTS), "status"], env=env, capture_output=True, text=True,
                             timeout=120, check=True).stdout
-    assert "check hopper_expert_sbx_tqc_at_100: 2 fresh episodes" in status and "missed" in status, status
+    assert "check hopper_expert_sbx_tqc_at_100: 2 fresh episodes" in status and "2 falls" in status, status
+    assert "missed" in status, status
     # Started again, every step finds its products: nothing is trained or evaluated anew.
     again = subprocess.run(["bash", str(TRAIN_EXPERTS), "lane", "Hopper:-1000"], env=env, timeout=600,
                            capture_output=True, text=True)

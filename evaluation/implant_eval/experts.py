@@ -40,17 +40,19 @@ def expert_status(models: Path, fresh_results: list[dict]) -> list[dict]:
         evaluation = card.get("evaluation") or {}
         paper = paper_value("clean", environment, "Expert")
         curve = _curve(bundle.parent / "curves" / "eval.csv")
-        fresh = sorted((r["seed"], r["episode_return"]) for r in fresh_results
+        fresh = sorted((r["seed"], r["episode_return"], r.get("reason")) for r in fresh_results
                        if r["environment"] == environment and r["method"] == "Expert" and r["setting"] == "clean"
                        and r.get("training_seed", 0) == 0)
-        returns = [value for _, value in fresh]
+        returns = [value for _, value, _ in fresh]
         steps = card.get("steps")
         # The wall time to the shipped checkpoint, from its run's log (a card's is the whole run's).
         wall = next((w for s, _, w in curve if s == steps and np.isfinite(w)), None)
         row = {"environment": environment, "algorithm": card.get("algorithm", "?"), "steps": steps,
                "run_steps": curve[-1][0] if curve else None, "wall_time_to_checkpoint_s": wall,
                "card_return": evaluation.get("return_mean"), "card_seeds": evaluation.get("seeds"),
-               "fresh_seeds": [seed for seed, _ in fresh], "fresh_returns": returns,
+               "fresh_seeds": [seed for seed, _, _ in fresh], "fresh_returns": returns,
+               # Episodes that ended by the termination rule (the robot fell) rather than at the step limit.
+               "fresh_falls": sum(reason == "unhealthy" for _, _, reason in fresh),
                "paper": paper[0] if paper else None, "curve": curve}
         if paper:
             row["target"] = TARGET_FRACTION * paper[0]
@@ -73,8 +75,9 @@ def _seeds(seeds: list[int]) -> str:
 
 def experts_table(rows: list[dict]) -> str:
     lines = ["| env | expert | checkpoint (of the run) | wall time to it | card's evaluation (seeds) | "
-             "fresh seeds: mean (lowest episode; seeds) | paper | target (0.95 ×) | of the paper's | target met |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "fresh seeds: mean (lowest episode; seeds) | falls | paper | target (0.95 ×) | of the paper's | "
+             "target met |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         steps = f"{r['steps'] / 1000:.0f}k" if r.get("steps") else "?"
         if r.get("run_steps"):
@@ -84,12 +87,13 @@ def experts_table(rows: list[dict]) -> str:
                 else "?")
         fresh = (f"{r['fresh_mean']:.0f} ({r['fresh_min']:.0f}; {_seeds(r['fresh_seeds'])})"
                  if "fresh_mean" in r else "not evaluated")
+        falls = f"{r['fresh_falls']} of {len(r['fresh_returns'])}" if r["fresh_returns"] else "–"
         paper = f"{r['paper']:.0f}" if r.get("paper") is not None else "?"
         target = f"{r['target']:.0f}" if "target" in r else "?"
         fraction = f"{100 * r['fraction_of_paper']:.0f} %" if "fraction_of_paper" in r else "?"
         met = {True: "yes", False: "no"}.get(r.get("meets_target"), "?")
-        lines.append(f"| {r['environment']} | {r['algorithm']} | {steps} | {wall} | {card} | {fresh} | {paper} | "
-                     f"{target} | {fraction} | {met} |")
+        lines.append(f"| {r['environment']} | {r['algorithm']} | {steps} | {wall} | {card} | {fresh} | {falls} | "
+                     f"{paper} | {target} | {fraction} | {met} |")
     return "\n".join(lines) + "\n"
 
 

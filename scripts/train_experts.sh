@@ -8,13 +8,13 @@
 #   lane 2: Ant to 4000 (rl-zoo's TQC / SAC at 1M steps: 3339 / 4616), then Hopper to 3570
 #
 #   check   the best actor exported and run on 50 fresh seeds (7000-7049; `implant-eval experts`: mean, worst
-#           episode, target 0.95 x the paper's); an expert that misses it trains on (to 1.03 x its best
-#           evaluation, again and again until it passes or reaches 1M steps)
-#   models  `implant-train pipeline` from that expert: demonstrations, BC, GAIL and its variants for training runs
-#           0, 1, 2 (Ant: demonstrations, BC, GAIL, run 0; #30)
+#           episode, falls, target 0.95 x the paper's); an expert that misses it trains on (to 1.03 x its best
+#           evaluation, again and again until it passes, reaches 1M steps or trains no further)
+#   models  `implant-train pipeline` from that expert: demonstrations, BC, BC-Dropout, GAIL and its variants for
+#           training runs 0, 1, 2 (Ant: demonstrations, BC, BC-Dropout, GAIL, run 0; #30)
 #   grid    `implant-eval sweep` over them (every method and setting, evaluation seeds 0-4, the three runs; Ant:
-#           Expert, GAIL, IMPLANT clean and under motor noise 0.1 / 0.2), the horizon study (H 0, 10, 50, 100 at
-#           B = 10, clean and motor 0.2, over the runs) and the tables
+#           Expert, GAIL, IMPLANT clean and under motor noise 0.1 / 0.2, no horizon study), the horizon study
+#           (H 0, 10, 50, 100 at B = 10, clean and motor 0.2, over the runs) and the tables
 #
 # Every step resumes where it stopped (runs from their checkpoints, the pipeline and the sweeps skip what they
 # have), so `start` after a stop, a session's end or a fresh machine goes on where things were. Products go to
@@ -23,10 +23,12 @@
 #
 #   scripts/train_experts.sh start     # both lanes in the background; what is done is skipped, the rest resumes
 #   scripts/train_experts.sh status    # each run's last and best evaluation, its checks, models and cells
-#   scripts/train_experts.sh pause     # SIGSTOP for a benchmark, a real-time measurement or CI; `resume` after it
+#   scripts/train_experts.sh pause     # SIGSTOP to the lanes and all under them, for a benchmark, a real-time
+#                                      # measurement or CI; `resume` after it
 #   scripts/train_experts.sh stop      # end the lanes and their jobs (each resumes from its last checkpoint)
 #   scripts/train_experts.sh keep      # copy what the runs need to resume (not their buffers) and $NEXT's
-#                                      # products (not GAIL's checkpoints) to training/checkpoints/
+#                                      # products (not GAIL's checkpoints) to training/checkpoints/; restored by
+#                                      # `start` where there is no run there (no $NEXT) yet
 #
 # Runs live in $RUNS (default training_runs/, ignored by git) with their replay buffers; on a fresh machine a run
 # resumes from what `keep` put in $KEEP (default training/checkpoints/; it then refills its buffer first). Logs:
@@ -68,9 +70,12 @@ quietly() { OMP_NUM_THREADS=1 nice -n 19 "$@"; }
 train_one() {  # env target
   local name dir
   name=$(run_name "$1"); dir="$RUNS/$name"
-  if [ ! -e "$dir/checkpoint.pt" ] && [ -e "$KEEP/$name/checkpoint.pt" ]; then
+  if [ ! -e "$dir/checkpoint.pt" ] && [ -e "$KEEP/$name/checkpoint.pt" ]; then  # (the checkpoint last: it says done)
     mkdir -p "$dir"
-    for f in "${KEPT[@]}"; do [ -e "$KEEP/$name/$f" ] && cp "$KEEP/$name/$f" "$dir/"; done
+    for f in "${KEPT[@]}"; do
+      [ "$f" = checkpoint.pt ] || [ ! -e "$KEEP/$name/$f" ] || cp "$KEEP/$name/$f" "$dir/" || return 1
+    done
+    cp "$KEEP/$name/checkpoint.pt" "$dir/checkpoint.pt.tmp" && mv "$dir/checkpoint.pt.tmp" "$dir/checkpoint.pt" || return 1
   fi
   mkdir -p "$RUNS"
   quietly "$TRAIN" expert --env "$1" --algorithm sbx-tqc --steps "$STEPS" --threads 1 \
@@ -100,9 +105,10 @@ print({True: "pass", False: "fail"}.get(row.get("meets_target"), "none"))' "$1/e
 }
 
 check_one() {  # env -> prints the check's folder: the best actor, exported, on the fresh seeds
-  local env=$1 name dir check folder
+  local env=$1 name dir check folder step
   name=$(run_name "$env"); dir="$RUNS/$name"; folder=$(folder_of "$env")
-  check="$NEXT/checks/${name}_at_$(run_fact best_step "$dir")"
+  step=$(run_fact best_step "$dir") || return 1
+  check="$NEXT/checks/${name}_at_$step"
   if [ ! -e "$check/experts.json" ]; then
     rm -rf "$check/models"
     quietly "$TRAIN" export-expert --run "$dir" --out "$check/models/$folder/expert" --eval-episodes 10 >&2 &&
@@ -114,7 +120,7 @@ check_one() {  # env -> prints the check's folder: the best actor, exported, on 
 }
 
 expert_one() {  # env target -> prints the passed (or last) check's folder
-  local env=$1 target=$2 name dir check result steps before=-1
+  local env=$1 target=$2 name dir check result steps best before=-1
   name=$(run_name "$env"); dir="$RUNS/$name"
   while :; do
     # (Lanes run their items in an `||` list, where bash's errexit is off: every failure is returned by hand.)
@@ -125,8 +131,8 @@ expert_one() {  # env target -> prints the passed (or last) check's folder
     if [ "$result" != fail ] || [ "$steps" -ge "$STEPS" ] || [ "$steps" = "$before" ]; then break; fi
     before=$steps
     # On past the best evaluation so far, so that a new best actor is exported and checked.
-    target=$(awk -v best="$(run_fact best_return "$dir")" \
-      'BEGIN { up = 0.03 * (best < 0 ? -best : best); printf "%.1f", best + (up > 1 ? up : 1) }')
+    best=$(run_fact best_return "$dir") || return 1
+    target=$(awk -v best="$best" 'BEGIN { up = 0.03 * (best < 0 ? -best : best); printf "%.1f", best + (up > 1 ? up : 1) }')
     echo "$(date -Is) $env: the expert misses the target on fresh seeds: training on to $target" >&2
   done
   echo "$check"
@@ -136,7 +142,15 @@ models_one() {  # env check-folder
   local env=$1 folder seeds stages
   folder=$(folder_of "$env")
   if [ ! -e "$NEXT/models/$folder/expert/bundle.json" ]; then
-    mkdir -p "$NEXT/models/$folder" && cp -r "$2/models/$folder/expert" "$NEXT/models/$folder/" || return 1
+    rm -rf "$NEXT/models/$folder/expert.tmp"
+    mkdir -p "$NEXT/models/$folder" && cp -r "$2/models/$folder/expert" "$NEXT/models/$folder/expert.tmp" &&
+      rm -rf "$NEXT/models/$folder/expert" && mv "$NEXT/models/$folder/expert.tmp" "$NEXT/models/$folder/expert" ||
+      return 1
+  elif ! cmp -s "$2/models/$folder/expert/bundle.json" "$NEXT/models/$folder/expert/bundle.json"; then
+    # Demonstrations, BC and GAIL made from another expert would be taken for this one's.
+    echo "$(date -Is) $env: $NEXT/models/$folder was made from another expert than $(basename "$2")'s;" \
+      "move it away to make the models from this one" >&2
+    return 1
   fi
   if [ "$env" = Ant ]; then seeds=(0); stages=(demos bc gail)
   else seeds=("${TRAINING_SEED_LIST[@]}"); stages=(demos bc gail variants); fi
@@ -176,20 +190,28 @@ lane() {
   for entry in "$@"; do item "${entry%%:*}" "${entry##*:}" || echo "$(date -Is) ${entry%%:*} failed" >&2; done
 }
 
-# The processes of this script's lanes: the expert runs in $RUNS (by their --out, which ends the name or is
-# followed by an option) and the pipelines and sweeps writing into $NEXT.
+# The processes of the lanes: the lanes `start` began (their pids in $RUNS/lanes.pid) and every process under
+# them (the expert runs, the pipelines and sweeps, Ray's processes under those); besides, any expert run in $RUNS
+# or job writing into $NEXT started by hand (by their options: --out, --models, --results, --runs).
+lanes() {
+  [ -e "$RUNS/lanes.pid" ] || return 0
+  for pid in $(cat "$RUNS/lanes.pid"); do
+    tr '\0' ' ' < "/proc/$pid/cmdline" 2> /dev/null | grep -q "train_experts.sh lane " && echo "$pid"
+  done
+  return 0
+}
 trainers() { pgrep -f -- "implant-train expert --env .* --out $RUNS/[a-z0-9]+_expert_sbx_tqc( |\$)" || true; }
 trainer_of() { pgrep -f -- "implant-train expert --env $1 .*--out $RUNS/$(run_name "$1")( |\$)" | head -n 1 || true; }
-followers() { pgrep -f -- "implant-(train|eval) [a-z-]+ .*$NEXT/" || true; }
-lanes() { pgrep -f -- "train_experts.sh lane " || true; }
-jobs_of_lanes() { { trainers; followers; } | sort -u; }
-# Ray's workers are children of the pipeline's or the sweep's process: they are paused and resumed with them.
+followers() { pgrep -f -- "implant-(train|eval) [a-z-]+ .*--(out|models|results|runs) $NEXT/" || true; }
 with_children() {
   for pid in "$@"; do
     echo "$pid"
     for child in $(pgrep -P "$pid" || true); do with_children "$child"; done
   done
 }
+everything() { with_children $(lanes) $(trainers) $(followers) | sort -un; }
+running() { for pid in "$@"; do ps -o stat= -p "$pid" 2> /dev/null | grep -qv '^T' && echo "$pid"; done; return 0; }
+alive() { for pid in "$@"; do kill -0 "$pid" 2> /dev/null && echo "$pid"; done; return 0; }
 
 # The commands, read whole before any runs: a lane runs for hours, and bash would read on in a script edited
 # meanwhile from where it was.
@@ -197,25 +219,45 @@ main() {
   case "${1:-status}" in
     start)
       mkdir -p "$RUNS"
-      if [ -n "$(jobs_of_lanes)$(lanes)" ]; then
-        echo "experts are training already (pids $(jobs_of_lanes | xargs) $(lanes | xargs)): see status"; exit 1
+      if [ -n "$(everything)" ]; then
+        echo "experts are training already (pids $(everything | xargs)): see status"; exit 1
       fi
-      if [ ! -e "$NEXT" ] && [ -e "$KEEP/next" ]; then mkdir -p "$(dirname "$NEXT")"; cp -r "$KEEP/next" "$NEXT"; fi
+      if [ ! -e "$NEXT" ] && [ -e "$KEEP/next" ]; then  # through a temporary copy: a whole one or none
+        rm -rf "$NEXT.tmp"; mkdir -p "$(dirname "$NEXT")"; cp -r "$KEEP/next" "$NEXT.tmp"; mv "$NEXT.tmp" "$NEXT"
+      fi
       # shellcheck disable=SC2086
       nohup bash "$SELF" lane $LANE1 > "$RUNS/lane1.log" 2>&1 &
+      echo $! > "$RUNS/lanes.pid"
       # shellcheck disable=SC2086
       nohup bash "$SELF" lane $LANE2 > "$RUNS/lane2.log" 2>&1 &
+      echo $! >> "$RUNS/lanes.pid"
       echo "lane 1 ($LANE1) and lane 2 ($LANE2) started; logs in $RUNS/ and $NEXT/" ;;
     lane) shift; lane "$@" ;;
+    # The lanes too: a lane between two jobs would otherwise start the next one unpaused.
     # shellcheck disable=SC2046
-    pause) pids=$(with_children $(jobs_of_lanes) | xargs); [ -z "$pids" ] || kill -STOP $pids; echo "paused: $pids" ;;
+    pause) pids=$(everything | xargs); [ -z "$pids" ] || kill -STOP $pids 2> /dev/null || true; echo "paused: $pids" ;;
     # shellcheck disable=SC2046
-    resume) pids=$(with_children $(jobs_of_lanes) | xargs); [ -z "$pids" ] || kill -CONT $pids; echo "resumed: $pids" ;;
-    stop)  # the lanes first, so that none starts its next job; a run loses what it did since its last checkpoint
-      for pid in $(lanes); do kill "$pid"; done
-      for pid in $(with_children $(jobs_of_lanes)); do kill -CONT "$pid"; kill "$pid" 2> /dev/null || true; done
+    resume) pids=$(everything | xargs); [ -z "$pids" ] || kill -CONT $pids 2> /dev/null || true; echo "resumed: $pids" ;;
+    stop)  # every process at once (a lane stopped first would start its next job); each job resumes from its
+      # last checkpoint. Processes that ended meanwhile (Ray's, as its driver shuts down) are not an error.
+      pids=$(everything | xargs)
+      if [ -n "$pids" ]; then
+        # shellcheck disable=SC2086
+        { kill -TERM $pids; kill -CONT $pids; } 2> /dev/null || true
+        for _ in $(seq 1 60); do
+          # shellcheck disable=SC2086
+          [ -n "$(alive $pids)" ] || break; sleep 1
+        done
+      fi
+      rm -f "$RUNS/lanes.pid"
       echo "stopped" ;;
-    keep)
+    keep)  # (the lanes paused meanwhile, so that nothing changes under the copy; those paused already stay so)
+      # shellcheck disable=SC2046
+      pids=$(running $(everything) | xargs)
+      # shellcheck disable=SC2086
+      [ -z "$pids" ] || kill -STOP $pids 2> /dev/null || true
+      # shellcheck disable=SC2086
+      trap '[ -z "$pids" ] || kill -CONT $pids 2> /dev/null || true' EXIT
       for entry in $LANE1 $LANE2; do
         name=$(run_name "${entry%%:*}")
         [ -e "$RUNS/$name/checkpoint.pt" ] || continue

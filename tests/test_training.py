@@ -392,3 +392,51 @@ def test_train_experts_script_checks_an_expert_then_makes_its_models_and_grid(tm
     subprocess.run(["bash", str(TRAIN_EXPERTS), "keep"], env=env, check=True, timeout=120)
     kept = tmp_path / "kept" / "next"
     assert (kept / "models" / "hopper" / "gail" / "bundle.json").exists() and not (kept / "runs").exists()
+
+
+def _process_states(pids: list[int]) -> dict[int, str]:
+    """Each living process's state letter (T: stopped), from /proc."""
+    states = {}
+    for pid in pids:
+        try:
+            states[pid] = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            pass
+    return states
+
+
+@pytest.mark.timeout(300)
+def test_train_experts_script_pauses_resumes_and_stops_every_process_of_its_lanes(tmp_path):
+    env = {**os.environ, **TINY_EXPERTS, "RUNS": str(tmp_path / "runs"), "KEEP": str(tmp_path / "kept"),
+           "FOLLOW": "none", "STEPS": "1000000"}
+
+    def script(*words, check=True):
+        return subprocess.run(["bash", str(TRAIN_EXPERTS), *words], env=env, capture_output=True, text=True,
+                              timeout=120, check=check)
+
+    script("start")
+    try:
+        deadline = time.monotonic() + 180
+        while script("status").stdout.count("(training, pid") < 2 and time.monotonic() < deadline:
+            time.sleep(1)
+        assert script("status").stdout.count("(training, pid") == 2, "both lanes' first runs are training"
+        assert script("start", check=False).returncode == 1, "a second start is refused"
+        pids = [int(p) for p in script("pause").stdout.split(":", 1)[1].split()]
+
+        def settle(wanted):  # a signal takes effect when its process next runs
+            end = time.monotonic() + 10
+            while not wanted(set(_process_states(pids).values())) and time.monotonic() < end:
+                time.sleep(0.1)
+            return _process_states(pids)
+
+        # The two lanes and their two expert runs, all stopped.
+        assert len(pids) >= 4 and set(settle(lambda states: states == {"T"}).values()) == {"T"}
+        assert "paused" in script("status").stdout
+        script("resume")
+        assert "T" not in settle(lambda states: "T" not in states).values()
+        script("stop")
+        assert _process_states(pids) == {} or set(_process_states(pids).values()) <= {"Z"}
+        assert not (tmp_path / "runs" / "lanes.pid").exists()
+        assert "(training" not in script("status").stdout
+    finally:
+        script("stop", check=False)

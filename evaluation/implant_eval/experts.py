@@ -148,6 +148,9 @@ def write_experts(models: Path, fresh_results: list[dict], out: Path) -> Path:
             + ("\n![experts](experts.png)\n" if plot else ""))
     path = out / "experts.md"
     path.write_text(text)
-    (out / "experts.json").write_text(json.dumps([{k: v for k, v in r.items() if k != "curve"} for r in rows],
-                                                 indent=2) + "\n")
+    # experts.json last and through a temporary name: where it is, the report is whole (the lanes of
+    # scripts/train_experts.sh take it for a finished check).
+    partial = out / "experts.json.tmp"
+    partial.write_text(json.dumps([{k: v for k, v in r.items() if k != "curve"} for r in rows], indent=2) + "\n")
+    partial.replace(out / "experts.json")
     return path

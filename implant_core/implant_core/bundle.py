@@ -194,7 +194,10 @@ class ModelBundle:
             "weights_sha256": _sha256(folder / WEIGHTS),
             "card": self.card,
         }
-        (folder / MANIFEST).write_text(json.dumps(manifest, indent=2, default=float) + "\n")
+        # The manifest last and whole (through a temporary name): a bundle.json says the bundle is complete.
+        partial = folder / (MANIFEST + ".tmp")
+        partial.write_text(json.dumps(manifest, indent=2, default=float) + "\n")
+        os.replace(partial, folder / MANIFEST)
         (folder / CARD).write_text(render_card(manifest))
         return folder
 

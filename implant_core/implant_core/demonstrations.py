@@ -8,6 +8,7 @@ The file format lives here, below everything that writes or reads it: training r
 
 from __future__ import annotations
 
+import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,10 +33,17 @@ class Demonstrations:
     episode_returns: np.ndarray
 
     def save(self, path: Path) -> None:
+        path = Path(path)
+        if path.suffix != ".npz":  # as numpy.savez names it
+            path = path.with_name(path.name + ".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(path, environment=np.array(self.environment), qpos=self.qpos, qvel=self.qvel,
-                            observations=self.observations, actions=self.actions, rewards=self.rewards,
-                            episode_starts=self.episode_starts, episode_returns=self.episode_returns)
+        # Through a temporary name: an interrupted save leaves no file that looks like demonstrations.
+        partial = path.with_name(path.name + ".tmp")
+        with partial.open("wb") as f:
+            np.savez_compressed(f, environment=np.array(self.environment), qpos=self.qpos, qvel=self.qvel,
+                                observations=self.observations, actions=self.actions, rewards=self.rewards,
+                                episode_starts=self.episode_starts, episode_returns=self.episode_returns)
+        os.replace(partial, path)
 
     @classmethod
     def load(cls, path: Path, environment: str | None = None) -> Demonstrations:

@@ -155,4 +155,5 @@ def claim_run_directory(out: Path, config: dict, resumable: set[str]) -> None:
         if commit not in [saved.get("commit"), *resumed[-1:]]:
             resumed.append(commit)
         commit = saved.get("commit", commit)
-    path.write_text(json.dumps({**config, "commit": commit, "resumed_at_commits": resumed}, indent=2))
+    atomic_save(path, lambda tmp: tmp.write_text(json.dumps({**config, "commit": commit,
+                                                             "resumed_at_commits": resumed}, indent=2)))

@@ -265,9 +265,12 @@ main() {
         for f in "${KEPT[@]}"; do [ -e "$RUNS/$name/$f" ] && cp "$RUNS/$name/$f" "$KEEP/$name/"; done
         echo "kept $name"
       done
-      if [ -d "$NEXT" ]; then  # the products, without GAIL's checkpoints (a GAIL job without them starts again)
+      # The products, without GAIL's checkpoints (a GAIL job without them starts again) and empty logs.
+      products=$(cd "$NEXT" 2> /dev/null && find . -path ./runs -prune -o -type f ! -empty -print -quit || true)
+      if [ -n "$products" ]; then
         mkdir -p "$KEEP/next"
-        tar -C "$NEXT" --exclude=./runs -cf - . | tar -C "$KEEP/next" -xf -
+        (cd "$NEXT" && find . -path ./runs -prune -o -type f ! -empty -print0 | tar --null -T - -cf -) |
+          tar -C "$KEEP/next" -xf -
         echo "kept $NEXT's products in $KEEP/next"
       fi ;;
     status)

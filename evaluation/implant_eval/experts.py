@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from implant_core.envs import ENV_NAMES
+from implant_core.files import atomic_save
 from implant_eval.tables import figure_legend, paper_value
 
 TARGET_FRACTION = 0.95
@@ -150,7 +151,6 @@ def write_experts(models: Path, fresh_results: list[dict], out: Path) -> Path:
     path.write_text(text)
     # experts.json last and through a temporary name: where it is, the report is whole (the lanes of
     # scripts/train_experts.sh take it for a finished check).
-    partial = out / "experts.json.tmp"
-    partial.write_text(json.dumps([{k: v for k, v in r.items() if k != "curve"} for r in rows], indent=2) + "\n")
-    partial.replace(out / "experts.json")
+    report = json.dumps([{k: v for k, v in r.items() if k != "curve"} for r in rows], indent=2) + "\n"
+    atomic_save(out / "experts.json", lambda tmp: tmp.write_text(report))
     return path

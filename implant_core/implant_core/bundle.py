@@ -26,6 +26,7 @@ from safetensors.numpy import load_file, save_file
 
 from implant_core import numerics
 from implant_core.envs import ENV_NAMES, Environment, environment_spec, task_fingerprint
+from implant_core.files import atomic_save
 from implant_core.networks import MLP, GaussianPolicy, ObservationNormalizer
 from implant_core.observations import ObservationModel, ObservationVariant
 
@@ -194,10 +195,8 @@ class ModelBundle:
             "weights_sha256": _sha256(folder / WEIGHTS),
             "card": self.card,
         }
-        # The manifest last and whole (through a temporary name): a bundle.json says the bundle is complete.
-        partial = folder / (MANIFEST + ".tmp")
-        partial.write_text(json.dumps(manifest, indent=2, default=float) + "\n")
-        os.replace(partial, folder / MANIFEST)
+        # The manifest last and whole: a bundle.json says the bundle is complete.
+        atomic_save(folder / MANIFEST, lambda tmp: tmp.write_text(json.dumps(manifest, indent=2, default=float) + "\n"))
         (folder / CARD).write_text(render_card(manifest))
         return folder
 

@@ -8,7 +8,6 @@ The file format lives here, below everything that writes or reads it: training r
 
 from __future__ import annotations
 
-import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from implant_core.envs import Environment
+from implant_core.files import atomic_save
 from implant_core.observations import ObservationModel
 
 
@@ -37,13 +37,13 @@ class Demonstrations:
         if path.suffix != ".npz":  # as numpy.savez names it
             path = path.with_name(path.name + ".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
-        # Through a temporary name: an interrupted save leaves no file that looks like demonstrations.
-        partial = path.with_name(path.name + ".tmp")
-        with partial.open("wb") as f:
-            np.savez_compressed(f, environment=np.array(self.environment), qpos=self.qpos, qvel=self.qvel,
-                                observations=self.observations, actions=self.actions, rewards=self.rewards,
-                                episode_starts=self.episode_starts, episode_returns=self.episode_returns)
-        os.replace(partial, path)
+        def save(tmp: Path) -> None:  # (to an open file: numpy would append .npz to the temporary name)
+            with tmp.open("wb") as f:
+                np.savez_compressed(f, environment=np.array(self.environment), qpos=self.qpos, qvel=self.qvel,
+                                    observations=self.observations, actions=self.actions, rewards=self.rewards,
+                                    episode_starts=self.episode_starts, episode_returns=self.episode_returns)
+
+        atomic_save(path, save)
 
     @classmethod
     def load(cls, path: Path, environment: str | None = None) -> Demonstrations:

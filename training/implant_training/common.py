@@ -18,6 +18,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from tqdm import tqdm
 
 from implant_core.bundle import code_commit
+from implant_core.files import atomic_save  # noqa: F401  (the training stages' name for it)
 from implant_core.gym_env import ImplantEnv
 
 
@@ -115,13 +116,6 @@ class ProgressCallback(BaseCallback):
     def _on_training_end(self) -> None:
         if self.bar is not None:
             self.bar.close()
-
-
-def atomic_save(path: Path, save: Callable[[Path], None]) -> None:
-    """Write a file through a temporary name so that an interruption never leaves a half-written checkpoint."""
-    tmp = path.with_name(path.name + ".tmp")
-    save(tmp)
-    os.replace(tmp, path)
 
 
 class Stopwatch:

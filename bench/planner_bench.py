@@ -1,6 +1,6 @@
 """Planner speed: one decision versus the physical floor and a naive implementation, per environment and B.
 
-    .venv/bin/python bench/planner_bench.py [--horizon H] [--budgets 2 20 100] [--repeats 5]
+    .venv/bin/python bench/planner_bench.py [--horizon H] [--budgets 2 20 100] [--repeats 5] [--numerics native]
     .venv/bin/python bench/planner_bench.py --before REV [--envs Hopper] [--budgets 20] [--repeats 30]
 
 ``--before REV`` times the planner of an earlier commit against this checkout's, with portable and with native
@@ -12,8 +12,10 @@ and their ratios to the earlier one instead of the table below.
 Every environment plans with the horizon its task file says (the paper's 50 for the three, Ant's 10) unless
 ``--horizon`` sets one for all; Ant's rows are the "bring your own robot" issue's speed target.
 
-floor = B * H * frame_skip * t(mj_step) / cores, with t(mj_step) measured in this run on one core, in C calls
-of H environment steps from states along the bundle's trajectory; naive = implant_core.planner_reference (one
+floor = B * H * frame_skip * t(mj_step) / cores, with t(mj_step) measured on one core, in C calls of H
+environment steps from states along the bundle's trajectory, once before each timed decision: a shared machine's
+speed drifts by tens of percent within a minute, so the ratio is the median of each decision's time over the floor
+measured just before it (the ``floor`` and ``ours`` columns are the medians of each); naive = implant_core.planner_reference (one
 rollout and one state at a time, batch-1 network calls); ours = implant_core.planner.Planner (mujoco.batch on
 all cores, batched numpy MLPs).
 The shipped GAIL bundle of an environment is used where there is one (models/<env>/gail), from a state 100 steps
@@ -168,30 +170,43 @@ def main() -> None:
                         "file's)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--numerics", choices=("portable", "native"), default="portable",
+                        help="the planner's network arithmetic (portable: lockstep's and the sweeps'; native: what "
+                        "real time runs)")
     parser.add_argument("--before", metavar="REV", help="compare decision times with this git revision's planner")
     args = parser.parse_args()
     if args.before:
         compare_with(args.before, args)
         return
     cores = args.threads
-    print(f"cores={cores} horizon={args.horizon or 'per task file'}  (times in ms; ratio = time / floor)")
+    print(f"cores={cores} horizon={args.horizon or 'per task file'} numerics={args.numerics}  "
+          f"(times in ms; ratio = time / floor)")
     print(f"{'env':<12}{'bundle':<8}{'B':>5}{'H':>4}{'alive':>7}{'floor':>9}{'naive':>9}{'ours':>9}{'naive/floor':>13}"
           f"{'ours/floor':>12}{'speedup':>9}")
     for name in args.envs:
         env = Environment.named(name)
         horizon = args.horizon or env.spec.default_horizon
         bundle, kind, qpos, qvel, features = bundle_and_state(name)
-        t_step = mj_step_seconds(env, qpos, qvel, bundle, horizon)
         for budget in args.budgets:
-            floor = budget * horizon * env.spec.frame_skip * t_step / cores
-            planner = Planner(bundle, PlannerConfig(budget=budget, horizon=horizon, threads=cores, gamma=0.99))
-            ours = median_time(lambda: planner.decide(qpos, qvel, features=features), args.repeats)
-            decision = planner.decide(qpos, qvel, features=features)
+            steps = budget * horizon * env.spec.frame_skip
+            planner = Planner(bundle, PlannerConfig(budget=budget, horizon=horizon, threads=cores, gamma=0.99,
+                                                    numerics=args.numerics))
+            decision = planner.decide(qpos, qvel, features=features)  # warm-up
+            floors, ours = [], []
+            for _ in range(args.repeats):
+                floors.append(steps * mj_step_seconds(env, qpos, qvel, bundle, horizon) / cores)
+                start = time.perf_counter()
+                planner.decide(qpos, qvel, features=features)
+                ours.append(time.perf_counter() - start)
             alive = decision.simulated_steps / (budget * horizon)
             naive = median_time(lambda: reference_returns(bundle, qpos, qvel, decision.candidates, horizon,
                                                           0.99, features=features), max(1, args.repeats // 2))
+            floor = statistics.median(floors)
+            ratio = statistics.median(o / f for o, f in zip(ours, floors))
+            ours_median = statistics.median(ours)
             print(f"{name:<12}{kind:<8}{budget:>5}{horizon:>4}{alive:>7.2f}{floor * 1e3:>9.1f}{naive * 1e3:>9.1f}"
-                  f"{ours * 1e3:>9.1f}{naive / floor:>13.2f}{ours / floor:>12.2f}{naive / ours:>9.1f}", flush=True)
+                  f"{ours_median * 1e3:>9.1f}{naive / floor:>13.2f}{ratio:>12.2f}{naive / ours_median:>9.1f}",
+                  flush=True)
 
 
 if __name__ == "__main__":

@@ -5,7 +5,8 @@
 # the steps named in FOLLOW (default "check models grid"), then with its next item:
 #
 #   lane 1: HalfCheetah to the paper's mean 9892, then Walker2d to 4585
-#   lane 2: Ant to 4000 (rl-zoo's TQC / SAC at 1M steps: 3339 / 4616), then Hopper to 3570
+#   lane 2: Hopper to 3570, then Ant to 4000 (rl-zoo's TQC / SAC at 1M steps: 3339 / 4616; Hopper first since
+#           2026-12-22: #26 needs all three paper experts, and Ant's run, at 310k steps, stood at 50-735)
 #
 #   check   the best actor exported and run on 50 fresh seeds (7000-7049; `implant-eval experts`: mean, worst
 #           episode, falls, target 0.95 x the paper's); an expert that misses it trains on (to 1.03 x its best
@@ -59,7 +60,7 @@ read -r -a PIPELINE_EXTRA <<< "${PIPELINE_ARGS:-}"
 read -r -a SWEEP_EXTRA <<< "${SWEEP_ARGS:-}"
 read -r -a ABLATION_EXTRA <<< "${ABLATION_ARGS:-}"
 LANE1="HalfCheetah:9892 Walker2d:4585"
-LANE2="Ant:4000 Hopper:3570"
+LANE2="Hopper:3570 Ant:4000"
 KEPT=(checkpoint.pt best_actor.pt eval.csv config.json)
 
 run_name() { echo "$(folder_of "$1")_expert_sbx_tqc"; }

@@ -308,6 +308,7 @@ def test_interrupted_gail_run_resumes_from_its_checkpoint(demos, tmp_path):
 
 
 TRAIN_EXPERTS = Path(__file__).resolve().parents[1] / "scripts" / "train_experts.sh"
+ADOPT_NEXT = TRAIN_EXPERTS.with_name("adopt_next.sh")
 # scripts/train_experts.sh on budgets of seconds.
 TINY_EXPERTS = {"STEPS": "300", "IMPLANT_TRAIN": str(Path(sys.executable).parent / "implant-train"),
                 "EXPERT_ARGS": "--learning-starts 100 --eval-every 100 --eval-episodes 1 --buffer-size 1000 "
@@ -392,6 +393,25 @@ def test_train_experts_script_checks_an_expert_then_makes_its_models_and_grid(tm
     subprocess.run(["bash", str(TRAIN_EXPERTS), "keep"], env=env, check=True, timeout=120)
     kept = tmp_path / "kept" / "next"
     assert (kept / "models" / "hopper" / "gail" / "bundle.json").exists() and not (kept / "runs").exists()
+
+    # scripts/adopt_next.sh ships them (here into copies of models/ and results/): not while the expert misses.
+    adopt = {**env, "NEXT": str(next_), "MODELS": str(tmp_path / "models"), "RESULTS": str(tmp_path / "results"),
+             "PINS": "0", "IMPLANT_PYTHON": sys.executable}
+    (tmp_path / "models" / "hopper").mkdir(parents=True)
+    (tmp_path / "models" / "hopper" / "old").write_text("the shipped models")
+    refused = subprocess.run(["bash", str(ADOPT_NEXT), "Hopper"], env=adopt, capture_output=True, text=True,
+                             timeout=120)
+    assert refused.returncode == 1 and "misses 0.95 x the paper's return" in refused.stderr, refused.stderr
+    assert (tmp_path / "models" / "hopper" / "old").exists()
+    passed = next_ / "checks" / checks[-1] / "experts.json"
+    passed.write_text(json.dumps([{**last_check, "meets_target": True}]))
+    adopted = subprocess.run(["bash", str(ADOPT_NEXT), "Hopper"], env=adopt, capture_output=True, text=True,
+                             timeout=300)
+    assert adopted.returncode == 0, adopted.stderr[-3000:]
+    assert not (tmp_path / "models" / "hopper" / "old").exists()
+    assert (tmp_path / "models" / "hopper" / "seed1" / "gail" / "bundle.json").exists()
+    assert len(list((tmp_path / "results" / "hopper" / "cells").glob("*.json"))) == len(cells)
+    assert (tmp_path / "results" / "all" / "results.md").exists() and "grid done" in adopted.stdout
 
 
 def _process_states(pids: list[int]) -> dict[int, str]:

@@ -31,6 +31,10 @@
 #                                      # products (not GAIL's checkpoints) to training/checkpoints/; restored by
 #                                      # `start` where there is no run there (no $NEXT) yet
 #
+# `start` also keeps every KEEP_EVERY seconds (default 1800; 0: never) while a lane runs and is not paused, and
+# once more when the lanes end: a session cut off without warning leaves at most that much training uncopied (the
+# copies are in the working tree, to be committed).
+#
 # Runs live in $RUNS (default training_runs/, ignored by git) with their replay buffers; on a fresh machine a run
 # resumes from what `keep` put in $KEEP (default training/checkpoints/; it then refills its buffer first). Logs:
 # $RUNS/<run>.log. STEPS (default 1000000) and EXPERT_ARGS (more `implant-train expert` options) make a smoke run;
@@ -52,6 +56,7 @@ TRAIN=${IMPLANT_TRAIN:-.venv/bin/implant-train}
 EVAL=${IMPLANT_EVAL:-$(dirname "$TRAIN")/implant-eval}
 PYTHON=${IMPLANT_PYTHON:-$(dirname "$TRAIN")/python}
 STEPS=${STEPS:-1000000}
+KEEP_EVERY=${KEEP_EVERY:-1800}
 FOLLOW=${FOLLOW:-check models grid}
 read -r -a EXTRA <<< "${EXPERT_ARGS:-}"
 read -r -a CHECK_SEED_LIST <<< "${CHECK_SEEDS:-$(seq -s ' ' 7000 7049)}"
@@ -191,6 +196,18 @@ lane() {
   for entry in "$@"; do item "${entry%%:*}" "${entry##*:}" || echo "$(date -Is) ${entry%%:*} failed" >&2; done
 }
 
+keeper() {  # seconds: `keep` that often while a lane runs (not while paused: nothing changes), then once more
+  local waited=0
+  while [ -n "$(lanes)" ]; do
+    sleep 1; waited=$((waited + 1))
+    # shellcheck disable=SC2046
+    if [ "$waited" -ge "$1" ] && [ -n "$(running $(lanes))" ]; then
+      echo "$(date -Is) keep"; bash "$SELF" keep || true; waited=0
+    fi
+  done
+  echo "$(date -Is) the lanes have ended: keep"; bash "$SELF" keep
+}
+
 # The processes of the lanes: the lanes `start` began (their pids in $RUNS/lanes.pid) and every process under
 # them (the expert runs, the pipelines and sweeps, Ray's processes under those); besides, any expert run in $RUNS
 # or job writing into $NEXT started by hand (by their options: --out, --models, --results, --runs).
@@ -232,8 +249,13 @@ main() {
       # shellcheck disable=SC2086
       nohup bash "$SELF" lane $LANE2 > "$RUNS/lane2.log" 2>&1 &
       echo $! >> "$RUNS/lanes.pid"
-      echo "lane 1 ($LANE1) and lane 2 ($LANE2) started; logs in $RUNS/ and $NEXT/" ;;
+      echo "lane 1 ($LANE1) and lane 2 ($LANE2) started; logs in $RUNS/ and $NEXT/"
+      if [ "$KEEP_EVERY" != 0 ]; then
+        nohup bash "$SELF" keeper "$KEEP_EVERY" >> "$RUNS/keeper.log" 2>&1 &
+        echo "what they need to resume is kept in $KEEP every $KEEP_EVERY s ($RUNS/keeper.log)"
+      fi ;;
     lane) shift; lane "$@" ;;
+    keeper) keeper "$2" ;;
     # The lanes too: a lane between two jobs would otherwise start the next one unpaused.
     # shellcheck disable=SC2046
     pause) pids=$(everything | xargs); [ -z "$pids" ] || kill -STOP $pids 2> /dev/null || true; echo "paused: $pids" ;;

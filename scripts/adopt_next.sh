@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Ships what scripts/train_experts.sh made for the named environments (issue #26, and #30 for Ant): each one's
 # models and grid from $NEXT replace models/<env>/ and results/<env>/, then results/all and the pinned returns
-# are made anew from them. What stays by hand afterwards: the README's headline, docs/results.md and the cards in
-# models/README.md (the script prints the figures to start from), and `make test`.
+# are made anew from them, and each environment's cards table (models/<env>/cards.md, `implant-train cards`). What
+# stays by hand afterwards: the README's headline, docs/results.md and the figures in models/README.md (the script
+# prints the tables to start from), and `make test`.
 #
 #   scripts/adopt_next.sh HalfCheetah [Walker2d Hopper Ant]
 #
@@ -24,7 +25,7 @@ PYTHON=${IMPLANT_PYTHON:-.venv/bin/python}
 EVAL=${IMPLANT_EVAL:-$(dirname "$PYTHON")/implant-eval}
 PAPER="hopper halfcheetah walker2d"
 
-[ $# -gt 0 ] || { sed -n '2,13p' "$SELF" | sed 's/^# \{0,1\}//'; exit 2; }
+[ $# -gt 0 ] || { awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$SELF"; exit 2; }
 
 folder_of() { echo "$1" | tr '[:upper:]' '[:lower:]'; }
 
@@ -65,7 +66,8 @@ for folder in "${FOLDERS[@]}"; do
     mkdir -p "$(dirname "$target")" && rm -rf "$target.new" && cp -r "$source" "$target.new"
     rm -rf "$target" && mv "$target.new" "$target"
   done
-  echo "adopt_next: $MODELS/$folder and $RESULTS/$folder replaced"
+  "$(dirname "$PYTHON")/implant-train" cards "$MODELS/$folder" --out "$MODELS/$folder/cards.md"
+  echo "adopt_next: $MODELS/$folder and $RESULTS/$folder replaced; the bundles' cards in $MODELS/$folder/cards.md"
 done
 
 if [[ " ${FOLDERS[*]} " =~ " "(hopper|halfcheetah|walker2d)" " ]]; then  # (Ant is in neither)

@@ -410,6 +410,8 @@ def test_train_experts_script_checks_an_expert_then_makes_its_models_and_grid(tm
     assert adopted.returncode == 0, adopted.stderr[-3000:]
     assert not (tmp_path / "models" / "hopper" / "old").exists()
     assert (tmp_path / "models" / "hopper" / "seed1" / "gail" / "bundle.json").exists()
+    cards = (tmp_path / "models" / "hopper" / "cards.md").read_text()
+    assert "| `seed1/gail` | gail | plain | 1 |" in cards, cards
     assert len(list((tmp_path / "results" / "hopper" / "cells").glob("*.json"))) == len(cells)
     assert (tmp_path / "results" / "all" / "results.md").exists() and "grid done" in adopted.stdout
 

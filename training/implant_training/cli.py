@@ -8,6 +8,7 @@
     implant-train gail --demos models/hopper/demos.npz --run training_runs/hopper_gail --out models/hopper/gail
         [--expert-noise 0.05] [--nuisance action|state]
     implant-train pipeline --env Hopper --seeds 0 1 2 [--address ray://head:10001]   # all of it, as Ray tasks
+    implant-train cards models/hopper --out models/hopper/cards.md                    # the bundles' cards, a table
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import sys
 from pathlib import Path
 
 from implant_core.envs import ENV_NAMES
+from implant_core.files import atomic_save
 from implant_training import arguments
 from implant_training.configs import BCConfig, ExpertConfig, GailConfig
 from implant_training.stages import NUISANCE_VARIANTS, UsageError
@@ -143,6 +145,11 @@ def build_parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="write PNG learning curves for a run directory")
     plot.add_argument("run")
     plot.set_defaults(func=_plot)
+
+    cards = sub.add_parser("cards", help="a Markdown table of the model bundles under a folder, from their cards")
+    cards.add_argument("models", help="a folder of bundles (searched through), e.g. models/hopper")
+    cards.add_argument("--out", help="write the table to this file instead of printing it")
+    cards.set_defaults(func=_cards)
     for subparser in sub.choices.values():  # options without a help text still show their default
         for action in subparser._actions:
             if action.help is None and action.option_strings and action.default is not None:
@@ -160,6 +167,23 @@ def _plot(args: argparse.Namespace) -> None:
     if not written:
         raise UsageError(f"{run} holds none of the learning-curve files ({', '.join(CURVES)})")
     print("\n".join(map(str, written)))
+
+
+def _cards(args: argparse.Namespace) -> None:
+    from implant_training.cards import cards_table
+
+    if not Path(args.models).is_dir():
+        raise UsageError(f"no folder {args.models}")
+    try:
+        table = cards_table(args.models)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    if args.out:
+        atomic_save(Path(args.out), lambda path: path.write_text(table))
+        count = table.count("\n") - 2
+        print(f"{args.out}: {count} bundle{'' if count == 1 else 's'}")
+    else:
+        print(table, end="")
 
 
 def main(argv: list[str] | None = None, shown_as: list[str] | None = None) -> None:

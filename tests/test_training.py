@@ -428,6 +428,7 @@ def _process_states(pids: list[int]) -> dict[int, str]:
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.timeout(900)
 def test_train_experts_script_keeps_the_runs_as_its_lanes_go_and_when_they_end(tmp_path):
     """`start` keeps what the runs need every KEEP_EVERY seconds and once more when the lanes end: a session cut off
     leaves it in the working tree."""

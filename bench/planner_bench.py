@@ -15,9 +15,9 @@ Every environment plans with the horizon its task file says (the paper's 50 for 
 floor = B * H * frame_skip * t(mj_step) / cores, with t(mj_step) measured on one core, in C calls of H
 environment steps from states along the bundle's trajectory, once before each timed decision: a shared machine's
 speed drifts by tens of percent within a minute, so the ratio is the median of each decision's time over the floor
-measured just before it (the ``floor`` and ``ours`` columns are the medians of each); naive = implant_core.planner_reference (one
-rollout and one state at a time, batch-1 network calls); ours = implant_core.planner.Planner (mujoco.batch on
-all cores, batched numpy MLPs).
+measured just before it (the ``floor`` and ``ours`` columns are the medians of each); naive =
+implant_core.planner_reference (one rollout and one state at a time, batch-1 network calls); ours =
+implant_core.planner.Planner (mujoco.batch on all cores, batched numpy MLPs).
 The shipped GAIL bundle of an environment is used where there is one (models/<env>/gail), from a state 100 steps
 into one of its episodes, so that the rollouts survive the horizon as they do in use; elsewhere a random bundle
 (the cost of a step does not depend on the weights, but a random policy's rollouts may fall early: the

@@ -427,34 +427,37 @@ def _process_states(pids: list[int]) -> dict[int, str]:
     return states
 
 
-@pytest.mark.timeout(300)
 @pytest.mark.timeout(900)
 def test_train_experts_script_keeps_the_runs_as_its_lanes_go_and_when_they_end(tmp_path):
     """`start` keeps what the runs need every KEEP_EVERY seconds and once more when the lanes end: a session cut off
     leaves it in the working tree."""
     env = {**os.environ, **TINY_EXPERTS, "RUNS": str(tmp_path / "runs"), "KEEP": str(tmp_path / "kept"),
            "FOLLOW": "none", "KEEP_EVERY": "2"}
-    started = subprocess.run(["bash", str(TRAIN_EXPERTS), "start"], env=env, capture_output=True, text=True,
-                             timeout=60, check=True).stdout
-    assert "kept in" in started, started
-    lanes = [int(pid) for pid in (tmp_path / "runs" / "lanes.pid").read_text().split()]
-    log = tmp_path / "runs" / "keeper.log"
-    deadline = time.monotonic() + 600
-    while (_process_states(lanes) or "the lanes have ended" not in (log.read_text() if log.exists() else "")) \
-            and time.monotonic() < deadline:
-        time.sleep(1)
-    assert not _process_states(lanes), "the four 300-step runs are done"
-    end = time.monotonic() + 60  # the last keep, after the lanes
-    while "kept ant_expert_sbx_tqc" not in log.read_text().rsplit("the lanes have ended", 1)[-1] \
-            and time.monotonic() < end:
-        time.sleep(0.5)
-    for name in ("halfcheetah", "walker2d", "hopper", "ant"):
-        kept = tmp_path / "kept" / f"{name}_expert_sbx_tqc" / "checkpoint.pt"
-        assert int(torch.load(kept, weights_only=True)["num_timesteps"]) == 300, name
-    while_running = log.read_text().split("the lanes have ended", 1)[0]
-    assert "kept halfcheetah_expert_sbx_tqc" in while_running, "kept while the lanes ran too (during Walker2d's run)"
+    try:
+        started = subprocess.run(["bash", str(TRAIN_EXPERTS), "start"], env=env, capture_output=True, text=True,
+                                 timeout=60, check=True).stdout
+        assert "kept in" in started, started
+        lanes = [int(pid) for pid in (tmp_path / "runs" / "lanes.pid").read_text().split()]
+        log = tmp_path / "runs" / "keeper.log"
+        deadline = time.monotonic() + 600
+        while (_process_states(lanes) or "the lanes have ended" not in (log.read_text() if log.exists() else "")) \
+                and time.monotonic() < deadline:
+            time.sleep(1)
+        assert not _process_states(lanes), "the four 300-step runs are done"
+        end = time.monotonic() + 60  # the last keep, after the lanes
+        while "kept ant_expert_sbx_tqc" not in log.read_text().rsplit("the lanes have ended", 1)[-1] \
+                and time.monotonic() < end:
+            time.sleep(0.5)
+        for name in ("halfcheetah", "walker2d", "hopper", "ant"):
+            kept = tmp_path / "kept" / f"{name}_expert_sbx_tqc" / "checkpoint.pt"
+            assert int(torch.load(kept, weights_only=True)["num_timesteps"]) == 300, name
+        while_running = log.read_text().split("the lanes have ended", 1)[0]
+        assert "kept halfcheetah_expert_sbx_tqc" in while_running, "kept while the lanes ran (during Walker2d's run)"
+    finally:
+        subprocess.run(["bash", str(TRAIN_EXPERTS), "stop"], env=env, capture_output=True, timeout=120)
 
 
+@pytest.mark.timeout(300)
 def test_train_experts_script_pauses_resumes_and_stops_every_process_of_its_lanes(tmp_path):
     env = {**os.environ, **TINY_EXPERTS, "RUNS": str(tmp_path / "runs"), "KEEP": str(tmp_path / "kept"),
            "FOLLOW": "none", "STEPS": "1000000"}

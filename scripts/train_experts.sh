@@ -326,8 +326,12 @@ PY
         bundles=$( (find "$NEXT/models/$folder" -name bundle.json 2> /dev/null || true) | wc -l)
         cells=$( (find "$NEXT/results/$folder/cells" -name '*.json' 2> /dev/null || true) | wc -l)
         [ "$bundles$cells" = 00 ] || echo "  $NEXT/models/$folder: $bundles bundles; $NEXT/results/$folder: $cells cells"
-      done ;;
-    *) echo "usage: $0 start|status|pause|resume|stop|keep" >&2; exit 2 ;;
+      done
+      keeper=$(pgrep -f -- "train_experts.sh keeper " | head -n 1 || true)
+      last=$(grep -E '^[0-9T:+-]+ keep$' "$RUNS/keeper.log" 2> /dev/null | tail -n 1 | cut -d' ' -f1 || true)
+      if [ -n "$keeper" ]; then echo "keeper: pid $keeper, last keep ${last:-none yet} (into $KEEP)"
+      elif [ -n "$(lanes)" ]; then echo "keeper: none (keep by hand: $0 keep)"; fi ;;
+    *) echo "usage: $0 start|status|pause|resume|stop|keep|keeper SECONDS" >&2; exit 2 ;;
   esac
 }
 

@@ -17,7 +17,7 @@ import torch
 from implant_core.bundle import ModelBundle
 from implant_core.envs import Environment
 from implant_training.bc import train_bc
-from implant_training.demos import Demonstrations, record_demonstrations
+from implant_training.demos import Demonstrations, outlier_threshold, record_demonstrations
 from implant_training.expert import (
     ExpertConfig,
     actor_weights,
@@ -80,6 +80,33 @@ def test_demos_store_whole_trajectories(demos):
     np.testing.assert_array_equal(d.observations, env.observation(d.qpos, d.qvel))
     with pytest.raises(ValueError, match="not Walker2d"):
         Demonstrations.load(demos, environment="Walker2d")
+
+
+def test_demos_leave_out_an_experts_fall_and_roll_out_the_next_seed_instead(tmp_path):
+    """The shipped Walker2d expert falls on seed 32 (1332 against about 3700): demonstrations of seeds 29-32 take
+    seed 33 in its place, each episode the one a lone rollout of its seed gives; with the filter off, the fall
+    stays."""
+    expert = ModelBundle.load(Path(__file__).resolve().parents[1] / "models" / "walker2d" / "expert")
+    demos = record_demonstrations(expert, episodes=4, seed=29)
+    assert demos.episode_seeds.tolist() == [29, 30, 31, 33]
+    alone = {s: record_demonstrations(expert, episodes=1, seed=s, min_return_fraction=0) for s in (29, 30, 31, 32, 33)}
+    assert alone[32].episode_returns[0] < 0.5 * np.median(demos.episode_returns), "seed 32 is a fall"
+    for sl, seed, ret in zip(demos.episode_slices(), demos.episode_seeds, demos.episode_returns):
+        assert ret == alone[seed].episode_returns[0]
+        np.testing.assert_array_equal(demos.actions[sl], alone[seed].actions)
+    demos.save(tmp_path / "demos.npz")
+    assert Demonstrations.load(tmp_path / "demos.npz").episode_seeds.tolist() == [29, 30, 31, 33]
+    everything = record_demonstrations(expert, episodes=4, seed=29, min_return_fraction=0)
+    assert everything.episode_seeds.tolist() == [29, 30, 31, 32]
+
+
+def test_outlier_threshold_keeps_a_spread_and_cuts_a_fall():
+    consistent = np.array([9922.0, 9904, 9872, 9993, 10074, 9966, 9879, 9957, 9810, 1448])  # HalfCheetah's TQC
+    assert 1448 < outlier_threshold(consistent, 0.8) < 9810
+    noisy = np.array([40.0, 90, 15, 60, 25, 75, 5])  # a barely trained expert: its spread is its behaviour
+    assert outlier_threshold(noisy, 0.8) < noisy.min()
+    negative = np.array([-300.0, -320, -310, -2000])
+    assert -2000 < outlier_threshold(negative, 0.8) < -320
 
 
 @pytest.mark.parametrize("dropout", [0.0, 0.2])

@@ -31,6 +31,8 @@ class Demonstrations:
     rewards: np.ndarray
     episode_starts: np.ndarray
     episode_returns: np.ndarray
+    # The reset seed of each episode where an expert was rolled out (None for recorded runs).
+    episode_seeds: np.ndarray | None = None
 
     def save(self, path: Path) -> None:
         path = Path(path)
@@ -38,10 +40,12 @@ class Demonstrations:
             path = path.with_name(path.name + ".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
         def save(tmp: Path) -> None:  # (to an open file: numpy would append .npz to the temporary name)
+            seeds = {} if self.episode_seeds is None else {"episode_seeds": self.episode_seeds}
             with tmp.open("wb") as f:
                 np.savez_compressed(f, environment=np.array(self.environment), qpos=self.qpos, qvel=self.qvel,
                                     observations=self.observations, actions=self.actions, rewards=self.rewards,
-                                    episode_starts=self.episode_starts, episode_returns=self.episode_returns)
+                                    episode_starts=self.episode_starts, episode_returns=self.episode_returns,
+                                    **seeds)
 
         atomic_save(path, save)
 
@@ -52,7 +56,8 @@ class Demonstrations:
             with np.load(path, allow_pickle=False) as f:
                 missing = [key for key in ("environment", *arrays) if key not in f.files]
                 if not missing:
-                    demos = cls(str(f["environment"]), *(f[k] for k in arrays))
+                    demos = cls(str(f["environment"]), *(f[k] for k in arrays),
+                                episode_seeds=f["episode_seeds"] if "episode_seeds" in f.files else None)
         except (ValueError, OSError, EOFError, zipfile.BadZipFile):
             missing = None
         if missing is None or missing:

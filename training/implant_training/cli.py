@@ -40,7 +40,7 @@ def _demos(args: argparse.Namespace) -> None:
     from implant_training import stages
 
     stages.demos(args.expert, args.out, args.episodes, args.seed, command=args.invocation, from_bags=args.from_bag,
-                 environment=args.env)
+                 environment=args.env, min_return_fraction=args.min_return_fraction)
 
 
 def _bc(args: argparse.Namespace) -> None:
@@ -108,6 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
                        "be of (a task file's path for a robot of the user's)")
     demos.add_argument("--episodes", type=int, default=10)
     demos.add_argument("--seed", type=int, default=1000)
+    demos.add_argument("--min-return-fraction", type=float, default=0.8,
+                       help="with --expert: leave out an episode below this fraction of the median return (and 3 "
+                            "robust standard deviations below it), a fall or a flip, and roll out the next seed "
+                            "instead; 0 keeps every episode")
     demos.add_argument("--out", required=True, help=".npz file")
     demos.set_defaults(func=_demos)
 

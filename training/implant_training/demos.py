@@ -15,15 +15,34 @@ from implant_core.demonstrations import Demonstrations
 from implant_core.envs import Environment, Simulation
 
 
-def record_demonstrations(expert: ModelBundle, episodes: int, seed: int) -> Demonstrations:
-    """Roll out the expert's deterministic policy for ``episodes`` seeded episodes."""
+def outlier_threshold(returns: np.ndarray, min_return_fraction: float) -> float:
+    """The return below which an expert's episode is a failure (a fall, a flip), not its behaviour: below both
+    ``min_return_fraction`` of the median (for a negative median, as far below it) and three robust standard
+    deviations (1.4826 x the median absolute deviation) below it. The second condition keeps the ordinary spread of
+    a weak or noisy expert; the first keeps a very consistent expert's slightly lower episodes."""
+    median = float(np.median(returns))
+    spread = 1.4826 * float(np.median(np.abs(returns - median)))
+    return min(median - (1.0 - min_return_fraction) * abs(median), median - 3.0 * spread)
+
+
+def record_demonstrations(expert: ModelBundle, episodes: int, seed: int,
+                          min_return_fraction: float = 0.8) -> Demonstrations:
+    """Roll out the expert's deterministic policy for ``episodes`` seeded episodes (seeds ``seed``, ``seed + 1``,
+    ...), leaving out the failures (:func:`outlier_threshold`; ``min_return_fraction`` <= 0 keeps every episode)
+    and rolling out further seeds in their place, up to three times ``episodes`` in all. Demonstrations that hold
+    an expert's rare fall teach the fall: the paper's training set takes only the first four trajectories.
+
+    :raises ValueError: when too many episodes fail to make ``episodes`` good ones.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
     env = Environment.named(expert.environment)
     sim = Simulation(env)
-    fields: dict[str, list] = {k: [] for k in ("qpos", "qvel", "observations", "actions", "rewards")}
-    starts, returns = [], []
-    for episode in tqdm(range(episodes), desc=f"demos {env.name}", unit="episode"):
-        obs = sim.reset(seed=seed + episode)
-        starts.append(len(fields["actions"]))
+    recorded: list[dict] = []  # one per episode: its arrays, return and seed
+
+    def record(episode_seed: int) -> None:
+        fields: dict[str, list] = {k: [] for k in ("qpos", "qvel", "observations", "actions", "rewards")}
+        obs = sim.reset(seed=episode_seed)
         done = False
         while not done:
             action = expert.mean_action(obs).astype(np.float64)
@@ -34,10 +53,32 @@ def record_demonstrations(expert: ModelBundle, episodes: int, seed: int) -> Demo
             result = sim.step(action)
             fields["rewards"].append(result.reward)
             obs, done = result.observation, result.terminated or result.truncated
-        returns.append(sim.episode_return)
-    arrays = {k: np.asarray(v) for k, v in fields.items()}
-    return Demonstrations(env.reference, **arrays, episode_starts=np.asarray(starts),
-                          episode_returns=np.asarray(returns))
+        recorded.append({"arrays": fields, "return": sim.episode_return, "seed": episode_seed})
+
+    kept: list[dict] = []
+    with tqdm(total=episodes, desc=f"demos {env.name}", unit="episode") as bar:
+        while len(kept) < episodes:
+            if len(recorded) >= 3 * episodes:
+                returns = ", ".join(f"{r['return']:.0f} (seed {r['seed']})" for r in recorded)
+                raise ValueError(f"{episodes} good episodes were asked for and {len(recorded)} rolled out left "
+                                 f"{len(kept)}: the expert fails too often for demonstrations ({returns}); "
+                                 f"--min-return-fraction 0 keeps every episode")
+            for _ in range(episodes - len(kept)):
+                record(seed + len(recorded))
+            returns = np.array([r["return"] for r in recorded])
+            threshold = outlier_threshold(returns, min_return_fraction) if min_return_fraction > 0 else -np.inf
+            kept = [r for r in recorded if r["return"] >= threshold][:episodes]
+            bar.n = len(kept)
+            bar.refresh()
+    for r in recorded:
+        if r["return"] < threshold:
+            print(f"demos {env.name}: seed {r['seed']} left out, return {r['return']:.1f} below {threshold:.1f} "
+                  f"(median {np.median(returns):.1f})")
+    arrays = {k: np.asarray([step for r in kept for step in r["arrays"][k]]) for k in kept[0]["arrays"]}
+    starts = np.cumsum([0] + [len(r["arrays"]["actions"]) for r in kept[:-1]])
+    return Demonstrations(env.reference, **arrays, episode_starts=starts,
+                          episode_returns=np.asarray([r["return"] for r in kept]),
+                          episode_seeds=np.asarray([r["seed"] for r in kept]))
 
 
 def demonstrations_from_bags(paths: list[str], environment: str | None = None) -> Demonstrations:

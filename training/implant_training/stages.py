@@ -86,9 +86,9 @@ def export_expert(run: str | Path, out: str | Path, checkpoint: str = "best", ev
 
 
 def demos(expert: str | Path | None, out: str | Path, episodes: int = 10, seed: int = 1000, command: str = "",
-          from_bags: list[str] | None = None, environment: str | None = None):
-    """Whole trajectories of an expert bundle, or of recorded runs (``from_bags``), stored as a demonstrations
-    file."""
+          from_bags: list[str] | None = None, environment: str | None = None, min_return_fraction: float = 0.8):
+    """Whole trajectories of an expert bundle (its failed episodes left out: :func:`record_demonstrations`), or
+    of recorded runs (``from_bags``, every episode), stored as a demonstrations file."""
     from implant_core.bundle import ModelBundle
     from implant_training.demos import demonstrations_from_bags, record_demonstrations
 
@@ -98,9 +98,13 @@ def demos(expert: str | Path | None, out: str | Path, episodes: int = 10, seed: 
         except ValueError as error:
             raise UsageError(str(error)) from None
     else:
-        recorded = record_demonstrations(ModelBundle.load(expert), episodes, seed)
+        try:
+            recorded = record_demonstrations(ModelBundle.load(expert), episodes, seed, min_return_fraction)
+        except ValueError as error:
+            raise UsageError(str(error)) from None
     recorded.save(Path(out))
-    print(f"{out}: {len(recorded.episode_returns)} trajectories, returns {recorded.episode_returns.round(1)}")
+    seeds = "" if recorded.episode_seeds is None else f" (seeds {recorded.episode_seeds.tolist()})"
+    print(f"{out}: {len(recorded.episode_returns)} trajectories, returns {recorded.episode_returns.round(1)}{seeds}")
     return recorded
 
 

@@ -59,9 +59,9 @@ def record_demonstrations(expert: ModelBundle, episodes: int, seed: int,
     with tqdm(total=episodes, desc=f"demos {env.name}", unit="episode") as bar:
         while len(kept) < episodes:
             if len(recorded) >= 3 * episodes:
-                returns = ", ".join(f"{r['return']:.0f} (seed {r['seed']})" for r in recorded)
+                listed = ", ".join(f"{r['return']:.0f} (seed {r['seed']})" for r in recorded)
                 raise ValueError(f"{episodes} good episodes were asked for and {len(recorded)} rolled out left "
-                                 f"{len(kept)}: the expert fails too often for demonstrations ({returns}); "
+                                 f"{len(kept)}: the expert fails too often for demonstrations ({listed}); "
                                  f"--min-return-fraction 0 keeps every episode")
             for _ in range(episodes - len(kept)):
                 record(seed + len(recorded))

@@ -288,12 +288,14 @@ main() {
         for f in "${KEPT[@]}"; do [ -e "$RUNS/$name/$f" ] && cp "$RUNS/$name/$f" "$KEEP/$name/"; done
         echo "kept $name"
       done
-      # The products, without GAIL's checkpoints (a GAIL job without them starts again) and empty logs.
+      # The products, without GAIL's checkpoints (a GAIL job without them starts again) and empty logs: a copy
+      # of what $NEXT holds now, so that a product removed there (made from bad inputs) is not restored.
       products=$(cd "$NEXT" 2> /dev/null && find . -path ./runs -prune -o -type f ! -empty -print -quit || true)
       if [ -n "$products" ]; then
-        mkdir -p "$KEEP/next"
+        rm -rf "$KEEP/next.tmp" && mkdir -p "$KEEP/next.tmp"
         (cd "$NEXT" && find . -path ./runs -prune -o -type f ! -empty -print0 | tar --null -T - -cf -) |
-          tar -C "$KEEP/next" -xf -
+          tar -C "$KEEP/next.tmp" -xf -
+        rm -rf "$KEEP/next" && mv "$KEEP/next.tmp" "$KEEP/next"
         echo "kept $NEXT's products in $KEEP/next"
       fi ;;
     status)

@@ -420,6 +420,15 @@ def test_train_experts_script_checks_an_expert_then_makes_its_models_and_grid(tm
     subprocess.run(["bash", str(TRAIN_EXPERTS), "keep"], env=env, check=True, timeout=120)
     kept = tmp_path / "kept" / "next"
     assert (kept / "models" / "hopper" / "gail" / "bundle.json").exists() and not (kept / "runs").exists()
+    # What is removed from $NEXT (made from bad inputs) goes from the kept copy at the next keep.
+    stale = next_ / "models" / "hopper" / "stale.txt"
+    stale.write_text("made from demonstrations since thrown away")
+    subprocess.run(["bash", str(TRAIN_EXPERTS), "keep"], env=env, check=True, timeout=120)
+    assert (kept / "models" / "hopper" / "stale.txt").exists()
+    stale.unlink()
+    subprocess.run(["bash", str(TRAIN_EXPERTS), "keep"], env=env, check=True, timeout=120)
+    assert not (kept / "models" / "hopper" / "stale.txt").exists()
+    assert (kept / "models" / "hopper" / "gail" / "bundle.json").exists()
 
     # scripts/adopt_next.sh ships them (here into copies of models/ and results/): not while the expert misses.
     adopt = {**env, "NEXT": str(next_), "MODELS": str(tmp_path / "models"), "RESULTS": str(tmp_path / "results"),

@@ -275,6 +275,7 @@ main() {
       rm -f "$RUNS/lanes.pid"
       echo "stopped" ;;
     keep)  # (the lanes paused meanwhile, so that nothing changes under the copy; those paused already stay so)
+      mkdir -p "$RUNS"; exec 9> "$RUNS/keep.lock"; flock 9  # one keep at a time: the keeper's and one by hand
       # shellcheck disable=SC2046
       pids=$(running $(everything) | xargs)
       # shellcheck disable=SC2086

@@ -214,7 +214,7 @@ keeper() {  # seconds: `keep` that often while a lane runs (not while paused: no
 lanes() {
   [ -e "$RUNS/lanes.pid" ] || return 0
   for pid in $(cat "$RUNS/lanes.pid"); do
-    tr '\0' ' ' < "/proc/$pid/cmdline" 2> /dev/null | grep -q "train_experts.sh lane " && echo "$pid"
+    tr '\0' ' ' 2> /dev/null < "/proc/$pid/cmdline" | grep -q "train_experts.sh lane " && echo "$pid"
   done
   return 0
 }

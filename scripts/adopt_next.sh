@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Ships what scripts/train_experts.sh made for the named environments (issue #26, and #30 for Ant): each one's
-# models and grid from $NEXT replace models/<env>/ and results/<env>/, then results/all and the pinned returns
-# are made anew from them, and each environment's cards table (models/<env>/cards.md, `implant-train cards`). What
+# models and grid from $NEXT replace models/<env>/ and results/<env>/, and its cells in results/fresh (its check's
+# Expert on 50 fresh seeds, its lane's other methods on 7000-7009); then results/all, results/fresh's tables,
+# results/experts and the pinned returns are made anew from them, and each environment's cards table
+# (models/<env>/cards.md, `implant-train cards`). What
 # stays by hand afterwards: the README's headline, docs/results.md and the figures in models/README.md (the script
 # prints the tables to start from), and `make test`.
 #
@@ -9,7 +11,8 @@
 #
 # An environment is taken only when its lane went all the way: the expert in $NEXT/models/<env>/expert is the one a
 # check in $NEXT/checks/ passed (Ant, with no paper's return to hold it to, needs a check too), and the grid's
-# tables are there ($NEXT/results/<env>/summary.md, written after the sweep and the horizon study). Nothing is
+# tables are there ($NEXT/results/<env>/summary.md, written after the sweep and the horizon study, and
+# $NEXT/fresh/<env>/summary.md). Nothing is
 # replaced unless every named environment is ready. MODELS and RESULTS (default models/ and results/) and
 # PINS=0 (skip tests/data/lockstep_returns.py) are for trying it on copies.
 set -euo pipefail
@@ -42,7 +45,7 @@ print(sys.argv[2], {True: "pass", False: "fail"}.get(row.get("meets_target"), "n
   return 1
 }
 
-declare -a FOLDERS=()
+declare -a FOLDERS=() ENVS=() CHECKS=()
 for env in "$@"; do
   folder=$(folder_of "$env")
   case " $PAPER ant " in *" $folder "*) ;; *) echo "adopt_next: $env is none of Hopper HalfCheetah Walker2d Ant" >&2; exit 2;; esac
@@ -54,8 +57,11 @@ for env in "$@"; do
     exit 1
   fi
   [ -e "$NEXT/results/$folder/summary.md" ] || { echo "adopt_next: $env: the grid is not done ($NEXT/results/$folder/summary.md missing)" >&2; exit 1; }
+  if [ "$folder" != ant ] && [ ! -e "$NEXT/fresh/$folder/summary.md" ]; then
+    echo "adopt_next: $env: the methods on fresh seeds are not done ($NEXT/fresh/$folder/summary.md missing)" >&2; exit 1
+  fi
   echo "adopt_next: $env: expert checked in $(basename "$check") ($verdict), grid done"
-  FOLDERS+=("$folder")
+  FOLDERS+=("$folder"); ENVS+=("$env"); CHECKS+=("$check")
 done
 
 for folder in "${FOLDERS[@]}"; do
@@ -71,6 +77,15 @@ for folder in "${FOLDERS[@]}"; do
 done
 
 if [[ " ${FOLDERS[*]} " =~ " "(hopper|halfcheetah|walker2d)" " ]]; then  # (Ant is in neither)
+  # results/fresh: an adopted environment's cells are its check's (the Expert) and its lane's (every other method).
+  mkdir -p "$RESULTS/fresh/cells"
+  for i in "${!FOLDERS[@]}"; do
+    [ "${FOLDERS[$i]}" = ant ] && continue
+    find "$RESULTS/fresh/cells" -name "${ENVS[$i]}__*.json" -delete
+    cp "${CHECKS[$i]}"/fresh/cells/*.json "$NEXT/fresh/${FOLDERS[$i]}"/cells/*.json "$RESULTS/fresh/cells/"
+  done
+  "$EVAL" tables --results "$RESULTS/fresh" --title "Every shipped policy on fresh evaluation seeds, clean"
+  "$EVAL" experts --models "$MODELS" --fresh "$RESULTS/fresh" --out "$RESULTS/experts"
   paper=()
   for folder in $PAPER; do [ -d "$RESULTS/$folder/cells" ] && paper+=("$RESULTS/$folder"); done
   "$EVAL" tables --results "${paper[@]}" --out "$RESULTS/all"

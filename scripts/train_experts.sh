@@ -15,7 +15,8 @@
 #           training runs 0, 1, 2 (Ant: demonstrations, BC, BC-Dropout, GAIL, run 0; #30)
 #   grid    `implant-eval sweep` over them (every method and setting, evaluation seeds 0-4, the three runs; Ant:
 #           Expert, GAIL, IMPLANT clean and under motor noise 0.1 / 0.2, no horizon study), the horizon study
-#           (H 0, 10, 50, 100 at B = 10, clean and motor 0.2, over the runs) and the tables
+#           (H 0, 10, 50, 100 at B = 10, clean and motor 0.2, over the runs), every method but the Expert clean on
+#           the fresh seeds of results/fresh (7000-7009, the runs; $NEXT/fresh/<env>), and the tables
 #
 # Every step resumes where it stopped (runs from their checkpoints, the pipeline and the sweeps skip what they
 # have), so `start` after a stop, a session's end or a fresh machine goes on where things were. Products go to
@@ -38,8 +39,8 @@
 # Runs live in $RUNS (default training_runs/, ignored by git) with their replay buffers; on a fresh machine a run
 # resumes from what `keep` put in $KEEP (default training/checkpoints/; it then refills its buffer first). Logs:
 # $RUNS/<run>.log. STEPS (default 1000000) and EXPERT_ARGS (more `implant-train expert` options) make a smoke run;
-# CHECK_SEEDS, TRAINING_SEEDS, PIPELINE_ARGS, SWEEP_ARGS and ABLATION_ARGS (appended to their commands, so they
-# override the defaults) likewise:
+# CHECK_SEEDS, TRAINING_SEEDS, FRESH_SEEDS, PIPELINE_ARGS, SWEEP_ARGS, ABLATION_ARGS and FRESH_ARGS (appended to
+# their commands, so they override the defaults) likewise:
 #   RUNS=/tmp/runs KEEP=/tmp/kept STEPS=300 EXPERT_ARGS="--learning-starts 100 --eval-every 100 --eval-episodes 1" \
 #     FOLLOW=none scripts/train_experts.sh lane Hopper:-1000 Walker2d:1e9     # one lane in the foreground
 set -euo pipefail
@@ -64,6 +65,8 @@ read -r -a TRAINING_SEED_LIST <<< "${TRAINING_SEEDS:-0 1 2}"
 read -r -a PIPELINE_EXTRA <<< "${PIPELINE_ARGS:-}"
 read -r -a SWEEP_EXTRA <<< "${SWEEP_ARGS:-}"
 read -r -a ABLATION_EXTRA <<< "${ABLATION_ARGS:-}"
+read -r -a FRESH_SEED_LIST <<< "${FRESH_SEEDS:-$(seq -s ' ' 7000 7009)}"
+read -r -a FRESH_EXTRA <<< "${FRESH_ARGS:-}"
 LANE1="HalfCheetah:9892 Walker2d:4585"
 LANE2="Hopper:3570 Ant:4000"
 KEPT=(checkpoint.pt best_actor.pt eval.csv config.json)
@@ -176,6 +179,12 @@ grid_one() {  # env
     quietly "$EVAL" ablation --env "$env" --horizons 0 10 50 100 --budget 10 --settings clean "motor 0.2" \
       --seeds 0 1 2 3 4 --training-seeds "${TRAINING_SEED_LIST[@]}" --models "$NEXT/models" \
       --results "$results" --num-cpus 1 "${ABLATION_EXTRA[@]}" || return 1
+    # The methods on the seeds of results/fresh too (the Expert's are its check's), which adopt_next.sh replaces.
+    quietly "$EVAL" sweep --envs "$env" --methods BC BC-Dropout GAIL GAIL-Reward-Only GAIL-Expert-Noise IMPLANT \
+      --settings clean --seeds "${FRESH_SEED_LIST[@]}" --training-seeds "${TRAINING_SEED_LIST[@]}" \
+      --models "$NEXT/models" --results "$NEXT/fresh/$(folder_of "$env")" --num-cpus 1 "${FRESH_EXTRA[@]}" &&
+      quietly "$EVAL" tables --results "$NEXT/fresh/$(folder_of "$env")" --title "$env on fresh seeds (new experts)" ||
+      return 1
   fi
   quietly "$EVAL" tables --results "$results" --title "IMPLANT on this stack: $env (new experts)"
 }

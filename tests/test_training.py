@@ -384,7 +384,8 @@ def test_train_experts_script_checks_an_expert_then_makes_its_models_and_grid(tm
            "PIPELINE_ARGS": "--eval-episodes 1 --demo-episodes 4 --bc-steps 50 --gail-steps 1024 "
                             "--variant-steps 512 --n-steps 512 --gail-envs 1",
            "SWEEP_ARGS": "--methods BC GAIL IMPLANT --settings clean --seeds 0 --max-steps 5",
-           "ABLATION_ARGS": "--horizons 0 2 --settings clean --seeds 0 --max-steps 5"}
+           "ABLATION_ARGS": "--horizons 0 2 --settings clean --seeds 0 --max-steps 5",
+           "FRESH_SEEDS": "7000", "FRESH_ARGS": "--methods BC --max-steps 5"}
     lane = subprocess.run(["bash", str(TRAIN_EXPERTS), "lane", "Hopper:-1000"], env=env, timeout=800,
                           capture_output=True, text=True)
     next_ = tmp_path / "runs" / "next"
@@ -407,6 +408,9 @@ def test_train_experts_script_checks_an_expert_then_makes_its_models_and_grid(tm
     grid = {(c["method"], c["training_seed"], c.get("horizon")) for c in cells}
     assert {("GAIL", 1, None), ("IMPLANT", 0, None), ("IMPLANT", 1, 2), ("IMPLANT", 0, 0)} <= grid, grid
     assert (next_ / "results" / "hopper" / "results.md").exists()
+    fresh = {(c["method"], c["seed"], c["training_seed"])
+             for c in (json.loads(p.read_text()) for p in (next_ / "fresh" / "hopper" / "cells").glob("*.json"))}
+    assert fresh == {("BC", 7000, 0), ("BC", 7000, 1)}, fresh
     status = subprocess.run(["bash", str(TRAIN_EXPERTS), "status"], env=env, capture_output=True, text=True,
                             timeout=120, check=True).stdout
     assert "check hopper_expert_sbx_tqc_at_100: 2 fresh episodes" in status and "2 falls" in status, status
@@ -435,6 +439,9 @@ def test_train_experts_script_checks_an_expert_then_makes_its_models_and_grid(tm
              "PINS": "0", "IMPLANT_PYTHON": sys.executable}
     (tmp_path / "models" / "hopper").mkdir(parents=True)
     (tmp_path / "models" / "hopper" / "old").write_text("the shipped models")
+    old_fresh = tmp_path / "results" / "fresh" / "cells"
+    old_fresh.mkdir(parents=True)
+    (old_fresh / "Hopper__GAIL__clean__seed7005.json").write_text("{}")  # of the models being replaced
     refused = subprocess.run(["bash", str(ADOPT_NEXT), "Hopper"], env=adopt, capture_output=True, text=True,
                              timeout=120)
     assert refused.returncode == 1 and "misses 0.95 x the paper's return" in refused.stderr, refused.stderr
@@ -450,6 +457,14 @@ def test_train_experts_script_checks_an_expert_then_makes_its_models_and_grid(tm
     assert "| `seed1/gail` | gail | plain | 1 |" in cards, cards
     assert len(list((tmp_path / "results" / "hopper" / "cells").glob("*.json"))) == len(cells)
     assert (tmp_path / "results" / "all" / "results.md").exists() and "grid done" in adopted.stdout
+    # results/fresh: the check's Expert and the lane's other methods, nothing of the old models; the experts' table.
+    assert not (old_fresh / "Hopper__GAIL__clean__seed7005.json").exists()
+    shipped_fresh = sorted((c["method"], c["seed"], c["training_seed"])
+                           for c in (json.loads(p.read_text()) for p in old_fresh.glob("*.json")))
+    assert shipped_fresh == [("BC", 7000, 0), ("BC", 7000, 1), ("Expert", 7000, 0), ("Expert", 7001, 0)]
+    assert (tmp_path / "results" / "fresh" / "results.md").exists()
+    experts = json.loads((tmp_path / "results" / "experts" / "experts.json").read_text())
+    assert [(row["environment"], len(row["fresh_returns"])) for row in experts] == [("Hopper", 2)], experts
 
 
 def _process_states(pids: list[int]) -> dict[int, str]:

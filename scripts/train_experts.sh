@@ -4,8 +4,8 @@
 # trains to (TQC in SBX, an evaluation every 10k steps, at most 1M steps); once it is there the lane goes on with
 # the steps named in FOLLOW (default "check models grid"), then with its next item:
 #
-#   lane 1: HalfCheetah to the paper's mean 9892, then Walker2d to 4585
-#   lane 2: Hopper to 3570, then Ant to 4000 (rl-zoo's TQC / SAC at 1M steps: 3339 / 4616; Hopper first since
+#   lane 1: HalfCheetah to the paper's mean 9892 (reached), then Walker2d to 4356
+#   lane 2: Hopper to 3392, then Ant to 4000 (rl-zoo's TQC / SAC at 1M steps: 3339 / 4616; Hopper first since
 #           2026-12-22: #26 needs all three paper experts, and Ant's run, at 310k steps, stood at 50-735)
 #
 #   check   the best actor exported and run on 50 fresh seeds (7000-7049; `implant-eval experts`: mean, worst
@@ -67,8 +67,11 @@ read -r -a SWEEP_EXTRA <<< "${SWEEP_ARGS:-}"
 read -r -a ABLATION_EXTRA <<< "${ABLATION_ARGS:-}"
 read -r -a FRESH_SEED_LIST <<< "${FRESH_SEEDS:-$(seq -s ' ' 7000 7009)}"
 read -r -a FRESH_EXTRA <<< "${FRESH_ARGS:-}"
-LANE1="HalfCheetah:9892 Walker2d:4585"
-LANE2="Hopper:3570 Ant:4000"
+# Walker2d's and Hopper's targets are the check's, 0.95 x the paper's mean (since 2026-12-22): a five-episode
+# evaluation that reaches it is only a candidate, and the 50-seed check decides (a miss trains on); the paper's
+# mean itself cost Hopper hours of a run swinging between 1200 and 3400.
+LANE1="HalfCheetah:9892 Walker2d:4356"
+LANE2="Hopper:3392 Ant:4000"
 KEPT=(checkpoint.pt best_actor.pt eval.csv config.json)
 
 run_name() { echo "$(folder_of "$1")_expert_sbx_tqc"; }

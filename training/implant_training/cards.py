@@ -9,10 +9,14 @@ the weights.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Any
 
-from implant_core.bundle import MANIFEST
+from tqdm import tqdm
+
+from implant_core.bundle import CARD, MANIFEST, ModelBundle, code_commit, render_card
+from implant_core.files import atomic_save
 
 COLUMNS = ("bundle", "kind", "observation", "seed", "steps", "train wall time", "evaluation return", "commit")
 
@@ -86,3 +90,33 @@ def cards_table(root: str | Path) -> str:
     lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     lines += ["| " + " | ".join(row[column] for column in COLUMNS) + " |" for row in rows]
     return "\n".join(lines) + "\n"
+
+
+def reevaluate_cards(root: str | Path, command: str, max_steps: int | None = None,
+                     progress: bool = True) -> list[tuple[Path, float, float]]:
+    """Run the evaluation of every card under ``root`` made before evaluations clipped the action to the actuators'
+    range (no ``action`` in it) again, on its own episodes and seeds, and write it into the card: the bundle's
+    weights are untouched, the card keeps the old mean as ``return_mean_unclipped`` and says what re-ran it.
+    Experts are left as they are (their squashed actions are in the range already). Returns (bundle folder, old
+    mean, new mean) for each card rewritten; ``max_steps`` shortens the episodes (tests).
+    """
+    from implant_training.export import evaluate_bundle
+
+    todo = [(folder, manifest) for folder, manifest in bundle_manifests(root) if manifest["kind"] != "expert"
+            and isinstance((manifest.get("card") or {}).get("evaluation"), dict)
+            and "action" not in manifest["card"]["evaluation"]]
+    changed = []
+    for folder, manifest in tqdm(todo, desc="cards", unit="bundle", disable=not progress):
+        before = manifest["card"]["evaluation"]
+        first_seed = int(str(before.get("seeds", "100")).split("..")[0])
+        after = evaluate_bundle(ModelBundle.load(folder), int(before.get("episodes", 10)), first_seed,
+                                max_steps=max_steps)
+        after["return_mean_unclipped"] = before.get("return_mean")
+        after["rerun"] = {"command": command, "commit": code_commit(),
+                          "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        manifest["card"]["evaluation"] = after
+        text = json.dumps(manifest, indent=2, default=float) + "\n"
+        atomic_save(folder / MANIFEST, lambda tmp, text=text: tmp.write_text(text))
+        (folder / CARD).write_text(render_card(manifest))
+        changed.append((folder, before.get("return_mean"), after["return_mean"]))
+    return changed

@@ -9,6 +9,7 @@
         [--expert-noise 0.05] [--nuisance action|state]
     implant-train pipeline --env Hopper --seeds 0 1 2 [--address ray://head:10001]   # all of it, as Ray tasks
     implant-train cards models/hopper --out models/hopper/cards.md                    # the bundles' cards, a table
+    implant-train evaluate-cards models/hopper            # cards' evaluations again, the action clipped (old cards)
 """
 
 from __future__ import annotations
@@ -154,6 +155,11 @@ def build_parser() -> argparse.ArgumentParser:
     cards.add_argument("models", help="a folder of bundles (searched through), e.g. models/hopper")
     cards.add_argument("--out", help="write the table to this file instead of printing it")
     cards.set_defaults(func=_cards)
+    evaluate = sub.add_parser("evaluate-cards", help="run the cards' evaluations again with the action clipped to "
+                                                      "the actuators' range (cards made before it was)")
+    evaluate.add_argument("models", help="a folder of bundles (searched through), e.g. models/hopper")
+    evaluate.add_argument("--no-progress", action="store_true")
+    evaluate.set_defaults(func=_evaluate_cards)
     for subparser in sub.choices.values():  # options without a help text still show their default
         for action in subparser._actions:
             if action.help is None and action.option_strings and action.default is not None:
@@ -188,6 +194,17 @@ def _cards(args: argparse.Namespace) -> None:
         print(f"{args.out}: {count} bundle{'' if count == 1 else 's'}")
     else:
         print(table, end="")
+
+
+def _evaluate_cards(args: argparse.Namespace) -> None:
+    from implant_training.cards import reevaluate_cards
+
+    if not Path(args.models).is_dir():
+        raise UsageError(f"no folder {args.models}")
+    changed = reevaluate_cards(args.models, args.invocation, progress=not args.no_progress)
+    for folder, before, after in changed:
+        print(f"{folder}: {before} -> {after}")
+    print(f"{len(changed)} card{'' if len(changed) == 1 else 's'} evaluated again under {args.models}")
 
 
 def main(argv: list[str] | None = None, shown_as: list[str] | None = None) -> None:

@@ -72,15 +72,20 @@ def bundle(env: Environment, kind: str, policy: GaussianPolicy, normalizer: Obse
 
 def evaluate_bundle(model: ModelBundle, episodes: int = 10, seed: int = 100, nuisance_mode: str = "train",
                     max_steps: int | None = None) -> dict[str, Any]:
-    """True return of the bundle's mean action over seeded episodes (for the card)."""
+    """True return of the bundle's mean action over seeded episodes (for the card), the action clipped to the
+    actuators' range first, as the planner's ``policy`` method and SB3's ``predict`` clip it: Gymnasium charges the
+    control cost on the action as given, and an unsquashed Gaussian's mean (TRPO's, BC's) can lie outside the
+    range, so unclipped the card would score another controller than the one the stack runs."""
+    from implant_core.envs import Environment
     from implant_core.numerics import platform
     from implant_training.common import evaluate_policy_fn
 
-    mean, std, returns = evaluate_policy_fn(lambda o: model.mean_action(o), model.environment, episodes, seed,
-                                            model.variant.value, nuisance_mode, max_steps)
+    env = Environment.named(model.environment)
+    mean, std, returns = evaluate_policy_fn(lambda o: env.clip_action(model.mean_action(o)), model.environment,
+                                            episodes, seed, model.variant.value, nuisance_mode, max_steps)
     return {"return_mean": round(mean, 1), "return_std": round(std, 1), "episodes": episodes,
             "seeds": f"{seed}..{seed + episodes - 1}", "returns": [round(r, 1) for r in returns],
-            "numerics": model.numerics, "platform": platform()}
+            "action": "clipped", "numerics": model.numerics, "platform": platform()}
 
 
 def torch_float32(x: np.ndarray) -> torch.Tensor:

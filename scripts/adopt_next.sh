@@ -72,6 +72,8 @@ for folder in "${FOLDERS[@]}"; do
     mkdir -p "$(dirname "$target")" && rm -rf "$target.new" && cp -r "$source" "$target.new"
     rm -rf "$target" && mv "$target.new" "$target"
   done
+  # Cards a pipeline wrote before evaluations clipped the action (2026-12-22) are evaluated again first.
+  "$(dirname "$PYTHON")/implant-train" evaluate-cards "$MODELS/$folder" --no-progress
   "$(dirname "$PYTHON")/implant-train" cards "$MODELS/$folder" --out "$MODELS/$folder/cards.md"
   echo "adopt_next: $MODELS/$folder and $RESULTS/$folder replaced; the bundles' cards in $MODELS/$folder/cards.md"
 done

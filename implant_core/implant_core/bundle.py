@@ -195,9 +195,7 @@ class ModelBundle:
             "weights_sha256": _sha256(folder / WEIGHTS),
             "card": self.card,
         }
-        # The manifest last and whole: a bundle.json says the bundle is complete.
-        atomic_save(folder / MANIFEST, lambda tmp: tmp.write_text(json.dumps(manifest, indent=2, default=float) + "\n"))
-        (folder / CARD).write_text(render_card(manifest))
+        write_manifest(folder, manifest)
         return folder
 
     @classmethod
@@ -302,6 +300,13 @@ def _users_robot(folder: Path, manifest: dict) -> str:
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def write_manifest(folder: Path, manifest: dict[str, Any]) -> None:
+    """Write a bundle's manifest and its human-readable card; after the weights, and whole, because a bundle.json
+    says the bundle is complete."""
+    atomic_save(folder / MANIFEST, lambda tmp: tmp.write_text(json.dumps(manifest, indent=2, default=float) + "\n"))
+    (folder / CARD).write_text(render_card(manifest))
 
 
 def render_card(manifest: dict[str, Any]) -> str:

@@ -15,8 +15,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from implant_core.bundle import CARD, MANIFEST, ModelBundle, code_commit, render_card
-from implant_core.files import atomic_save
+from implant_core.bundle import MANIFEST, ModelBundle, code_commit, write_manifest
 
 COLUMNS = ("bundle", "kind", "observation", "seed", "steps", "train wall time", "evaluation return", "commit")
 
@@ -115,8 +114,6 @@ def reevaluate_cards(root: str | Path, command: str, max_steps: int | None = Non
         after["rerun"] = {"command": command, "commit": code_commit(),
                           "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
         manifest["card"]["evaluation"] = after
-        text = json.dumps(manifest, indent=2, default=float) + "\n"
-        atomic_save(folder / MANIFEST, lambda tmp, text=text: tmp.write_text(text))
-        (folder / CARD).write_text(render_card(manifest))
+        write_manifest(folder, manifest)
         changed.append((folder, before.get("return_mean"), after["return_mean"]))
     return changed

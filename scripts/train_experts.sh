@@ -171,8 +171,8 @@ models_one() {  # env check-folder
 }
 
 grid_one() {  # env
-  local env=$1 results
-  results="$NEXT/results/$(folder_of "$env")"
+  local env=$1 results fresh
+  results="$NEXT/results/$(folder_of "$env")"; fresh="$NEXT/fresh/$(folder_of "$env")"
   if [ "$env" = Ant ]; then
     quietly "$EVAL" sweep --envs Ant --methods Expert GAIL IMPLANT --settings clean "motor 0.1" "motor 0.2" \
       --seeds 0 1 2 3 4 --models "$NEXT/models" --results "$results" --num-cpus 1 "${SWEEP_EXTRA[@]}" || return 1
@@ -185,8 +185,8 @@ grid_one() {  # env
     # The methods on the seeds of results/fresh too (the Expert's are its check's), which adopt_next.sh replaces.
     quietly "$EVAL" sweep --envs "$env" --methods BC BC-Dropout GAIL GAIL-Reward-Only GAIL-Expert-Noise IMPLANT \
       --settings clean --seeds "${FRESH_SEED_LIST[@]}" --training-seeds "${TRAINING_SEED_LIST[@]}" \
-      --models "$NEXT/models" --results "$NEXT/fresh/$(folder_of "$env")" --num-cpus 1 "${FRESH_EXTRA[@]}" &&
-      quietly "$EVAL" tables --results "$NEXT/fresh/$(folder_of "$env")" --title "$env on fresh seeds (new experts)" ||
+      --models "$NEXT/models" --results "$fresh" --num-cpus 1 "${FRESH_EXTRA[@]}" &&
+      quietly "$EVAL" tables --results "$fresh" --title "$env on fresh seeds (new experts)" ||
       return 1
   fi
   quietly "$EVAL" tables --results "$results" --title "IMPLANT on this stack: $env (new experts)"

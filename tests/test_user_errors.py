@@ -266,7 +266,7 @@ def test_one_vocabulary_of_names_across_implant_train_implant_eval_and_the_bench
     assert result.returncode == 2 and "Hopper, HalfCheetah, Walker2d" in one_error_line(result, "implant-train")
     assert not (tmp_path / "e").exists()
     for script, argument in (("planner_bench.py", ["--envs", "hoper"]), ("delay_horizon.py", ["--setting", "wind"]),
-                             ("run_overhead.py", ["--method", "implnt"])):
+                             ("run_overhead.py", ["--method", "implnt"]), ("mean_candidate.py", ["--env", "hoper"])):
         result = subprocess.run([sys.executable, str(REPO / "bench" / script), *argument], capture_output=True,
                                 text=True, timeout=120)
         assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-2000:]

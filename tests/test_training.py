@@ -17,7 +17,7 @@ import torch
 from implant_core.bundle import ModelBundle
 from implant_core.envs import Environment
 from implant_training.bc import train_bc
-from implant_training.demos import Demonstrations, outlier_threshold, record_demonstrations
+from implant_training.demos import Demonstrations, failures, outlier_threshold, record_demonstrations
 from implant_training.expert import (
     ExpertConfig,
     actor_weights,
@@ -98,6 +98,24 @@ def test_demos_leave_out_an_experts_fall_and_roll_out_the_next_seed_instead(tmp_
     assert Demonstrations.load(tmp_path / "demos.npz").episode_seeds.tolist() == [29, 30, 31, 33]
     everything = record_demonstrations(expert, episodes=4, seed=29, min_return_fraction=0)
     assert everything.episode_seeds.tolist() == [29, 30, 31, 32]
+
+
+def test_a_late_fall_fails_for_an_expert_that_mostly_survives_and_not_for_one_that_mostly_falls():
+    """Walker2d's TQC expert at 450k: 5 of its first 10 demonstration episodes fell after 774-862 steps with
+    returns (3572-3850) the return rule keeps; they teach the fall. A smoke run's expert that always falls keeps
+    its episodes."""
+    returns = [3757.4, 3634.8, 4817.9, 4717.9, 4757.9, 3850.5, 4535.1, 3572.3, 4876.8, 4141.7]
+    fell = [True, True, False, False, False, True, False, True, False, True]
+    lengths = [798, 782, 1000, 1000, 1000, 809, 1000, 774, 1000, 862]
+    reasons = failures(returns, fell, lengths, 0.8)
+    assert [bool(r) for r in reasons] == fell
+    assert reasons[0] == "a fall after 798 steps (return 3757.4; 5 of 10 episodes fell)"
+    assert failures(returns, fell, lengths, 0) == [""] * 10
+    mostly_falling = failures(returns[:6], [True] * 5 + [False], lengths[:6], 0.8)
+    assert mostly_falling == [""] * 6
+    # A fall far below the others is a failure either way, by its return.
+    low = failures([4700.0, 4710, 4690, 900], [False, False, True, True], [1000, 1000, 990, 180], 0.8)
+    assert low[3].startswith("return 900.0 below") and low[2].startswith("a fall after 990 steps")
 
 
 def test_outlier_threshold_keeps_a_spread_and_cuts_a_fall():

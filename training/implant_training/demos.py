@@ -25,12 +25,35 @@ def outlier_threshold(returns: np.ndarray, min_return_fraction: float) -> float:
     return min(median - (1.0 - min_return_fraction) * abs(median), median - 3.0 * spread)
 
 
+def failures(returns: list[float], fell: list[bool], lengths: list[int], min_return_fraction: float) -> list[str]:
+    """Why each of an expert's episodes is a failure ('' where it is not): a return far below the others
+    (:func:`outlier_threshold`), or a fall (termination) however late when the expert survives at least half of
+    its episodes; an expert that falls more often than not keeps its falls (falling is then its behaviour, as with
+    a smoke run's tiny budgets). ``min_return_fraction`` <= 0: no failures."""
+    if min_return_fraction <= 0:
+        return [""] * len(returns)
+    values = np.asarray(returns, dtype=np.float64)
+    threshold = outlier_threshold(values, min_return_fraction)
+    falls = sum(fell)
+    falls_fail = 2 * falls <= len(fell)
+    reasons = []
+    for ret, down, length in zip(values, fell, lengths):
+        if ret < threshold:
+            reasons.append(f"return {ret:.1f} below {threshold:.1f} (median {np.median(values):.1f})")
+        elif falls_fail and down:
+            reasons.append(f"a fall after {length} steps (return {ret:.1f}; {falls} of {len(fell)} episodes fell)")
+        else:
+            reasons.append("")
+    return reasons
+
+
 def record_demonstrations(expert: ModelBundle, episodes: int, seed: int,
                           min_return_fraction: float = 0.8) -> Demonstrations:
     """Roll out the expert's deterministic policy for ``episodes`` seeded episodes (seeds ``seed``, ``seed + 1``,
-    ...), leaving out the failures (:func:`outlier_threshold`; ``min_return_fraction`` <= 0 keeps every episode)
-    and rolling out further seeds in their place, up to three times ``episodes`` in all. Demonstrations that hold
-    an expert's rare fall teach the fall: the paper's training set takes only the first four trajectories.
+    ...), leaving out the failures and rolling out further seeds in their place, up to three times ``episodes`` in
+    all. Demonstrations that hold an expert's rare fall teach the fall: the paper's training set takes only the
+    first four trajectories. Failures: :func:`failures` (a return far below the others; a fall, for an expert
+    that mostly survives). ``min_return_fraction`` <= 0 keeps every episode.
 
     :raises ValueError: when too many episodes fail to make ``episodes`` good ones.
     """
@@ -38,7 +61,7 @@ def record_demonstrations(expert: ModelBundle, episodes: int, seed: int,
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     env = Environment.named(expert.environment)
     sim = Simulation(env)
-    recorded: list[dict] = []  # one per episode: its arrays, return and seed
+    recorded: list[dict] = []  # one per episode: its arrays, return, seed and whether it fell
 
     def record(episode_seed: int) -> None:
         fields: dict[str, list] = {k: [] for k in ("qpos", "qvel", "observations", "actions", "rewards")}
@@ -53,7 +76,8 @@ def record_demonstrations(expert: ModelBundle, episodes: int, seed: int,
             result = sim.step(action)
             fields["rewards"].append(result.reward)
             obs, done = result.observation, result.terminated or result.truncated
-        recorded.append({"arrays": fields, "return": sim.episode_return, "seed": episode_seed})
+        recorded.append({"arrays": fields, "return": sim.episode_return, "seed": episode_seed,
+                         "fell": result.terminated})
 
     kept: list[dict] = []
     with tqdm(total=episodes, desc=f"demos {env.name}", unit="episode") as bar:
@@ -65,15 +89,14 @@ def record_demonstrations(expert: ModelBundle, episodes: int, seed: int,
                                  f"--min-return-fraction 0 keeps every episode")
             for _ in range(episodes - len(kept)):
                 record(seed + len(recorded))
-            returns = np.array([r["return"] for r in recorded])
-            threshold = outlier_threshold(returns, min_return_fraction) if min_return_fraction > 0 else -np.inf
-            kept = [r for r in recorded if r["return"] >= threshold][:episodes]
+            reasons = failures([r["return"] for r in recorded], [r["fell"] for r in recorded],
+                               [len(r["arrays"]["actions"]) for r in recorded], min_return_fraction)
+            kept = [r for r, reason in zip(recorded, reasons) if not reason][:episodes]
             bar.n = len(kept)
             bar.refresh()
-    for r in recorded:
-        if r["return"] < threshold:
-            print(f"demos {env.name}: seed {r['seed']} left out, return {r['return']:.1f} below {threshold:.1f} "
-                  f"(median {np.median(returns):.1f})")
+    for r, reason in zip(recorded, reasons):
+        if reason:
+            print(f"demos {env.name}: seed {r['seed']} left out, {reason}")
     arrays = {k: np.asarray([step for r in kept for step in r["arrays"][k]]) for k in kept[0]["arrays"]}
     starts = np.cumsum([0] + [len(r["arrays"]["actions"]) for r in kept[:-1]])
     return Demonstrations(env.reference, **arrays, episode_starts=starts,

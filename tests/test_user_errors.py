@@ -106,6 +106,34 @@ def test_plotting_a_run_that_is_not_there_fails(tmp_path):
     (tmp_path / "empty").mkdir()
     result = run("implant-train", "plot", str(tmp_path / "empty"))
     assert result.returncode == 2 and "none of the learning-curve files" in result.stderr
+    gail_runs = [str(REPO / "models" / "hopper" / run / "gail" / "curves") for run in (".", "seed1", "seed2")]
+    result = run("implant-train", "plot", *gail_runs)
+    assert result.returncode == 2 and "say where with --out" in one_error_line(result, "implant-train plot: error:")
+    result = run("implant-train", "plot", gail_runs[0], str(tmp_path / "empty"), "--out", str(tmp_path / "x.png"))
+    assert result.returncode == 2 and "no learning-curve file in common" in result.stderr
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_several_runs_curves_overlaid_in_one_figure(tmp_path, monkeypatch):
+    """Hopper's three shipped GAIL runs, one line each in every panel of one PNG."""
+    import matplotlib.figure
+
+    from implant_training.plots import CURVES, plot_runs
+
+    runs = [REPO / "models" / "hopper" / run / "gail" / "curves" for run in ("", "seed1", "seed2")]
+    result = run("implant-train", "plot", *map(str, runs), "--out", str(tmp_path / "gail.png"))
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert (tmp_path / "gail.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    saved = []
+    savefig = matplotlib.figure.Figure.savefig
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig",
+                        lambda figure, *args, **kwargs: (saved.append(figure), savefig(figure, *args, **kwargs)))
+    plot_runs(runs, tmp_path / "again.png")
+    (figure,) = saved
+    y_keys = CURVES["learning_curve.csv"][1]
+    assert [len(ax.lines) for ax in figure.axes] == [3] * len(y_keys)
+    assert [t.get_text() for t in figure.axes[0].get_legend().get_texts()] == ["hopper/gail", "seed1/gail",
+                                                                               "seed2/gail"]
 
 
 def test_evaluation_names_are_checked_before_anything_starts_and_accept_the_other_tools_spelling(tmp_path):

@@ -147,8 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     jobs.add_argument("--no-progress", action="store_true")
     jobs.set_defaults(func=_pipeline)
 
-    plot = sub.add_parser("plot", help="write PNG learning curves for a run directory")
-    plot.add_argument("run")
+    plot = sub.add_parser("plot", help="write PNG learning curves for a run directory, or several runs' overlaid")
+    plot.add_argument("run", nargs="+", help="run directories (or bundles' curves folders)")
+    plot.add_argument("--out", help="with several runs: the PNG of their curves overlaid (required)")
     plot.set_defaults(func=_plot)
 
     cards = sub.add_parser("cards", help="a Markdown table of the model bundles under a folder, from their cards")
@@ -168,11 +169,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _plot(args: argparse.Namespace) -> None:
-    from implant_training.plots import CURVES, plot_run
+    from implant_training.plots import CURVES, plot_run, plot_runs
 
-    run = Path(args.run)
-    if not run.is_dir():
-        raise UsageError(f"no run directory {run}")
+    for run in map(Path, args.run):
+        if not run.is_dir():
+            raise UsageError(f"no run directory {run}")
+    if len(args.run) > 1 or args.out:
+        if not args.out:
+            raise UsageError("several runs are overlaid in one figure: say where with --out FILE.png")
+        try:
+            print(plot_runs([Path(r) for r in args.run], Path(args.out)))
+        except ValueError as error:
+            raise UsageError(str(error)) from None
+        return
+    run = Path(args.run[0])
     written = plot_run(run)
     if not written:
         raise UsageError(f"{run} holds none of the learning-curve files ({', '.join(CURVES)})")

@@ -1,4 +1,4 @@
-"""Learning curves: every run directory's CSV logs as PNG plots."""
+"""Learning curves: every run directory's CSV logs as PNG plots, and several runs' curves overlaid in one."""
 
 from __future__ import annotations
 
@@ -46,6 +46,45 @@ def plot_run(run: Path) -> list[Path]:
         plt.close(fig)
         written.append(out)
     return written
+
+
+def plot_runs(runs: list[Path], out: Path, labels: list[str] | None = None) -> Path:
+    """One figure of several runs' curves overlaid (training seeds of one recipe, say), each run a line labelled
+    with its folder (or ``labels``), from the first kind of CSV they all hold; written to ``out``.
+
+    :raises ValueError: when the runs hold no kind of learning-curve CSV in common.
+    """
+    common = [name for name in CURVES if all((run / name).exists() for run in runs)]
+    if not common:
+        raise ValueError(f"{', '.join(map(str, runs))} hold no learning-curve file in common ({', '.join(CURVES)})")
+    name = common[0]
+    x_key, y_keys, title = CURVES[name]
+    fig, axes = plt.subplots(len(y_keys), 1, figsize=(7, 2.4 * len(y_keys)), sharex=True, squeeze=False)
+    for run, label in zip(runs, labels or [_label(run) for run in runs]):
+        with (run / name).open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        for ax, key in zip(axes[:, 0], y_keys):
+            points = [(float(r[x_key]), float(r[key])) for r in rows if r.get(key) not in ("", None)]
+            if points:
+                xs, ys = zip(*points)
+                ax.plot(xs, ys, label=label, linewidth=1)
+    for ax, key in zip(axes[:, 0], y_keys):
+        ax.set_ylabel(key)
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_title(f"{title} — {len(runs)} runs")
+    axes[0, 0].legend(fontsize=7)
+    axes[-1, 0].set_xlabel(x_key)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def _label(run: Path) -> str:
+    # A bundle's curves folder says nothing: name it by its bundle (models/hopper/seed1/gail/curves -> seed1/gail).
+    parts = run.resolve().parts
+    return "/".join(parts[-3:-1]) if parts[-1] == "curves" else run.name
 
 
 def copy_curves(run: Path, bundle: Path) -> list[Path]:

@@ -95,9 +95,12 @@ def test_demos_leave_out_an_experts_fall_and_roll_out_the_next_seed_instead(tmp_
         assert ret == alone[seed].episode_returns[0]
         np.testing.assert_array_equal(demos.actions[sl], alone[seed].actions)
     demos.save(tmp_path / "demos.npz")
-    assert Demonstrations.load(tmp_path / "demos.npz").episode_seeds.tolist() == [29, 30, 31, 33]
+    loaded = Demonstrations.load(tmp_path / "demos.npz")
+    assert loaded.episode_seeds.tolist() == [29, 30, 31, 33]
+    # The file says what was left out and why (no pickle: a string array).
+    assert loaded.left_out_seeds.tolist() == [32] and loaded.left_out_reasons[0].startswith("return ")
     everything = record_demonstrations(expert, episodes=4, seed=29, min_return_fraction=0)
-    assert everything.episode_seeds.tolist() == [29, 30, 31, 32]
+    assert everything.episode_seeds.tolist() == [29, 30, 31, 32] and everything.left_out_seeds.size == 0
 
 
 def test_a_late_fall_fails_for_an_expert_that_mostly_survives_and_not_for_one_that_mostly_falls():

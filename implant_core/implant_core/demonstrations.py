@@ -18,6 +18,9 @@ from implant_core.envs import Environment
 from implant_core.files import atomic_save
 from implant_core.observations import ObservationModel
 
+# Arrays a file may hold besides the trajectories (older files and recorded runs lack them).
+OPTIONAL = ("episode_seeds", "left_out_seeds", "left_out_reasons")
+
 
 @dataclass
 class Demonstrations:
@@ -33,6 +36,9 @@ class Demonstrations:
     episode_returns: np.ndarray
     # The reset seed of each episode where an expert was rolled out (None for recorded runs).
     episode_seeds: np.ndarray | None = None
+    # The seeds rolled out and left out as failures, and why (a fall, a return far below the others).
+    left_out_seeds: np.ndarray | None = None
+    left_out_reasons: np.ndarray | None = None
 
     def save(self, path: Path) -> None:
         path = Path(path)
@@ -40,7 +46,7 @@ class Demonstrations:
             path = path.with_name(path.name + ".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
         def save(tmp: Path) -> None:  # (to an open file: numpy would append .npz to the temporary name)
-            seeds = {} if self.episode_seeds is None else {"episode_seeds": self.episode_seeds}
+            seeds = {key: np.asarray(getattr(self, key)) for key in OPTIONAL if getattr(self, key) is not None}
             with tmp.open("wb") as f:
                 np.savez_compressed(f, environment=np.array(self.environment), qpos=self.qpos, qvel=self.qvel,
                                     observations=self.observations, actions=self.actions, rewards=self.rewards,
@@ -57,7 +63,7 @@ class Demonstrations:
                 missing = [key for key in ("environment", *arrays) if key not in f.files]
                 if not missing:
                     demos = cls(str(f["environment"]), *(f[k] for k in arrays),
-                                episode_seeds=f["episode_seeds"] if "episode_seeds" in f.files else None)
+                                **{key: f[key] for key in OPTIONAL if key in f.files})
         except (ValueError, OSError, EOFError, zipfile.BadZipFile):
             missing = None
         if missing is None or missing:

@@ -94,14 +94,16 @@ def record_demonstrations(expert: ModelBundle, episodes: int, seed: int,
             kept = [r for r, reason in zip(recorded, reasons) if not reason][:episodes]
             bar.n = len(kept)
             bar.refresh()
-    for r, reason in zip(recorded, reasons):
-        if reason:
-            print(f"demos {env.name}: seed {r['seed']} left out, {reason}")
+    left_out = [(r["seed"], reason) for r, reason in zip(recorded, reasons) if reason]
+    for left_seed, reason in left_out:
+        print(f"demos {env.name}: seed {left_seed} left out, {reason}")
     arrays = {k: np.asarray([step for r in kept for step in r["arrays"][k]]) for k in kept[0]["arrays"]}
     starts = np.cumsum([0] + [len(r["arrays"]["actions"]) for r in kept[:-1]])
     return Demonstrations(env.reference, **arrays, episode_starts=starts,
                           episode_returns=np.asarray([r["return"] for r in kept]),
-                          episode_seeds=np.asarray([r["seed"] for r in kept]))
+                          episode_seeds=np.asarray([r["seed"] for r in kept]),
+                          left_out_seeds=np.asarray([seed for seed, _ in left_out], dtype=np.int64),
+                          left_out_reasons=np.asarray([reason for _, reason in left_out], dtype=np.str_))
 
 
 def demonstrations_from_bags(paths: list[str], environment: str | None = None) -> Demonstrations:

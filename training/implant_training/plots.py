@@ -19,32 +19,42 @@ CURVES = {
 }
 
 
+def _read(path: Path) -> list[dict]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _draw(series: list[tuple[str | None, list[dict]]], x_key: str, y_keys: list[str], title: str, out: Path) -> Path:
+    """One panel per y key, one line per (label, CSV rows) series; a legend where the lines are labelled."""
+    fig, axes = plt.subplots(len(y_keys), 1, figsize=(7, 2.4 * len(y_keys)), sharex=True, squeeze=False)
+    for label, rows in series:
+        for ax, key in zip(axes[:, 0], y_keys):
+            points = [(float(r[x_key]), float(r[key])) for r in rows if r.get(key) not in ("", None)]
+            if points:
+                xs, ys = zip(*points)
+                ax.plot(xs, ys, label=label, linewidth=1 if label else None)
+    for ax, key in zip(axes[:, 0], y_keys):
+        ax.set_ylabel(key)
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_title(title)
+    if any(label for label, _ in series):
+        axes[0, 0].legend(fontsize=7)
+    axes[-1, 0].set_xlabel(x_key)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def plot_run(run: Path) -> list[Path]:
     """Write ``<csv stem>.png`` beside each known CSV in ``run``; returns the PNG paths."""
     written = []
     for name, (x_key, y_keys, title) in CURVES.items():
         path = run / name
-        if not path.exists():
-            continue
-        with path.open(newline="") as f:
-            rows = list(csv.DictReader(f))
-        if not rows:
-            continue
-        fig, axes = plt.subplots(len(y_keys), 1, figsize=(7, 2.4 * len(y_keys)), sharex=True, squeeze=False)
-        for ax, key in zip(axes[:, 0], y_keys):
-            points = [(float(r[x_key]), float(r[key])) for r in rows if r.get(key) not in ("", None)]
-            if points:
-                xs, ys = zip(*points)
-                ax.plot(xs, ys)
-            ax.set_ylabel(key)
-            ax.grid(alpha=0.3)
-        axes[0, 0].set_title(f"{title} — {run.name}")
-        axes[-1, 0].set_xlabel(x_key)
-        fig.tight_layout()
-        out = path.with_suffix(".png")
-        fig.savefig(out, dpi=110)
-        plt.close(fig)
-        written.append(out)
+        rows = _read(path) if path.exists() else []
+        if rows:
+            written.append(_draw([(None, rows)], x_key, y_keys, f"{title} — {run.name}", path.with_suffix(".png")))
     return written
 
 
@@ -57,28 +67,9 @@ def plot_runs(runs: list[Path], out: Path, labels: list[str] | None = None) -> P
     common = [name for name in CURVES if all((run / name).exists() for run in runs)]
     if not common:
         raise ValueError(f"{', '.join(map(str, runs))} hold no learning-curve file in common ({', '.join(CURVES)})")
-    name = common[0]
-    x_key, y_keys, title = CURVES[name]
-    fig, axes = plt.subplots(len(y_keys), 1, figsize=(7, 2.4 * len(y_keys)), sharex=True, squeeze=False)
-    for run, label in zip(runs, labels or [_label(run) for run in runs]):
-        with (run / name).open(newline="") as f:
-            rows = list(csv.DictReader(f))
-        for ax, key in zip(axes[:, 0], y_keys):
-            points = [(float(r[x_key]), float(r[key])) for r in rows if r.get(key) not in ("", None)]
-            if points:
-                xs, ys = zip(*points)
-                ax.plot(xs, ys, label=label, linewidth=1)
-    for ax, key in zip(axes[:, 0], y_keys):
-        ax.set_ylabel(key)
-        ax.grid(alpha=0.3)
-    axes[0, 0].set_title(f"{title} — {len(runs)} runs")
-    axes[0, 0].legend(fontsize=7)
-    axes[-1, 0].set_xlabel(x_key)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    x_key, y_keys, title = CURVES[common[0]]
+    series = [(label, _read(run / common[0])) for run, label in zip(runs, labels or [_label(run) for run in runs])]
+    return _draw(series, x_key, y_keys, f"{title} — {len(runs)} runs", out)
 
 
 def _label(run: Path) -> str:

@@ -20,6 +20,7 @@ import functools
 import hashlib
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -645,6 +646,20 @@ class Environment:
                 rows = _clip(rows, *feature.clip)
             parts.append(rows)
         return np.concatenate(parts) if parts else np.zeros(0)
+
+    def data_features_of(self, datas: Sequence[Any], out: np.ndarray) -> np.ndarray:
+        """:meth:`data_features` of many MjData into the rows of ``out`` (len(datas), data_dim), each clip applied
+        once to its block: the planner reads them for every rollout at every step."""
+        start = 0
+        for feature in self._observed_data:
+            width = getattr(datas[0], feature.field)[feature.from_row:].size
+            block = out[:, start:start + width]
+            for row, data in zip(block, datas):
+                row[:] = getattr(data, feature.field)[feature.from_row:].ravel()
+            if feature.clip is not None:
+                np.minimum(np.maximum(block, feature.clip[0], out=block), feature.clip[1], out=block)
+            start += width
+        return out
 
     def observation(self, qpos: np.ndarray, qvel: np.ndarray, features: np.ndarray | None = None) -> np.ndarray:
         """The policy's observation of a state: qpos without the excluded entries (the root's x), then (clipped)

@@ -31,8 +31,10 @@ releases the GIL), one policy call per horizon step, and one reward call and one
 
 from __future__ import annotations
 
+import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import mujoco
@@ -128,48 +130,100 @@ class Decision:
 
 
 class RolloutDynamics:
-    """The planner's copy of the training dynamics: B MuJoCo simulations stepped together."""
+    """The planner's copy of the training dynamics: B MuJoCo simulations stepped together.
+
+    A task whose observation has no MjData rows (the planar three) steps a ``mujoco.batch.Batch``. A task that
+    observes post-constraint rows (Ant's contact forces) must read them as Gymnasium does, by
+    ``mj_rnePostConstraint`` on what ``mj_step`` left: a sensor would compute them at the step's first stage
+    (the task integrates with RK4), and a persistent batch gives them only by copying each simulation's whole
+    MjData out (``Batch.get_data``, half a megabyte for Ant) at every step. Those tasks keep one MjData per
+    simulation and step them on a thread pool instead (``mj_step`` releases the GIL), each thread also running
+    ``mj_rnePostConstraint`` on its own simulations. Both are bit-identical to one ``Simulation`` per rollout.
+    """
 
     def __init__(self, env: Environment, nsim: int, threads: int) -> None:
         self.env = env
-        # A task that observes MjData rows (Ant's contact forces) reads them as Gymnasium does, from each
-        # simulation's MjData after the step (mj_rnePostConstraint on what mj_step left; a sensor would compute
-        # them at the step's first stage, not its last): the batch keeps one MjData per simulation.
-        self.batch = mujoco.batch.Batch(env.model, nsim=nsim, nthread=threads, persistent=env.data_dim > 0)
-        self.qpos, self.qvel = self.batch.bind("qpos"), self.batch.bind("qvel")
-        self.ctrl = self.batch.bind("ctrl")
-        self._data = [mujoco.MjData(env.model) for _ in range(nsim)] if env.data_dim else []
+        self.nsim = nsim
         self.features = np.zeros((nsim, env.data_dim))
+        self._per_simulation = env.data_dim > 0
+        if not self._per_simulation:
+            self.batch = mujoco.batch.Batch(env.model, nsim=nsim, nthread=threads)
+            self.qpos, self.qvel = self.batch.bind("qpos"), self.batch.bind("qvel")
+            self.ctrl = self.batch.bind("ctrl")
+            return
+        self._datas = [mujoco.MjData(env.model) for _ in range(nsim)]
+        self.qpos, self.qvel = np.zeros((nsim, env.nq)), np.zeros((nsim, env.nv))
+        self.ctrl = np.zeros((nsim, env.nu))
+        workers = min(threads or os.cpu_count() or 1, nsim)
+        self._pool = ThreadPoolExecutor(workers - 1, thread_name_prefix="rollouts") if workers > 1 else None
+        self._workers = workers
 
-    def _read_features(self, ids: np.ndarray | None) -> None:
-        for i in range(self.batch.nsim) if ids is None else ids:
-            data = self._data[i]
-            self.batch.get_data(int(i), data)
-            if self.env.needs_post_constraint:
-                mujoco.mj_rnePostConstraint(self.env.model, data)
-            self.features[i] = self.env.data_features(data)
+    def close(self) -> None:
+        """Stop the thread pool (also done when the dynamics are collected)."""
+        if self._per_simulation and self._pool is not None:
+            self._pool.shutdown(wait=False)
 
     def restore(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
         """Put every simulation in the state (qpos, qvel), as ``Simulation.set_state`` does for one."""
-        self.batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
+        self.features[:] = 0.0
+        if not self._per_simulation:
+            self.batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
+            self.qpos[:] = qpos
+            self.qvel[:] = qvel
+            self.batch.forward()
+            return
+        model = self.env.model
+        for data in self._datas:
+            mujoco.mj_resetData(model, data)
+            data.qpos[:] = qpos
+            data.qvel[:] = qvel
+            mujoco.mj_forward(model, data)
         self.qpos[:] = qpos
         self.qvel[:] = qvel
-        self.batch.forward()
-        self.features[:] = 0.0
 
     def step(self, actions: np.ndarray, ids: np.ndarray | None = None) -> np.ndarray:
         """Apply ``actions`` (B, nu) for one environment step to the simulations ``ids`` (None: all); returns
         which simulations went unstable."""
         self.ctrl[:] = actions
-        unstable = np.zeros(self.batch.nsim, dtype=bool)
-        try:
-            self.batch.step(ids=ids, nstep=self.env.spec.frame_skip)
-        except mujoco.batch.SimulationError as error:
-            unstable[error.ids] = True
+        unstable = np.zeros(self.nsim, dtype=bool)
+        if not self._per_simulation:
+            try:
+                self.batch.step(ids=ids, nstep=self.env.spec.frame_skip)
+            except mujoco.batch.SimulationError as error:
+                unstable[error.ids] = True
+        else:
+            ids = np.arange(self.nsim) if ids is None else np.asarray(ids)
+            # The caller steps simulations too, as mujoco.batch's calls do; every thread takes the next one not yet
+            # taken (one shared iterator: next() is atomic under the GIL), so a slower core takes fewer.
+            pending = iter(ids.tolist())
+            others = [self._pool.submit(self._step_simulations, pending, unstable)
+                      for _ in range(self._workers - 1)] if self._pool is not None else []
+            self._step_simulations(pending, unstable)
+            for done in others:
+                done.result()
+            if len(ids) == self.nsim:
+                self.env.data_features_of(self._datas, self.features)
+            else:
+                self.features[ids] = self.env.data_features_of([self._datas[i] for i in ids],
+                                                               np.empty((len(ids), self.env.data_dim)))
         unstable |= ~(np.isfinite(self.qpos).all(axis=1) & np.isfinite(self.qvel).all(axis=1))
-        if self.env.data_dim:
-            self._read_features(ids)
         return unstable
+
+    def _step_simulations(self, pending: Iterator[int], unstable: np.ndarray) -> None:
+        model, frame_skip = self.env.model, self.env.spec.frame_skip
+        post_constraint = self.env.needs_post_constraint
+        for i in pending:
+            data = self._datas[i]
+            data.ctrl[:] = self.ctrl[i]
+            try:
+                mujoco.mj_step(model, data, nstep=frame_skip)
+            except mujoco.FatalError:
+                unstable[i] = True
+                continue
+            if post_constraint:
+                mujoco.mj_rnePostConstraint(model, data)
+            self.qpos[i] = data.qpos
+            self.qvel[i] = data.qvel
 
 
 class Planner:

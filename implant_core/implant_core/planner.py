@@ -26,7 +26,8 @@ Choices, and what this implementation does:
   and through the nodes, whatever else the planner was asked before.
 
 Everything is batched: one ``Batch.step`` per horizon step for all B rollouts (MuJoCo's own thread pool, which
-releases the GIL), one policy call per horizon step, and one reward call and one value call per decision.
+releases the GIL; a task that observes contact forces steps one MjData per rollout on threads instead, see
+:class:`RolloutDynamics`), one policy call per horizon step, and one reward call and one value call per decision.
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ class PlannerConfig:
     :param rollout_policy: how actions after the first are chosen (see module docstring).
     :param mixture_prob: probability of a policy sample per rollout step with ``rollout_policy='mixture'``.
     :param seed: seed of the candidate and rollout sampling.
-    :param threads: MuJoCo batch threads (0: all cores).
+    :param threads: threads that step the rollouts, the caller's included (0: all cores).
     :param deadline_fallback: what a decision past its deadline returns: ``policy_mean`` or ``best_so_far``.
     :param numerics: ``portable`` (the same bits on every machine) or ``native`` (faster, machine-dependent last
         bits): how the bundle's networks are evaluated (:mod:`implant_core.networks`).

@@ -12,17 +12,19 @@ and their ratios to the earlier one instead of the table below.
 Every environment plans with the horizon its task file says (the paper's 50 for the three, Ant's 10) unless
 ``--horizon`` sets one for all; Ant's rows are the "bring your own robot" issue's speed target.
 
-floor = B * H * frame_skip * t(mj_step) / cores, with t(mj_step) measured on one core, in C calls of H
-environment steps from states along the bundle's trajectory, once before each timed decision: a shared machine's
-speed drifts by tens of percent within a minute, so the ratio is the median of each decision's time over the floor
-measured just before it (the ``floor`` and ``ours`` columns are the medians of each); naive =
-implant_core.planner_reference (one rollout and one state at a time, batch-1 network calls); ours =
-implant_core.planner.Planner (mujoco.batch on all cores, batched numpy MLPs).
+floor = the decision's own physics on one core, divided by the cores: every step the planner simulated (the same
+start state, the same actions, the rollouts that ended early not stepped on), replayed as one ``mj_step`` C call
+each (plus ``mj_rnePostConstraint`` where the task reads its fields, as Gymnasium does), only the C calls timed;
+once before each timed decision: a shared machine's speed drifts by tens of percent within a minute, so the ratio
+is the median of each decision's time over the floor measured just before it (the ``floor`` and ``ours`` columns
+are the medians of each); naive = implant_core.planner_reference (one rollout and one state at a time, batch-1
+network calls); ours = implant_core.planner.Planner (mujoco.batch on all cores, or one MjData per rollout on
+threads for a task that observes contact forces; batched numpy MLPs).
 The shipped GAIL bundle of an environment is used where there is one (models/<env>/gail), from a state 100 steps
 into one of its episodes, so that the rollouts survive the horizon as they do in use; elsewhere a random bundle
 (the cost of a step does not depend on the weights, but a random policy's rollouts may fall early: the
-``alive`` column is the fraction of the B*H rollout steps actually simulated, and ``ours/floor`` compares with
-the floor of the full B*H steps). Ratios are what to compare: absolute times drift on shared machines.
+``alive`` column is the fraction of the B*H rollout steps actually simulated, which the floor counts too).
+Ratios are what to compare: absolute times drift on shared machines.
 """
 
 from __future__ import annotations
@@ -49,30 +51,46 @@ from implant_core.planner import Planner, PlannerConfig
 from implant_core.planner_reference import reference_returns
 
 
-def mj_step_seconds(env: Environment, qpos: np.ndarray, qvel: np.ndarray, bundle: ModelBundle,
-                    horizon: int) -> float:
-    """Single-thread cost of one mj_step in the situations the planner simulates: from states along the
-    bundle's own trajectory, ``horizon`` environment steps at a time in one C call (no Python in the timing)."""
-    sim = Simulation(env)
-    sim.set_state(qpos, qvel)
-    starts = []
-    for _ in range(20):
-        action = env.clip_action(bundle.mean_action(sim.observation()).astype(np.float64))
-        starts.append((sim.qpos, sim.qvel, action))
-        if sim.step(action).terminated:
-            break
-    data = mujoco.MjData(env.model)
-    nstep = env.spec.frame_skip * horizon
+def rollout_steps(planner: Planner, qpos: np.ndarray, qvel: np.ndarray,
+                  features: np.ndarray) -> list[tuple[np.ndarray, np.ndarray | None]]:
+    """The physics one decision asks for: each rollout step's (actions, simulations stepped), as the planner hands
+    them to its dynamics (a decision is a function of the state and seed, so every repeat asks for the same)."""
+    dynamics = planner.dynamics
+    steps = []
+
+    def recording(actions, ids=None):
+        steps.append((np.array(actions), None if ids is None else np.array(ids)))
+        return type(dynamics).step(dynamics, actions, ids)
+
+    dynamics.step = recording
+    try:
+        planner.decide(qpos, qvel, features=features)
+    finally:
+        del dynamics.step
+    return steps
+
+
+def floor_seconds(env: Environment, qpos: np.ndarray, qvel: np.ndarray,
+                  steps: list[tuple[np.ndarray, np.ndarray | None]], cores: int) -> float:
+    """That physics on one core, divided by ``cores``: every simulated step of every rollout, the same states and
+    actions, one ``mj_step`` C call of frame_skip substeps each (and ``mj_rnePostConstraint`` where the task
+    reads its fields, as Gymnasium does after every step); only the C calls are timed."""
+    model = env.model
+    datas = [mujoco.MjData(model) for _ in range(len(steps[0][0]))]
+    for data in datas:
+        data.qpos[:], data.qvel[:] = qpos, qvel
+        mujoco.mj_forward(model, data)
     total = 0.0
-    for _ in range(3):
-        for start_qpos, start_qvel, action in starts:
-            mujoco.mj_resetData(env.model, data)
-            data.qpos[:], data.qvel[:], data.ctrl[:] = start_qpos, start_qvel, action
-            mujoco.mj_forward(env.model, data)
-            t0 = time.perf_counter()
-            mujoco.mj_step(env.model, data, nstep=nstep)
-            total += time.perf_counter() - t0
-    return total / (3 * len(starts) * nstep)
+    for actions, ids in steps:
+        for i in range(len(datas)) if ids is None else ids.tolist():
+            data = datas[i]
+            data.ctrl[:] = actions[i]
+            start = time.perf_counter()
+            mujoco.mj_step(model, data, nstep=env.spec.frame_skip)
+            if env.needs_post_constraint:
+                mujoco.mj_rnePostConstraint(model, data)
+            total += time.perf_counter() - start
+    return total / cores
 
 
 REPO = Path(__file__).resolve().parents[1]
@@ -188,13 +206,13 @@ def main() -> None:
         horizon = args.horizon or env.spec.default_horizon
         bundle, kind, qpos, qvel, features = bundle_and_state(name)
         for budget in args.budgets:
-            steps = budget * horizon * env.spec.frame_skip
             planner = Planner(bundle, PlannerConfig(budget=budget, horizon=horizon, threads=cores, gamma=0.99,
                                                     numerics=args.numerics))
             decision = planner.decide(qpos, qvel, features=features)  # warm-up
+            steps = rollout_steps(planner, qpos, qvel, features)
             floors, ours = [], []
             for _ in range(args.repeats):
-                floors.append(steps * mj_step_seconds(env, qpos, qvel, bundle, horizon) / cores)
+                floors.append(floor_seconds(env, qpos, qvel, steps, cores))
                 start = time.perf_counter()
                 planner.decide(qpos, qvel, features=features)
                 ours.append(time.perf_counter() - start)

@@ -239,3 +239,33 @@ def test_rollouts_observe_what_the_simulator_observes(name):
         touched += bool(np.any(sim.data_features()))
     if env.data_dim:
         assert touched >= 5, "the feet touched the ground: contact forces were compared, not zeros"
+
+
+@pytest.mark.parametrize("name", ["Hopper", "Ant"])
+def test_rollouts_that_ended_are_not_stepped(name):
+    """Stepping only some simulations (the rollouts still alive) steps those as the simulator would and leaves
+    the others' state and MjData features as they were (Ant's: one MjData per rollout on threads; Hopper's: the
+    batch)."""
+    from implant_core.planner import RolloutDynamics
+
+    env = Environment(name)
+    start = some_simulation(name, steps=30)
+    dynamics = RolloutDynamics(env, nsim=5, threads=2)
+    dynamics.restore(start.qpos, start.qvel)
+    sim = Simulation(env)
+    sim.reset()
+    sim.set_state(start.qpos, start.qvel)
+    actions = np.random.default_rng(7).uniform(-1, 1, (25, env.nu))
+    for action in actions[:5]:
+        dynamics.step(np.broadcast_to(action, (5, env.nu)))
+        sim.step(action)
+    frozen = dynamics.qpos[[0, 3]].copy(), dynamics.qvel[[0, 3]].copy(), dynamics.features[[0, 3]].copy()
+    for action in actions[5:]:
+        dynamics.step(np.broadcast_to(action, (5, env.nu)), ids=np.array([1, 2, 4], dtype=np.int32))
+        sim.step(action)
+    for i in (1, 2, 4):
+        assert np.array_equal(dynamics.qpos[i], sim.qpos) and np.array_equal(dynamics.qvel[i], sim.qvel)
+        assert np.array_equal(dynamics.features[i], sim.data_features())
+    assert not np.array_equal(frozen[0][0], sim.qpos), "the stepped simulations moved on"
+    for before, now in zip(frozen, (dynamics.qpos[[0, 3]], dynamics.qvel[[0, 3]], dynamics.features[[0, 3]])):
+        assert np.array_equal(before, now)

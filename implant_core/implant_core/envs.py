@@ -20,7 +20,6 @@ import functools
 import hashlib
 import math
 import os
-from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -542,7 +541,8 @@ class Environment:
                 raise TaskFileError(spec.task_file, f"observation.data[{i}].from_row",
                                     f"{feature.from_row} is past {feature.field}'s {rows} rows in {spec.xml_file}")
             self._observed_data.append(feature)
-        self.data_dim: int = sum(getattr(data, f.field)[f.from_row:].size for f in spec.observed_data)
+        self._data_widths = [getattr(data, f.field)[f.from_row:].size for f in spec.observed_data]
+        self.data_dim: int = sum(self._data_widths)
         # The fields a stepper must fill after each step (mj_rnePostConstraint's) for the observation and reward.
         self.needs_post_constraint: bool = spec.contact_cost_weight > 0 or any(
             f.field in _POST_CONSTRAINT_FIELDS for f in spec.observed_data)
@@ -647,19 +647,26 @@ class Environment:
             parts.append(rows)
         return np.concatenate(parts) if parts else np.zeros(0)
 
-    def data_features_of(self, datas: Sequence[Any], out: np.ndarray) -> np.ndarray:
-        """:meth:`data_features` of many MjData into the rows of ``out`` (len(datas), data_dim), each clip applied
-        once to its block: the planner reads them for every rollout at every step."""
-        start = 0
+    def data_feature_sources(self, data: Any) -> list[tuple[np.ndarray, slice]]:
+        """Flat views of ``data``'s rows that :meth:`data_features` reads, each with its columns there: a stepper
+        that copies them after every step looks nothing up (then :meth:`clip_data_features` on the result)."""
+        sources, start = [], 0
         for feature in self._observed_data:
-            width = getattr(datas[0], feature.field)[feature.from_row:].size
-            block = out[:, start:start + width]
-            for row, data in zip(block, datas):
-                row[:] = getattr(data, feature.field)[feature.from_row:].ravel()
+            rows = getattr(data, feature.field)[feature.from_row:].reshape(-1)
+            sources.append((rows, slice(start, start + rows.size)))
+            start += rows.size
+        return sources
+
+    def clip_data_features(self, features: np.ndarray) -> np.ndarray:
+        """Each feature's clip on its columns of ``features`` (..., data_dim), in place; clipping twice changes
+        nothing."""
+        start = 0
+        for feature, width in zip(self._observed_data, self._data_widths):
             if feature.clip is not None:
+                block = features[..., start:start + width]
                 np.minimum(np.maximum(block, feature.clip[0], out=block), feature.clip[1], out=block)
             start += width
-        return out
+        return features
 
     def observation(self, qpos: np.ndarray, qvel: np.ndarray, features: np.ndarray | None = None) -> np.ndarray:
         """The policy's observation of a state: qpos without the excluded entries (the root's x), then (clipped)

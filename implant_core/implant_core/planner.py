@@ -155,6 +155,11 @@ class RolloutDynamics:
         self._datas = [mujoco.MjData(env.model) for _ in range(nsim)]
         self.qpos, self.qvel = np.zeros((nsim, env.nq)), np.zeros((nsim, env.nv))
         self.ctrl = np.zeros((nsim, env.nu))
+        # Each simulation's copies after a step, as pairs of views made once (a view of MjData costs a lookup).
+        self._copies = [[(self.ctrl[i], data.ctrl)] for i, data in enumerate(self._datas)]
+        self._results = [[(data.qpos, self.qpos[i]), (data.qvel, self.qvel[i])]
+                         + [(rows, self.features[i, columns]) for rows, columns in env.data_feature_sources(data)]
+                         for i, data in enumerate(self._datas)]
         workers = min(threads or os.cpu_count() or 1, nsim)
         self._pool = ThreadPoolExecutor(workers - 1, thread_name_prefix="rollouts") if workers > 1 else None
         self._workers = workers
@@ -202,11 +207,7 @@ class RolloutDynamics:
             self._step_simulations(pending, unstable)
             for done in others:
                 done.result()
-            if len(ids) == self.nsim:
-                self.env.data_features_of(self._datas, self.features)
-            else:
-                self.features[ids] = self.env.data_features_of([self._datas[i] for i in ids],
-                                                               np.empty((len(ids), self.env.data_dim)))
+            self.env.clip_data_features(self.features)
         unstable |= ~(np.isfinite(self.qpos).all(axis=1) & np.isfinite(self.qvel).all(axis=1))
         return unstable
 
@@ -215,7 +216,8 @@ class RolloutDynamics:
         post_constraint = self.env.needs_post_constraint
         for i in pending:
             data = self._datas[i]
-            data.ctrl[:] = self.ctrl[i]
+            for source, target in self._copies[i]:
+                target[:] = source
             try:
                 mujoco.mj_step(model, data, nstep=frame_skip)
             except mujoco.FatalError:
@@ -223,8 +225,8 @@ class RolloutDynamics:
                 continue
             if post_constraint:
                 mujoco.mj_rnePostConstraint(model, data)
-            self.qpos[i] = data.qpos
-            self.qvel[i] = data.qvel
+            for source, target in self._results[i]:
+                target[:] = source
 
 
 class Planner:

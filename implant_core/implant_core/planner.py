@@ -155,7 +155,8 @@ class RolloutDynamics:
         self._datas = [mujoco.MjData(env.model) for _ in range(nsim)]
         self.qpos, self.qvel = np.zeros((nsim, env.nq)), np.zeros((nsim, env.nv))
         self.ctrl = np.zeros((nsim, env.nu))
-        # Each simulation's copies after a step, as pairs of views made once (a view of MjData costs a lookup).
+        # What each simulation copies in before its step and out after it, as (source, target) views made once:
+        # a view of an MjData field is a lookup each time it is made.
         self._copies = [[(self.ctrl[i], data.ctrl)] for i, data in enumerate(self._datas)]
         self._results = [[(data.qpos, self.qpos[i]), (data.qvel, self.qvel[i])]
                          + [(rows, self.features[i, columns]) for rows, columns in env.data_feature_sources(data)]
@@ -163,11 +164,6 @@ class RolloutDynamics:
         workers = min(threads or os.cpu_count() or 1, nsim)
         self._pool = ThreadPoolExecutor(workers - 1, thread_name_prefix="rollouts") if workers > 1 else None
         self._workers = workers
-
-    def close(self) -> None:
-        """Stop the thread pool (also done when the dynamics are collected)."""
-        if self._per_simulation and self._pool is not None:
-            self._pool.shutdown(wait=False)
 
     def restore(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
         """Put every simulation in the state (qpos, qvel), as ``Simulation.set_state`` does for one."""

@@ -14,7 +14,7 @@ Every environment plans with the horizon its task file says (the paper's 50 for 
 
 floor = the decision's own physics on one core, divided by the cores: every step the planner simulated (the same
 start state, the same actions, the rollouts that ended early not stepped on), replayed as one ``mj_step`` C call
-each (plus ``mj_rnePostConstraint`` where the task reads its fields, as Gymnasium does), only the C calls timed;
+each (plus ``mj_rnePostConstraint`` where the task reads its fields, as Gymnasium does), only those calls timed;
 once before each timed decision: a shared machine's speed drifts by tens of percent within a minute, so the ratio
 is the median of each decision's time over the floor measured just before it (the ``floor`` and ``ours`` columns
 are the medians of each); naive = implant_core.planner_reference (one rollout and one state at a time, batch-1
@@ -74,7 +74,7 @@ def floor_seconds(env: Environment, qpos: np.ndarray, qvel: np.ndarray,
                   steps: list[tuple[np.ndarray, np.ndarray | None]], cores: int) -> float:
     """That physics on one core, divided by ``cores``: every simulated step of every rollout, the same states and
     actions, one ``mj_step`` C call of frame_skip substeps each (and ``mj_rnePostConstraint`` where the task
-    reads its fields, as Gymnasium does after every step); only the C calls are timed."""
+    reads its fields, as Gymnasium does after every step); only those calls are timed."""
     model = env.model
     datas = [mujoco.MjData(model) for _ in range(len(steps[0][0]))]
     for data in datas:

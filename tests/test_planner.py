@@ -241,16 +241,16 @@ def test_rollouts_observe_what_the_simulator_observes(name):
         assert touched >= 5, "the feet touched the ground: contact forces were compared, not zeros"
 
 
-@pytest.mark.parametrize("name", ["Hopper", "Ant"])
-def test_rollouts_that_ended_are_not_stepped(name):
+@pytest.mark.parametrize("name,threads", [("Hopper", 2), ("Ant", 2), ("Ant", 1)])
+def test_rollouts_that_ended_are_not_stepped(name, threads):
     """Stepping only some simulations (the rollouts still alive) steps those as the simulator would and leaves
     the others' state and MjData features as they were (Ant's: one MjData per rollout on threads; Hopper's: the
-    batch)."""
+    batch; on the caller alone with one thread)."""
     from implant_core.planner import RolloutDynamics
 
     env = Environment(name)
     start = some_simulation(name, steps=30)
-    dynamics = RolloutDynamics(env, nsim=5, threads=2)
+    dynamics = RolloutDynamics(env, nsim=5, threads=threads)
     dynamics.restore(start.qpos, start.qvel)
     sim = Simulation(env)
     sim.reset()
@@ -269,3 +269,19 @@ def test_rollouts_that_ended_are_not_stepped(name):
     assert not np.array_equal(frozen[0][0], sim.qpos), "the stepped simulations moved on"
     for before, now in zip(frozen, (dynamics.qpos[[0, 3]], dynamics.qvel[[0, 3]], dynamics.features[[0, 3]])):
         assert np.array_equal(before, now)
+
+
+def test_an_error_in_a_rollout_thread_reaches_the_caller():
+    """Whichever thread steps a bad simulation index (the caller or a worker), the error reaches the caller,
+    and only after every thread has finished its share."""
+    from implant_core.planner import RolloutDynamics
+
+    env = Environment("Ant")
+    start = some_simulation("Ant", steps=5)
+    dynamics = RolloutDynamics(env, nsim=6, threads=2)
+    dynamics.restore(start.qpos, start.qvel)
+    for _ in range(3):
+        with pytest.raises(IndexError):
+            dynamics.step(np.zeros((6, env.nu)), ids=np.array([0, 1, 2, 99, 3, 4], dtype=np.int32))
+    dynamics.restore(start.qpos, start.qvel)
+    assert not dynamics.step(np.zeros((6, env.nu))).any()

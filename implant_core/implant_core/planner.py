@@ -35,7 +35,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 
 import mujoco
@@ -157,7 +157,7 @@ class RolloutDynamics:
         self.ctrl = np.zeros((nsim, env.nu))
         # What each simulation copies in before its step and out after it, as (source, target) views made once:
         # a view of an MjData field is a lookup each time it is made.
-        self._copies = [[(self.ctrl[i], data.ctrl)] for i, data in enumerate(self._datas)]
+        self._controls = [(self.ctrl[i], data.ctrl) for i, data in enumerate(self._datas)]
         self._results = [[(data.qpos, self.qpos[i]), (data.qvel, self.qvel[i])]
                          + [(rows, self.features[i, columns]) for rows, columns in env.data_feature_sources(data)]
                          for i, data in enumerate(self._datas)]
@@ -198,9 +198,16 @@ class RolloutDynamics:
             # The caller steps simulations too, as mujoco.batch's calls do; every thread takes the next one not yet
             # taken (one shared iterator: next() is atomic under the GIL), so a slower core takes fewer.
             pending = iter(ids.tolist())
-            others = [self._pool.submit(self._step_simulations, pending, unstable)
-                      for _ in range(self._workers - 1)] if self._pool is not None else []
-            self._step_simulations(pending, unstable)
+            others = []
+            try:
+                for _ in range(min(self._workers, len(ids)) - 1):
+                    others.append(self._pool.submit(self._step_simulations, pending, unstable))
+            except RuntimeError:  # the interpreter is shutting down: the caller takes them all
+                pass
+            try:
+                self._step_simulations(pending, unstable)
+            finally:  # no worker may still be stepping when this returns, even on an error
+                wait(others)
             for done in others:
                 done.result()
             self.env.clip_data_features(self.features)
@@ -212,8 +219,8 @@ class RolloutDynamics:
         post_constraint = self.env.needs_post_constraint
         for i in pending:
             data = self._datas[i]
-            for source, target in self._copies[i]:
-                target[:] = source
+            source, target = self._controls[i]
+            target[:] = source
             try:
                 mujoco.mj_step(model, data, nstep=frame_skip)
             except mujoco.FatalError:

@@ -457,3 +457,38 @@ def test_what_reached_the_recorder_before_its_deactivate_is_written(ros_context,
     talker.destroy_node()
     names = [m.name[0] for _, m in read_recording(tmp_path / "bag" / "run.mcap").decoded("/last_words")]
     assert names == [f"j{k}" for k in range(25)]
+
+
+def test_what_is_still_on_its_way_at_deactivate_is_written(ros_context, executor, tmp_path):
+    """The simulator's last state goes out after the episode step that ends a run, and the recorder is brought
+    down right after: messages published while its deactivate runs are in the file (it takes until none has come
+    for drain_period), and the deactivate ends soon after they stop."""
+    import threading
+
+    recorder = bring_up(RecorderNode(context=ros_context, parameter_overrides=params(
+        output=str(tmp_path / "bag" / "run.mcap"), drain_period=0.25)))
+    talker = Node("late_words", context=ros_context)
+    publisher = talker.create_publisher(JointState, "/late_words", LOOP_QOS)
+    executor.add_node(recorder)
+    assert spin_until(executor, lambda: "/late_words" in recorder.recorded_topics(), timeout=20)
+    assert spin_until(executor, lambda: publisher.get_subscription_count() > 0
+                      and recorder.subscriptions_by_topic["/late_words"].get_publisher_count() > 0, timeout=20)
+    executor.remove_node(recorder)
+
+    def speak() -> None:
+        for k in range(10):
+            publisher.publish(JointState(name=[f"j{k}"]))
+            time.sleep(0.01)
+
+    late = threading.Timer(0.05, speak)  # starts after the deactivate has begun, ends well within its drain
+    late.start()
+    began = time.monotonic()
+    recorder.trigger_deactivate()
+    took = time.monotonic() - began
+    late.join()
+    recorder.trigger_cleanup()
+    recorder.destroy_node()
+    talker.destroy_node()
+    names = [m.name[0] for _, m in read_recording(tmp_path / "bag" / "run.mcap").decoded("/late_words")]
+    assert names == [f"j{k}" for k in range(10)]
+    assert took < 2.0, f"the drain ends once the messages stop ({took:.2f} s)"

@@ -68,6 +68,7 @@ implant_recorder:
     discovery_period: 0.1  # seconds between looks for new topics (>= 0.01)
     poll_period: 0.02  # seconds between takes of what waits in the subscriptions (>= 0.001, <= 1)
     run_metadata: "{}"  # JSON object stored as the MCAP metadata record implant_run
+    drain_period: 0.1  # at deactivate, seconds without a new message that end the recording (what the nodes brought down just before sent may still be on its way; at most 2 s in all; 0: none) (>= 0, <= 2)
     autostart: true  # configure and activate at start (false: wait for a lifecycle manager)
     diagnostics_period: 1.0  # seconds between /diagnostics messages (>= 0.01)
 implant_foxglove_bridge:

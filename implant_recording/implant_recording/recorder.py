@@ -38,6 +38,9 @@ PARAMETERS = [
     ParameterSpec("poll_period", 0.02, "seconds between takes of what waits in the subscriptions", low=0.001,
                   high=1.0),
     ParameterSpec("run_metadata", "{}", "JSON object stored as the MCAP metadata record implant_run"),
+    ParameterSpec("drain_period", 0.1, "at deactivate, seconds without a new message that end the recording (what "
+                  "the nodes brought down just before sent may still be on its way; at most 2 s in all; 0: none)",
+                  low=0.0, high=2.0),
 ]
 
 
@@ -63,7 +66,7 @@ class RecorderNode(ManagedNode):
         self.wanted = [t for t in values["topics"] if t]
         self.excluded = set(values["exclude"]) | set(ALWAYS_EXCLUDED)
         self.flush_period, self.discovery_period = values["flush_period"], values["discovery_period"]
-        self.poll_period = values["poll_period"]
+        self.poll_period, self.drain_period = values["poll_period"], values["drain_period"]
         try:
             self.run_metadata = json.loads(values["run_metadata"])
             assert isinstance(self.run_metadata, dict)
@@ -88,8 +91,10 @@ class RecorderNode(ManagedNode):
 
     def deactivate(self) -> None:
         self.destroy_entities(self.recording_timers)
-        # What reached the subscriptions is written before they go (the nodes brought down just before the
-        # recorder said their last words).
+        # The last words of the nodes brought down just before the recorder (the simulator's last state goes out
+        # after the episode step that ends a run) are written before the subscriptions go, those still on the
+        # wire too: taken until none has come for drain_period.
+        self.drain()
         self.take_waiting(everything=True)
         for subscription in self.subscriptions_by_topic.values():
             self.tap.unsubscribe(subscription)  # only a configured recorder has any
@@ -149,6 +154,20 @@ class RecorderNode(ManagedNode):
             except Exception as error:  # a full disk, a closed file: counted on /diagnostics, the node goes on
                 self.failed_writes += 1
                 self.get_logger().error(f"could not write a message of {topic}: {error}", throttle_duration_sec=1.0)
+
+    def drain(self, limit_s: float = 2.0) -> None:
+        """Take what reaches the subscriptions, holding it back for the next write, until none has come for
+        ``drain_period`` seconds (or ``limit_s`` have passed: a publisher that goes on)."""
+        start = last_arrival = time.monotonic()
+        while (now := time.monotonic()) - last_arrival < self.drain_period and now - start < limit_s:
+            arrived = [(received, published, topic, data)
+                       for topic, subscription in self.subscriptions_by_topic.items()
+                       for data, received, published in Tap.take(subscription, raw=True)]
+            if arrived:
+                self.held_back += arrived
+                last_arrival = time.monotonic()
+            else:
+                time.sleep(0.005)
 
     def recorded_topics(self) -> list[str]:
         return list(self.subscriptions_by_topic)

@@ -426,18 +426,25 @@ def test_the_achieved_real_time_factor_is_measured_within_episodes():
     assert timing.summary({})["achieved_real_time_factor"] == pytest.approx((80 + 80) / (100 + 60))
 
 
+def _recorder_matched_with_a_talker(ros_context, executor, tmp_path, topic: str, **parameters):
+    """A recorder (spun by ``executor``) writing tmp_path/bag/run.mcap, and a node publishing JointState on
+    /``topic``, once the recorder subscribes to it and each sees the other at the DDS level."""
+    recorder = bring_up(RecorderNode(context=ros_context, parameter_overrides=params(
+        output=str(tmp_path / "bag" / "run.mcap"), **parameters)))
+    talker = Node(topic, context=ros_context)
+    publisher = talker.create_publisher(JointState, f"/{topic}", LOOP_QOS)
+    executor.add_node(recorder)
+    assert spin_until(executor, lambda: f"/{topic}" in recorder.recorded_topics(), timeout=20)
+    assert spin_until(executor, lambda: publisher.get_subscription_count() > 0
+                      and recorder.subscriptions_by_topic[f"/{topic}"].get_publisher_count() > 0, timeout=20)
+    return recorder, talker, publisher
+
+
 def test_what_reached_the_recorder_before_its_deactivate_is_written(ros_context, executor, tmp_path):
     """A node brought down just before the recorder says its last word on the way: the messages that reached the
     recorder's subscriptions but not yet its callbacks are in the file (nothing spins the recorder here after its
     subscription matched, so all of them are waiting when it is deactivated)."""
-    recorder = bring_up(RecorderNode(context=ros_context, parameter_overrides=params(
-        output=str(tmp_path / "bag" / "run.mcap"))))
-    talker = Node("last_words", context=ros_context)
-    publisher = talker.create_publisher(JointState, "/last_words", LOOP_QOS)
-    executor.add_node(recorder)
-    assert spin_until(executor, lambda: "/last_words" in recorder.recorded_topics(), timeout=20)
-    assert spin_until(executor, lambda: publisher.get_subscription_count() > 0
-                      and recorder.subscriptions_by_topic["/last_words"].get_publisher_count() > 0, timeout=20)
+    recorder, talker, publisher = _recorder_matched_with_a_talker(ros_context, executor, tmp_path, "last_words")
     # A witness on the same topic, spun here: once it has all 25, loopback has delivered them to every reader,
     # the recorder's (not spun) included: a condition to wait for instead of a fixed sleep.
     witness = Node("witness", context=ros_context)
@@ -465,14 +472,8 @@ def test_what_is_still_on_its_way_at_deactivate_is_written(ros_context, executor
     for drain_period), and the deactivate ends soon after they stop."""
     import threading
 
-    recorder = bring_up(RecorderNode(context=ros_context, parameter_overrides=params(
-        output=str(tmp_path / "bag" / "run.mcap"), drain_period=0.25)))
-    talker = Node("late_words", context=ros_context)
-    publisher = talker.create_publisher(JointState, "/late_words", LOOP_QOS)
-    executor.add_node(recorder)
-    assert spin_until(executor, lambda: "/late_words" in recorder.recorded_topics(), timeout=20)
-    assert spin_until(executor, lambda: publisher.get_subscription_count() > 0
-                      and recorder.subscriptions_by_topic["/late_words"].get_publisher_count() > 0, timeout=20)
+    recorder, talker, publisher = _recorder_matched_with_a_talker(ros_context, executor, tmp_path, "late_words",
+                                                                  drain_period=0.25)
     executor.remove_node(recorder)
 
     def speak() -> None:

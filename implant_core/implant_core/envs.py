@@ -639,20 +639,17 @@ class Environment:
     def data_features(self, data: Any) -> np.ndarray:
         """The MjData rows the observation appends (empty for the planar three), from an ``MjData`` stepped as
         :meth:`Simulation.step` steps it (post-constraint fields filled)."""
-        parts = []
-        for feature in self._observed_data:
-            rows = np.asarray(getattr(data, feature.field))[feature.from_row:].ravel()
-            if feature.clip is not None:
-                rows = _clip(rows, *feature.clip)
-            parts.append(rows)
-        return np.concatenate(parts) if parts else np.zeros(0)
+        features = np.empty(self.data_dim)
+        for rows, columns in self.data_feature_sources(data):
+            features[columns] = rows
+        return self.clip_data_features(features)
 
     def data_feature_sources(self, data: Any) -> list[tuple[np.ndarray, slice]]:
         """Flat views of ``data``'s rows that :meth:`data_features` reads, each with its columns there: a stepper
         that copies them after every step looks nothing up (then :meth:`clip_data_features` on the result)."""
         sources, start = [], 0
         for feature in self._observed_data:
-            rows = getattr(data, feature.field)[feature.from_row:].reshape(-1)
+            rows = np.asarray(getattr(data, feature.field))[feature.from_row:].reshape(-1)
             sources.append((rows, slice(start, start + rows.size)))
             start += rows.size
         return sources

@@ -316,6 +316,19 @@ def _may_use_fifo(priority: int = 5) -> bool:
         return False
 
 
+def _threads_scheduling(pid: int) -> set[tuple[int, int]]:
+    """(policy, priority) of every thread of ``pid`` still alive when read: a thread that ends between the listing
+    and the query (an executor's, DDS's) is not the node's to account for."""
+    scheduling = set()
+    for tid in (int(t) for t in os.listdir(f"/proc/{pid}/task")):
+        try:
+            scheduling.add((os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority))
+        except ProcessLookupError:
+            continue
+    assert scheduling, f"no thread of {pid} could be read"
+    return scheduling
+
+
 def test_realtime_priority_puts_every_thread_of_the_loops_nodes_under_sched_fifo(tmp_path, cheetah_bundle):
     if not _may_use_fifo():
         out = tmp_path / "refused"
@@ -337,10 +350,10 @@ def test_realtime_priority_puts_every_thread_of_the_loops_nodes_under_sched_fifo
         pids = yaml.safe_load((out / "pids.yaml").read_text())
         policies = {}
         for role, pid in pids.items():
-            threads = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-            policies[role] = {os.sched_getscheduler(t) for t in threads}
+            scheduling = _threads_scheduling(pid)
+            policies[role] = {policy for policy, _ in scheduling}
             if role != "recorder":
-                assert {os.sched_getparam(t).sched_priority for t in threads} == {5}, role
+                assert {priority for _, priority in scheduling} == {5}, role
         assert policies == {"sim": {os.SCHED_FIFO}, "perturbation": {os.SCHED_FIFO}, "planner": {os.SCHED_FIFO},
                             "recorder": {os.SCHED_OTHER}}, "the loop's nodes, every thread; the recorder batches"
     finally:

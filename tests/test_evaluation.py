@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 from implant_eval.episode import run_episode
@@ -215,7 +216,7 @@ def _fresh(environment, returns, method="Expert"):
 
 def test_experts_report_says_which_expert_meets_the_papers_target(tmp_path, capsys):
     from implant_eval.cli import main
-    from implant_eval.experts import expert_status
+    from implant_eval.experts import expert_status, experts_table
 
     models = tmp_path / "models"
     # A resumed run logs a step twice: the later line counts.
@@ -240,6 +241,14 @@ def test_experts_report_says_which_expert_meets_the_papers_target(tmp_path, caps
     assert walker["meets_target"] is False and walker["fresh_falls"] == 1 and hopper["fresh_falls"] == 0
     assert walker["curve"][1] == (200_000, 4500.0, 1260.0) and walker["wall_time_to_checkpoint_s"] == 1260.0
     assert halfcheetah["meets_target"] is False and halfcheetah["fresh_mean"] == pytest.approx(5050.0)
+    # Ant: no paper's number, no target; its task file's published return of the expert's algorithm instead.
+    _expert(models, "Ant", 300_000, 800, [(300_000, 800, 3000)])
+    ant = expert_status(models, _fresh("Ant", [700.0, 900.0]))[-1]
+    assert ant["environment"] == "Ant" and "target" not in ant and "meets_target" not in ant
+    assert ant["reference"]["algorithm"] == "TQC" and ant["fraction_of_reference"] == pytest.approx(800 / 3339)
+    assert "| none (TQC 3339: rl-baselines3-zoo benchmark.md, Ant-v3, 1M steps, one run each) | ? | 24 % of " \
+           "TQC's | ? |" in experts_table([ant])
+    shutil.rmtree(models / "ant")
 
     results, out = tmp_path / "fresh", tmp_path / "out"
     (results / "cells").mkdir(parents=True)

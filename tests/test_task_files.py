@@ -77,6 +77,15 @@ def test_a_task_file_anywhere_makes_the_same_environment(tmp_path):
     ({"reward.contact_cost": {"weight": 1.0, "force_range": [1, -1]}}, "reward.contact_cost.force_range",
      "cannot hold: low 1 is not below high -1"),
     ({"reward.contact_cost": {"weight": 1.0, "cap": 3}}, "reward.contact_cost.cap", "unknown key"),
+    ({"reference_returns": {"source": "a paper", "returns": {"SAC": "high"}}}, "reference_returns.returns.SAC",
+     "must be a finite number"),
+    ({"reference_returns": {"source": "a paper", "returns": {"SAC": -5}}}, "reference_returns.returns.SAC",
+     "must be above 0"),
+    ({"reference_returns": {"source": "a paper", "returns": [4616]}}, "reference_returns.returns",
+     "must map algorithms to their returns"),
+    ({"reference_returns": {"returns": {"SAC": 4616}}}, "reference_returns.source", "missing"),
+    ({"reference_returns": {"source": "a paper", "returns": {"SAC": 1}, "steps": 5}}, "reference_returns.steps",
+     "unknown key"),
 ])
 def test_a_wrong_task_file_is_refused_naming_the_file_the_key_and_the_reason(tmp_path, changes, key, reason):
     path = user_task(tmp_path, **changes)
@@ -141,3 +150,26 @@ def test_a_floating_base_is_named_entry_by_entry():
     assert ant.is_healthy(states, np.repeat(qvel[None], 5, axis=0)).tolist() == [True, True, False, False, False]
     humanoid = Environment("Humanoid")
     assert humanoid.obs_dim == 348 and humanoid.spec.forward_center_of_mass and humanoid.nu == 17
+
+
+def test_a_bundles_card_holds_its_return_against_the_tasks_published_ones(tmp_path):
+    """Ant has no paper's numbers: its task file's reference returns are what a card measures a bundle by."""
+    from implant_core.bundle import ModelBundle
+    from implant_core.envs import ENV_SPECS
+
+    known = ENV_SPECS["Ant"].reference_returns
+    assert dict(known.returns) == {"SAC": 4616.0, "TQC": 3339.0, "TD3": 5813.0} and "Ant-v3" in known.source
+    assert known.closest("TQC (SBX, JAX)") == ("TQC", 3339.0) and known.closest("GAIL (TRPO)") == ("SAC", 4616.0)
+    bundle = ModelBundle.random("Ant", seed=1, kind="gail")
+    bundle.card = {"evaluation": {"return_mean": 2308.0, "seeds": "100..109"}}
+    card = (bundle.save(tmp_path / "ant") / "card.md").read_text()
+    assert ("- known returns: SAC 4616, TQC 3339, TD3 5813 (rl-baselines3-zoo benchmark.md, Ant-v3, 1M steps, one "
+            "run each); this evaluation, 2308: 50 % of SAC's, 69 % of TQC's, 40 % of TD3's") in card, card
+    # A task without them (the paper's three: its Table 1 is theirs) has no such line; nor a card without a return.
+    hopper = ModelBundle.random("Hopper", seed=1, kind="gail")
+    hopper.card = {"evaluation": {"return_mean": 3000.0}}
+    assert "known returns" not in (hopper.save(tmp_path / "hopper") / "card.md").read_text()
+    bundle.card = {}
+    assert (bundle.save(tmp_path / "ant_untested") / "card.md").read_text().splitlines()[-1] == (
+        "- known returns: SAC 4616, TQC 3339, TD3 5813 (rl-baselines3-zoo benchmark.md, Ant-v3, 1M steps, one "
+        "run each)")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from implant_core.envs import ENV_NAMES
+from implant_core.envs import ENV_NAMES, ENV_SPECS
 from implant_core.files import atomic_save
 from implant_eval.tables import figure_legend, paper_value
 
@@ -63,6 +63,13 @@ def expert_status(models: Path, fresh_results: list[dict]) -> list[dict]:
             row["fraction_of_paper"] = row["fresh_mean"] / paper[0]
             row["meets_target"] = bool(row["fresh_mean"] >= row["target"]
                                        and row["fresh_min"] >= 0.5 * row["fresh_mean"])
+        known = ENV_SPECS[environment].reference_returns if environment in ENV_SPECS else None
+        if not paper and known is not None:
+            # No paper's number: the task file's published returns, the expert's own algorithm's first.
+            name, value = known.closest(row["algorithm"])
+            row["reference"] = {"algorithm": name, "return": value, "source": known.source}
+            if returns:
+                row["fraction_of_reference"] = row["fresh_mean"] / value
         rows.append(row)
     order = {name: i for i, name in enumerate(ENV_NAMES)}
     return sorted(rows, key=lambda r: (order.get(r["environment"], len(order)), r["environment"]))
@@ -92,6 +99,11 @@ def experts_table(rows: list[dict]) -> str:
         paper = f"{r['paper']:.0f}" if r.get("paper") is not None else "?"
         target = f"{r['target']:.0f}" if "target" in r else "?"
         fraction = f"{100 * r['fraction_of_paper']:.0f} %" if "fraction_of_paper" in r else "?"
+        if r.get("reference"):  # an environment the paper has no number for
+            known = r["reference"]
+            paper = f"none ({known['algorithm']} {known['return']:.0f}: {known['source']})"
+            if "fraction_of_reference" in r:
+                fraction = f"{100 * r['fraction_of_reference']:.0f} % of {known['algorithm']}'s"
         met = {True: "yes", False: "no"}.get(r.get("meets_target"), "?")
         lines.append(f"| {r['environment']} | {r['algorithm']} | {steps} | {wall} | {card} | {fresh} | {falls} | "
                      f"{paper} | {target} | {fraction} | {met} |")
@@ -116,6 +128,9 @@ def experts_plot(rows: list[dict], out: Path) -> Path | None:
         if r.get("paper") is not None:
             ax.axhline(r["paper"], color="k", linestyle="--", linewidth=1, label="paper's expert")
             ax.axhline(r["target"], color="tab:red", linestyle=":", linewidth=1.2, label="target (0.95 × paper)")
+        elif r.get("reference"):
+            ax.axhline(r["reference"]["return"], color="tab:gray", linestyle="--", linewidth=1,
+                       label="published return of its algorithm (task file)")
         if "fresh_mean" in r and r.get("steps"):
             ax.plot([r["steps"] / 1000], [r["fresh_mean"]], marker="*", markersize=13, color="tab:green",
                     linestyle="none", label="shipped checkpoint, fresh seeds")

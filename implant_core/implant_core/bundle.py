@@ -319,4 +319,22 @@ def render_card(manifest: dict[str, Any]) -> str:
         if isinstance(value, dict | list):
             value = json.dumps(value, default=float)
         lines.append(f"- {key}: {value}")
+    known = _known_returns(manifest)
+    if known is not None:
+        evaluation = card.get("evaluation") if isinstance(card.get("evaluation"), dict) else {}
+        mean = evaluation.get("return_mean")
+        strength = f"; this evaluation, {mean:.0f}: {known.compare(mean)}" if isinstance(mean, int | float) else ""
+        lines.append(f"- known returns: {known.describe()}{strength}")
     return "\n".join(lines) + "\n"
+
+
+def _known_returns(manifest: dict[str, Any]):
+    """The reference returns of the bundle's environment (its task file's ``reference_returns``), if it has any
+    and is here to be read."""
+    for reference in (manifest.get("environment"), manifest.get("task_file")):
+        if isinstance(reference, str):
+            try:
+                return environment_spec(reference).reference_returns
+            except (ValueError, OSError, StopIteration):  # not a known name, or a task file not here
+                continue
+    return None

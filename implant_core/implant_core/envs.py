@@ -87,6 +87,29 @@ class DataFeature:
     clip: tuple[float, float] | None = None
 
 
+@dataclass(frozen=True)
+class ReferenceReturns:
+    """What published agents score on a task (its task file's ``reference_returns``): the yardstick of an
+    environment the paper has no numbers for (Ant, Humanoid), which cards and ``implant-eval experts`` hold a
+    bundle's return against."""
+
+    source: str
+    returns: tuple[tuple[str, float], ...]
+
+    def describe(self) -> str:
+        """``SAC 4616, TQC 3339 (source)``."""
+        return ", ".join(f"{name} {value:.0f}" for name, value in self.returns) + f" ({self.source})"
+
+    def compare(self, value: float) -> str:
+        """A return as a fraction of each reference: ``16 % of SAC's, 22 % of TQC's``."""
+        return ", ".join(f"{100 * value / reference:.0f} % of {name}'s" for name, reference in self.returns)
+
+    def closest(self, algorithm: str | None) -> tuple[str, float]:
+        """The reference of the algorithm a card names (``TQC (SBX, JAX)``: TQC's), else the first listed."""
+        words = set((algorithm or "").replace("(", " ").replace(")", " ").replace(",", " ").upper().split())
+        return next(((name, value) for name, value in self.returns if name.upper() in words), self.returns[0])
+
+
 # MjData fields an observation may append (what Gymnasium's MuJoCo tasks observe); the first three are filled
 # only by mj_rnePostConstraint.
 DATA_FEATURE_FIELDS = ("cfrc_ext", "cfrc_int", "cacc", "cinert", "cvel", "qfrc_actuator")
@@ -133,6 +156,8 @@ class EnvSpec:
     :param total_mass: scale the bodies' masses and inertias to this total after compiling, or None. Gymnasium's
         HalfCheetah XML asks the compiler for it (``settotalmass``, deprecated in MuJoCo, which warns on every
         load); our copy calls ``mj_setTotalmass`` instead, which compiles to the same model, array for array.
+    :param reference_returns: what published agents score on the task, or None (the paper's three: its Table 1 is
+        their yardstick, in implant_eval).
     """
 
     name: str
@@ -164,6 +189,7 @@ class EnvSpec:
     contact_cost_weight: float = 0.0
     contact_force_range: tuple[float, float] | None = None
     contact_cost_max: float | None = None
+    reference_returns: ReferenceReturns | None = None
 
     @property
     def terminates(self) -> bool:
@@ -174,7 +200,7 @@ class EnvSpec:
 _REQUIRED = object()
 _TASK_KEYS = {
     "": {"name", "gym_id", "model", "actuators", "frame_skip", "max_episode_steps", "total_mass", "observation",
-         "reward", "termination", "reset", "planning", "nuisance"},
+         "reward", "termination", "reset", "planning", "nuisance", "reference_returns"},
     "observation": {"exclude_qpos", "qvel_clip", "data"},
     "reward": {"forward", "forward_weight", "ctrl_cost_weight", "ctrl_cost_of", "contact_cost", "healthy_reward"},
     "reward.contact_cost": {"weight", "force_range", "cost_max"},
@@ -182,6 +208,7 @@ _TASK_KEYS = {
     "reset": {"noise_scale", "qvel_noise"},
     "planning": {"budget", "horizon"},
     "nuisance": {"velocity_threshold"},
+    "reference_returns": {"source", "returns"},
 }
 
 
@@ -366,7 +393,26 @@ def load_task(path: str | os.PathLike) -> EnvSpec:
         velocity_threshold=task.number("nuisance.velocity_threshold"),
         default_budget=task.number("planning.budget", low=1, integer=True),
         default_horizon=task.number("planning.horizon", low=0, integer=True),
+        reference_returns=_reference_returns(task),
     )
+
+
+def _reference_returns(task: _TaskReader) -> ReferenceReturns | None:
+    if task.get("reference_returns", None) is None:
+        return None
+    returns = task.get("reference_returns.returns")
+    if not isinstance(returns, dict) or not returns:
+        raise task.error("reference_returns.returns", f"must map algorithms to their returns ({{SAC: 4616}}), "
+                                                      f"got {returns!r}")
+    for name in returns:
+        if not isinstance(name, str) or not name:
+            raise task.error("reference_returns.returns", f"names an algorithm by {name!r}, not a string")
+        value = task.number(f"reference_returns.returns.{name}")
+        if value <= 0:
+            raise task.error(f"reference_returns.returns.{name}", f"must be above 0 (a return to compare with), "
+                                                                  f"got {value!r}")
+    return ReferenceReturns(task.text("reference_returns.source"),
+                            tuple((name, task.number(f"reference_returns.returns.{name}")) for name in returns))
 
 
 # The shipped environments: implant_core/assets/<task>.yaml, each next to its MJCF.

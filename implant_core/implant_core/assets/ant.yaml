@@ -25,3 +25,6 @@ reset:
   qvel_noise: normal
 planning: {budget: 20, horizon: 10}   # not the paper's (it has no Ant): H * dt = 0.5 s, as Hopper's 50 * 0.008 s
 nuisance: {velocity_threshold: 2.0}   # ours, not yet checked against an Ant expert (#30 item 5)
+reference_returns:                    # what published agents score, on v3 (whose contact forces read zero)
+  source: "rl-baselines3-zoo benchmark.md, Ant-v3, 1M steps, one run each"
+  returns: {SAC: 4616, TQC: 3339, TD3: 5813}

@@ -28,3 +28,6 @@ reset:
   qvel_noise: uniform
 planning: {budget: 20, horizon: 10}   # not the paper's (it has no Humanoid): H * dt = 0.15 s
 nuisance: {velocity_threshold: 1.0}   # ours, not checked against an expert (none trained here)
+reference_returns:                    # what published agents score, on v3 (whose contact forces read zero)
+  source: "rl-baselines3-zoo benchmark.md, Humanoid-v3, 2M steps, one run each"
+  returns: {SAC: 6232, TQC: 7239, TD3: 5567}

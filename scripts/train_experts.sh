@@ -340,7 +340,10 @@ PY
         done
         bundles=$( (find "$NEXT/models/$folder" -name bundle.json 2> /dev/null || true) | wc -l)
         cells=$( (find "$NEXT/results/$folder/cells" -name '*.json' 2> /dev/null || true) | wc -l)
-        [ "$bundles$cells" = 00 ] || echo "  $NEXT/models/$folder: $bundles bundles; $NEXT/results/$folder: $cells cells"
+        horizon=$( (find "$NEXT/results/$folder/cells" -name '*__H[0-9]*.json' 2> /dev/null || true) | wc -l)
+        fresh=$( (find "$NEXT/fresh/$folder/cells" -name '*.json' 2> /dev/null || true) | wc -l)
+        [ "$bundles$cells" = 00 ] || echo "  $NEXT/models/$folder: $bundles bundles; $NEXT/results/$folder: $cells cells" \
+          "($horizon of them the horizon study's); $NEXT/fresh/$folder: $fresh cells"
       done
       keeper=$(pgrep -f -- "train_experts.sh keeper " | head -n 1 || true)
       last=$(grep -E '^[0-9T:+-]+ keep$' "$RUNS/keeper.log" 2> /dev/null | tail -n 1 | cut -d' ' -f1 || true)

@@ -20,6 +20,7 @@ import functools
 import hashlib
 import math
 import os
+import re
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -106,7 +107,7 @@ class ReferenceReturns:
 
     def closest(self, algorithm: str | None) -> tuple[str, float]:
         """The reference of the algorithm a card names (``TQC (SBX, JAX)``: TQC's), else the first listed."""
-        words = set((algorithm or "").replace("(", " ").replace(")", " ").replace(",", " ").upper().split())
+        words = set(re.findall(r"\w+", (algorithm or "").upper()))
         return next(((name, value) for name, value in self.returns if name.upper() in words), self.returns[0])
 
 
@@ -404,6 +405,7 @@ def _reference_returns(task: _TaskReader) -> ReferenceReturns | None:
     if not isinstance(returns, dict) or not returns:
         raise task.error("reference_returns.returns", f"must map algorithms to their returns ({{SAC: 4616}}), "
                                                       f"got {returns!r}")
+    checked = []
     for name in returns:
         if not isinstance(name, str) or not name:
             raise task.error("reference_returns.returns", f"names an algorithm by {name!r}, not a string")
@@ -411,8 +413,8 @@ def _reference_returns(task: _TaskReader) -> ReferenceReturns | None:
         if value <= 0:
             raise task.error(f"reference_returns.returns.{name}", f"must be above 0 (a return to compare with), "
                                                                   f"got {value!r}")
-    return ReferenceReturns(task.text("reference_returns.source"),
-                            tuple((name, task.number(f"reference_returns.returns.{name}")) for name in returns))
+        checked.append((name, value))
+    return ReferenceReturns(task.text("reference_returns.source"), tuple(checked))
 
 
 # The shipped environments: implant_core/assets/<task>.yaml, each next to its MJCF.

@@ -23,6 +23,7 @@ import pytest
 from implant_bringup.run_config import RunConfig
 from implant_bringup.schema import NODE_NAMES
 from implant_bringup.stack import InProcessStack, LifecycleError
+from implant_core.perturbations import PerturbationConfig
 from implant_recording.reader import read_recording
 from tests.conftest import foxglove_scripts, next_domain_id, spin_until
 
@@ -169,13 +170,15 @@ def test_a_viewer_decodes_every_message_the_recording_holds_and_may_only_watch(t
 
 
 def test_a_viewer_that_reconnects_sees_the_rest_and_the_run_is_undisturbed(tmp_path, viewer_of):
-    # The shipped policy keeps Hopper up for the whole episode: long enough (about 2 s) to reconnect during it.
-    steps = 1000
-    unwatched = RunConfig(environment="Hopper", method="policy", max_episode_steps=steps,
+    # The shipped expert keeps Hopper up for the whole clean episode (run 0's GAIL falls within a few hundred
+    # steps, the expert too under motor noise): long enough (about 2 s) to reconnect during it.
+    steps, clean = 1000, PerturbationConfig(kind="none")
+    unwatched = RunConfig(environment="Hopper", method="expert", max_episode_steps=steps, perturbation=clean,
                           output=str(tmp_path / "alone"))
     with InProcessStack(unwatched, domain_id=next_domain_id()) as stack:
         alone = stack.run_episodes(1)[0]
-    config = live_config(tmp_path, "", method="policy", max_episode_steps=steps)
+    assert alone.length == steps, f"the expert fell at step {alone.length}: too short a run to reconnect during"
+    config = live_config(tmp_path, "", method="expert", max_episode_steps=steps, perturbation=clean)
     # The joint states alone, with room to queue all of them: a lockstep run outpaces a viewer decoding everything
     # (it would lose its oldest messages, as designed; the test of that is the slow client's below).
     config.nodes["bridge"]["backlog"] = 100_000

@@ -5,10 +5,11 @@ from __future__ import annotations
 import json
 import shutil
 
+import numpy as np
 import pytest
 from implant_eval.episode import run_episode
 from implant_eval.sweep import grid, run_sweep
-from implant_eval.tables import improvement, robustness_plot, write_tables
+from implant_eval.tables import improvement, robustness_plot, robustness_points, write_tables
 
 from implant_bringup.run_config import RunConfig
 from implant_bringup.stack import InProcessStack
@@ -105,6 +106,31 @@ def test_improvement_over_several_environments_averages_every_environment_settin
     assert hopper == pytest.approx(0.2) and walker == pytest.approx(-0.1), "against the best non-expert baseline"
     assert both["improvement"] == pytest.approx((hopper + walker) / 2) and both["settings"] == 2
     assert improvement(results, ["Hopper"], ["motor 0.1"]) is None
+
+
+def test_the_robustness_figure_over_training_runs_averages_each_runs_mean(tmp_path):
+    """Figure 1 for run 0 (standard errors over evaluation seeds) and over training runs (the mean of each run's
+    mean, its 95 % t interval), both normalised by the expert's clean return; runs evaluated once are left out."""
+    results = [_record("Hopper", "Expert", "clean", seed, 2000.0) for seed in (0, 1)]
+    for run, level in ((0, 1000.0), (1, 1400.0), (2, 600.0)):
+        for seed, jitter in ((0, -10.0), (1, 10.0)):
+            results += [{**_record("Hopper", "GAIL", setting, seed, level * factor + jitter), "training_seed": run}
+                        for setting, factor in (("clean", 1.0), ("motor 0.1", 0.5))]
+    results += [_record("Hopper", "IMPLANT", setting, 0, 800.0) for setting in ("clean", "motor 0.1")]
+    run0 = robustness_points(results, "Hopper")
+    assert [(s, y) for s, y, _ in run0[("motor", "GAIL")]] == [(0.0, 0.5), (0.1, 0.25)]
+    assert run0[("motor", "GAIL")][0][2] == pytest.approx(10.0 / np.sqrt(2) / 2000.0)
+    assert ("motor", "IMPLANT") in run0 and ("transition", "GAIL") not in run0, "one level is no line"
+    over = robustness_points(results, "Hopper", over_training_runs=True)
+    assert list(over) == [("motor", "GAIL")], "IMPLANT has run 0 only"
+    (clean, mean, half), (_, mean_motor, _) = over[("motor", "GAIL")]
+    assert (clean, mean, mean_motor) == (0.0, pytest.approx(0.5), pytest.approx(0.25))
+    assert half == pytest.approx(4.303 * 400.0 / np.sqrt(3) / 2000.0)  # t(0.975, 2) · s / √n
+    assert robustness_plot(results, "Hopper", tmp_path, over_training_runs=True).name == \
+        "robustness_Hopper_over_runs.png"
+    single = [r for r in results if r.get("training_seed", 0) == 0]
+    assert robustness_plot(single, "Hopper", tmp_path, over_training_runs=True) is None
+    assert robustness_points(results[2:], "Hopper") == {}, "no expert, nothing to normalise by"
 
 
 def test_paper_numbers_cover_the_noise_tables_of_every_environment():

@@ -106,7 +106,8 @@ def _tables(args: argparse.Namespace) -> None:
 
     for env in envs:
         summary[env] = headline(env)
-        for name in (robustness_plot(results, env, out), horizon_plot(results, env, out)):
+        for name in (robustness_plot(results, env, out), robustness_plot(results, env, out, over_training_runs=True),
+                     horizon_plot(results, env, out)):
             if name:
                 print(f"wrote {name}")
     if len(envs) > 1:

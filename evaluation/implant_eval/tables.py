@@ -319,42 +319,73 @@ def figure_legend(fig, axes) -> bool:
     return bool(labels)
 
 
-def robustness_plot(results: list[dict], environment: str, out: Path) -> Path | None:
-    """Figure 1: return normalised by the expert's clean return, against motor and transition sigma."""
+_NOISE_LEVELS = {"motor": (0.0, 0.1, 0.2, 0.5, 1.0), "transition": (0.0, 0.001, 0.002, 0.005, 0.01)}
+
+
+def robustness_points(results: list[dict], environment: str, over_training_runs: bool = False
+                      ) -> dict[tuple[str, str], list[tuple[float, float, float]]]:
+    """(noise kind, method) -> [(sigma, return / the expert's clean return, error bar)], sigma 0 being clean: what
+    Figure 1 draws. Training run 0 with standard errors over evaluation seeds, or with ``over_training_runs`` the
+    mean over training runs of each run's mean with its 95 % t interval, from the cells evaluated for more than one
+    run. Empty without the expert's clean cells."""
+    plain = [r for r in results if r.get("horizon") is None and r["environment"] == environment]
+    expert = aggregate(plain).get((environment, "clean", "Expert", None))
+    if not expert:
+        return {}
+    scale = float(np.mean(expert))
+    if over_training_runs:
+        runs = {k: v for k, v in by_training_seed(plain).items() if len(v) > 1}
+
+        def point(setting: str, method: str) -> tuple[float, float] | None:
+            per_run = runs.get((environment, setting, method))
+            return mean_interval([np.mean(v) for _, v in sorted(per_run.items())]) if per_run else None
+    else:
+        table = aggregate(plain)
+
+        def point(setting: str, method: str) -> tuple[float, float] | None:
+            values = table.get((environment, setting, method, None))
+            return (float(np.mean(values)), float(np.std(values) / np.sqrt(len(values)))) if values else None
+
+    points = {}
+    for kind, sigmas in _NOISE_LEVELS.items():
+        for method in _METHOD_ORDER[1:]:
+            found = [(sigma, point("clean" if sigma == 0 else f"{kind} {sigma:g}", method)) for sigma in sigmas]
+            line = [(sigma, p[0] / scale, p[1] / scale) for sigma, p in found if p]
+            if len(line) > 1:
+                points[(kind, method)] = line
+    return points
+
+
+def robustness_plot(results: list[dict], environment: str, out: Path, over_training_runs: bool = False) -> Path | None:
+    """Figure 1 (:func:`robustness_points`) as ``robustness_<env>.png``, or over training runs as
+    ``robustness_<env>_over_runs.png``; None where there is nothing to draw."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    table = aggregate([r for r in results if r.get("horizon") is None and r["environment"] == environment])
-    expert = table.get((environment, "clean", "Expert", None))
-    if not expert:
+    points = robustness_points(results, environment, over_training_runs)
+    if not points:
         return None
-    scale = float(np.mean(expert))
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    for ax, kind, sigmas in ((axes[0], "motor", (0.0, 0.1, 0.2, 0.5, 1.0)),
-                             (axes[1], "transition", (0.0, 0.001, 0.002, 0.005, 0.01))):
-        for method in _METHOD_ORDER[1:]:
-            xs, ys, es = [], [], []
-            for sigma in sigmas:
-                setting = "clean" if sigma == 0 else f"{kind} {sigma:g}"
-                values = table.get((environment, setting, method, None))
-                if values:
-                    xs.append(sigma)
-                    ys.append(np.mean(values) / scale)
-                    es.append(np.std(values) / np.sqrt(len(values)) / scale)
-            if len(xs) > 1:
-                ax.errorbar(xs, ys, yerr=es, marker="o", capsize=2, label=method)
-        ax.set_xscale("symlog", linthresh=0.1 if kind == "motor" else 0.001)
+    what = "over training runs (bars: 95 % interval)" if over_training_runs else "training run 0"
+    for ax, kind in zip(axes, _NOISE_LEVELS):
+        linthresh = 0.1 if kind == "motor" else 0.001
+        methods = [m for m in _METHOD_ORDER[1:] if (kind, m) in points]
+        for k, method in enumerate(methods):
+            xs, ys, es = zip(*points[(kind, method)])
+            # Each method a little to the side, so that wide error bars (three runs) do not hide one another.
+            dodge = k - (len(methods) - 1) / 2
+            xs = [x * 10 ** (0.012 * dodge) if x else 0.02 * linthresh * dodge for x in xs]
+            ax.errorbar(xs, ys, yerr=es, marker="o", markersize=4, capsize=2, elinewidth=0.8, label=method)
+        ax.set_xscale("symlog", linthresh=linthresh)
         ax.set_xlabel(f"{kind} noise sigma")
         ax.set_ylabel("return / expert return")
-        ax.set_title(f"{environment}: {kind} noise")
+        ax.set_title(f"{environment}: {kind} noise, {what}", fontsize=10)
         ax.grid(alpha=0.3)
-    if not figure_legend(fig, axes):  # no method has a noise level besides clean: nothing to draw
-        plt.close(fig)
-        return None
+    figure_legend(fig, axes)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
-    path = out / f"robustness_{environment}.png"
+    path = out / f"robustness_{environment}{'_over_runs' if over_training_runs else ''}.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

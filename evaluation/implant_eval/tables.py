@@ -333,18 +333,15 @@ def robustness_points(results: list[dict], environment: str, over_training_runs:
     if not expert:
         return {}
     scale = float(np.mean(expert))
-    if over_training_runs:
-        runs = {k: v for k, v in by_training_seed(plain).items() if len(v) > 1}
+    table = by_training_seed(plain)
 
-        def point(setting: str, method: str) -> tuple[float, float] | None:
-            per_run = runs.get((environment, setting, method))
-            return mean_interval([np.mean(v) for _, v in sorted(per_run.items())]) if per_run else None
-    else:
-        table = aggregate(plain)
-
-        def point(setting: str, method: str) -> tuple[float, float] | None:
-            values = table.get((environment, setting, method, None))
-            return (float(np.mean(values)), float(np.std(values) / np.sqrt(len(values)))) if values else None
+    def point(setting: str, method: str) -> tuple[float, float] | None:
+        runs = table.get((environment, setting, method), {})
+        if over_training_runs:
+            chosen = runs if len(runs) > 1 else {}
+        else:
+            chosen = {0: runs[0]} if 0 in runs else {}
+        return _point_and_bar(chosen)[:2] if chosen else None
 
     points = {}
     for kind, sigmas in _NOISE_LEVELS.items():
@@ -401,7 +398,7 @@ def by_horizon(results: list[dict], environment: str) -> dict[tuple[str, int], d
     return table
 
 
-def _horizon_point(runs: dict[int, list[float]]) -> tuple[float, float, str]:
+def _point_and_bar(runs: dict[int, list[float]]) -> tuple[float, float, str]:
     """Mean, error bar and what the bar is: over training runs where there are several (the mean of each run's
     mean, its 95 % t interval), else over evaluation seeds (standard error)."""
     if len(runs) > 1:
@@ -427,7 +424,7 @@ def horizon_table(results: list[dict], environment: str) -> str:
             if not runs:
                 cells.append("–")
                 continue
-            mean, half, _ = _horizon_point(runs)
+            mean, half, _ = _point_and_bar(runs)
             evaluations = "/".join(map(str, sorted({len(v) for v in runs.values()})))
             if len(runs) > 1:
                 per_run = ", ".join(f"{np.mean(v):.0f}" for _, v in sorted(runs.items()))
@@ -455,7 +452,7 @@ def horizon_plot(results: list[dict], environment: str, out: Path) -> Path | Non
     bars = set()
     for setting in sorted({s for s, _ in table}, key=_SETTING_ORDER.index):
         hs = sorted(h for s, h in table if s == setting)
-        points = [_horizon_point(table[(setting, h)]) for h in hs]
+        points = [_point_and_bar(table[(setting, h)]) for h in hs]
         bars |= {what for _, _, what in points}
         ax.errorbar(hs, [m / scale for m, _, _ in points], yerr=[e / scale for _, e, _ in points], marker="o",
                     capsize=2, label=setting)

@@ -9,8 +9,11 @@
 #           2026-12-22: #26 needs all three paper experts, and Ant's run, at 310k steps, stood at 50-735)
 #
 #   check   the best actor exported and run on 50 fresh seeds (7000-7049; `implant-eval experts`: mean, worst
-#           episode, falls, target 0.95 x the paper's); an expert that misses it trains on (to 1.03 x its best
-#           evaluation, again and again until it passes, reaches 1M steps or trains no further)
+#           episode, falls, target 0.95 x the paper's; Ant, which has no paper's return, 0.95 x its lane's target:
+#           its best five-episode evaluation, 4178 at 800k, was 2609 on the fresh seeds, falling in 35 of 50); an
+#           expert that misses it trains on (to 1.03 x its best evaluation, again and again until it passes,
+#           reaches 1M steps or trains no further); one that ends its steps without passing is checked at its
+#           last step too, and the better of the two on the fresh seeds goes on
 #   models  `implant-train pipeline` from that expert: demonstrations, BC, BC-Dropout, GAIL and its variants for
 #           training runs 0, 1, 2 (Ant: demonstrations, BC, BC-Dropout, GAIL, run 0; #30)
 #   grid    `implant-eval sweep` over them (every method and setting, evaluation seeds 0-4, the three runs; Ant:
@@ -110,20 +113,26 @@ else:
 PY
 }
 
-# pass, fail, or none (no paper's return to hold it to: Ant) for the check in $1.
+# pass or fail for the check in $1: against 0.95 x the paper's return, or where there is none (Ant) 0.95 x the
+# lane's target $2.
 verdict() {
   "$PYTHON" -c 'import json, sys; row = json.load(open(sys.argv[1]))[0]
-print({True: "pass", False: "fail"}.get(row.get("meets_target"), "none"))' "$1/experts.json"
+met = row.get("meets_target")
+met = row["fresh_mean"] >= 0.95 * float(sys.argv[2]) if met is None else met
+print("pass" if met else "fail")' "$1/experts.json" "$2"
 }
 
-check_one() {  # env -> prints the check's folder: the best actor, exported, on the fresh seeds
-  local env=$1 name dir check folder step
+fresh_mean() { "$PYTHON" -c 'import json, sys; print(json.load(open(sys.argv[1]))[0]["fresh_mean"])' "$1/experts.json"; }
+
+check_one() {  # env [best|last] -> prints the check's folder: that actor, exported, on the fresh seeds
+  local env=$1 which=${2:-best} name dir check folder step
   name=$(run_name "$env"); dir="$RUNS/$name"; folder=$(folder_of "$env")
-  step=$(run_fact best_step "$dir") || return 1
-  check="$NEXT/checks/${name}_at_$step"
+  step=$(run_fact "$([ "$which" = best ] && echo best_step || echo steps)" "$dir") || return 1
+  check="$NEXT/checks/${name}_at_$step"  # (the best actor of a step is the last one of that step)
   if [ ! -e "$check/experts.json" ]; then
     rm -rf "$check/models"
-    quietly "$TRAIN" export-expert --run "$dir" --out "$check/models/$folder/expert" --eval-episodes 10 >&2 &&
+    quietly "$TRAIN" export-expert --run "$dir" --checkpoint "$which" --out "$check/models/$folder/expert" \
+      --eval-episodes 10 >&2 &&
       quietly "$EVAL" sweep --envs "$env" --methods Expert --settings clean --seeds "${CHECK_SEED_LIST[@]}" \
         --models "$check/models" --results "$check/fresh" --num-cpus 1 >&2 &&
       quietly "$EVAL" experts --models "$check/models" --fresh "$check/fresh" --out "$check" >&2 || return 1
@@ -131,16 +140,27 @@ check_one() {  # env -> prints the check's folder: the best actor, exported, on 
   echo "$check"
 }
 
-expert_one() {  # env target -> prints the passed (or last) check's folder
-  local env=$1 target=$2 name dir check result steps best before=-1
+expert_one() {  # env target -> prints the passed check's folder, else the better of the best's and the last's
+  local env=$1 target=$2 goal=$2 name dir check last result steps best before=-1
   name=$(run_name "$env"); dir="$RUNS/$name"
   while :; do
     # (Lanes run their items in an `||` list, where bash's errexit is off: every failure is returned by hand.)
     train_one "$env" "$target" || return 1
     follows check || return 0
-    check=$(check_one "$env") && result=$(verdict "$check") && steps=$(run_fact steps "$dir") || return 1
+    check=$(check_one "$env") && result=$(verdict "$check" "$goal") && steps=$(run_fact steps "$dir") || return 1
     echo "$(date -Is) $env: check of $(basename "$check"): $result" >&2
-    if [ "$result" != fail ] || [ "$steps" -ge "$STEPS" ] || [ "$steps" = "$before" ]; then break; fi
+    if [ "$result" = fail ] && { [ "$steps" -ge "$STEPS" ] || [ "$steps" = "$before" ]; }; then
+      # Trained out: a lucky five-episode evaluation can have made the best actor; the last may hold up better.
+      last=$(check_one "$env" last) || return 1
+      if [ "$last" != "$check" ]; then
+        echo "$(date -Is) $env: check of $(basename "$last") (the last actor): $(verdict "$last" "$goal")" >&2
+        if "$PYTHON" -c 'import sys; sys.exit(not float(sys.argv[1]) > float(sys.argv[2]))' \
+            "$(fresh_mean "$last")" "$(fresh_mean "$check")"; then check=$last; fi
+        echo "$(date -Is) $env: $(basename "$check") goes on (the higher mean on the fresh seeds)" >&2
+      fi
+      break
+    fi
+    if [ "$result" = pass ]; then break; fi
     before=$steps
     # On past the best evaluation so far, so that a new best actor is exported and checked.
     best=$(run_fact best_return "$dir") || return 1

@@ -398,8 +398,9 @@ def test_train_experts_script_runs_a_lane_to_its_targets_and_keeps_the_runs(tmp_
 @pytest.mark.timeout(900)
 def test_train_experts_script_checks_an_expert_then_makes_its_models_and_grid(tmp_path):
     """What follows an expert in a lane: its best actor checked on fresh seeds (a miss trains it on, here to
-    --steps), then the pipeline's models from it and the sweep, the horizon study and the tables over them; each
-    step skips what it has when the lane is started again."""
+    --steps, where the last actor is checked too and the better of the two goes on), then the pipeline's models
+    from it and the sweep, the horizon study and the tables over them; each step skips what it has when the lane
+    is started again."""
     env = {**os.environ, **TINY_EXPERTS, "RUNS": str(tmp_path / "runs"), "KEEP": str(tmp_path / "kept"),
            "CHECK_SEEDS": "7000 7001", "TRAINING_SEEDS": "0 1",
            "PIPELINE_ARGS": "--eval-episodes 1 --demo-episodes 4 --bc-steps 50 --gail-steps 1024 "
@@ -418,11 +419,22 @@ def test_train_experts_script_checks_an_expert_then_makes_its_models_and_grid(tm
     assert checks[0] == "hopper_expert_sbx_tqc_at_100", checks
     assert "check of hopper_expert_sbx_tqc_at_100: fail" in log and "training on to" in log, log[-3000:]
     assert int(torch.load(run / "checkpoint.pt", weights_only=True)["num_timesteps"]) == 300
-    last_check = json.loads((next_ / "checks" / checks[-1] / "experts.json").read_text())[0]
-    assert len(last_check["fresh_returns"]) == 2 and last_check["meets_target"] is False
+    assert "hopper_expert_sbx_tqc_at_300" in checks, checks  # trained out without passing: the last is checked
     models = next_ / "models" / "hopper"
-    expert = json.loads((models / "expert" / "bundle.json").read_text())["card"]
-    assert expert["steps"] == int(checks[-1].rsplit("_", 1)[1])  # the checked actor is the one shipped
+    expert_file = (models / "expert" / "bundle.json").read_bytes()
+    shipped = [c for c in checks
+               if (next_ / "checks" / c / "models" / "hopper" / "expert" / "bundle.json").read_bytes() == expert_file]
+    assert len(shipped) == 1, checks  # the models are made from one checked actor
+    shipped_check = json.loads((next_ / "checks" / shipped[0] / "experts.json").read_text())[0]
+    assert len(shipped_check["fresh_returns"]) == 2 and shipped_check["meets_target"] is False
+    if "goes on (the higher mean on the fresh seeds)" in log:  # the best actor was an earlier one than the last
+        final = [json.loads((next_ / "checks" / c / "experts.json").read_text())[0]["fresh_mean"]
+                 for c in checks[-2:]]
+        assert shipped_check["fresh_mean"] == max(final) and "(the last actor)" in log, (final, log[-2000:])
+    else:  # the best actor was the last one
+        assert shipped == ["hopper_expert_sbx_tqc_at_300"], (shipped, log[-2000:])
+    expert = json.loads(expert_file)["card"]
+    assert expert["steps"] == int(shipped[0].rsplit("_", 1)[1])  # the checked actor is the one shipped
     for agent in ("bc", "gail", "gail_expert_noise", "gail_action_nuisance", "seed1/gail", "seed1/bc_dropout"):
         assert (models / agent / "bundle.json").exists(), agent
     cells = [json.loads(p.read_text()) for p in (next_ / "results" / "hopper" / "cells").glob("*.json")]
@@ -467,8 +479,8 @@ def test_train_experts_script_checks_an_expert_then_makes_its_models_and_grid(tm
                              timeout=120)
     assert refused.returncode == 1 and "misses 0.95 x the paper's return" in refused.stderr, refused.stderr
     assert (tmp_path / "models" / "hopper" / "old").exists()
-    passed = next_ / "checks" / checks[-1] / "experts.json"
-    passed.write_text(json.dumps([{**last_check, "meets_target": True}]))
+    passed = next_ / "checks" / shipped[0] / "experts.json"
+    passed.write_text(json.dumps([{**shipped_check, "meets_target": True}]))
     adopted = subprocess.run(["bash", str(ADOPT_NEXT), "Hopper"], env=adopt, capture_output=True, text=True,
                              timeout=300)
     assert adopted.returncode == 0, adopted.stderr[-3000:]

@@ -348,13 +348,16 @@ main() {
         echo "$name: $state$status"
         for check in "$NEXT/checks/${name}_at_"*/experts.json; do
           [ -e "$check" ] || continue
-          "$PYTHON" - "$check" "$(basename "$(dirname "$check")")" <<'PY'
+          "$PYTHON" - "$check" "$(basename "$(dirname "$check")")" "${entry##*:}" <<'PY'
 import json, sys
 r = json.load(open(sys.argv[1]))[0]
 line = (f"  check {sys.argv[2]}: {len(r.get('fresh_returns', []))} fresh episodes, mean {r['fresh_mean']:.0f}, "
         f"worst {r['fresh_min']:.0f}, {r.get('fresh_falls', '?')} falls")
 if r.get("target"):
     line += f", target {r['target']:.0f}: {'met' if r.get('meets_target') else 'missed'}"
+else:  # no paper return (Ant): held to 0.95 x the lane's target, as verdict() does
+    goal = 0.95 * float(sys.argv[3])
+    line += f", target {goal:.0f} (0.95 x the lane's): {'met' if r['fresh_mean'] >= goal else 'missed'}"
 print(line)
 PY
         done

@@ -106,6 +106,12 @@ def test_improvement_over_several_environments_averages_every_environment_settin
     assert hopper == pytest.approx(0.2) and walker == pytest.approx(-0.1), "against the best non-expert baseline"
     assert both["improvement"] == pytest.approx((hopper + walker) / 2) and both["settings"] == 2
     assert improvement(results, ["Hopper"], ["motor 0.1"]) is None
+    # Beside the ratio, the difference in return, and how near zero the best baseline is (by the expert's return).
+    assert both["difference"] == pytest.approx((200 - 100) / 2)
+    assert both["smallest_baseline_fraction"] == pytest.approx(1000 / 5000), "Walker2d's; Hopper has no expert"
+    assert improvement(results, "Hopper", ["clean"])["smallest_baseline_fraction"] is None
+    near_zero = [{**r, "episode_return": r["episode_return"] - 990} if r["method"] == "GAIL" else r for r in results]
+    assert improvement(near_zero, "Walker2d", ["clean"])["smallest_baseline_fraction"] == pytest.approx(10 / 5000)
 
 
 def test_the_robustness_figure_over_training_runs_averages_each_runs_mean(tmp_path):
@@ -128,6 +134,9 @@ def test_the_robustness_figure_over_training_runs_averages_each_runs_mean(tmp_pa
     assert half == pytest.approx(4.303 * 400.0 / np.sqrt(3) / 2000.0)  # t(0.975, 2) · s / √n
     assert robustness_plot(results, "Hopper", tmp_path, over_training_runs=True).name == \
         "robustness_Hopper_over_runs.png"
+    import matplotlib.pyplot as plt
+    width = plt.imread(robustness_plot(results, "Hopper", tmp_path)).shape[1]
+    assert width == 550, "motor noise only (as Ant's grid): one panel of 5 in at 110 dpi, no empty transition panel"
     single = [r for r in results if r.get("training_seed", 0) == 0]
     assert robustness_plot(single, "Hopper", tmp_path, over_training_runs=True) is None
     assert robustness_points(results[2:], "Hopper") == {}, "no expert, nothing to normalise by"

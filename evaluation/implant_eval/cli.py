@@ -34,6 +34,9 @@ def _load(results: Path) -> list[dict]:
 
 
 # implant-run's and the bench's names for methods, accepted here as aliases (names are matched case-insensitively).
+# Below this fraction of the expert's clean return, a best baseline's mean is too near zero for the relative
+# improvement to mean much (printed with the difference in return instead).
+NEAR_ZERO_BASELINE = 0.05
 METHOD_ALIASES = {"policy": "GAIL", "reward_only": "GAIL-Reward-Only", "bc_dropout": "BC-Dropout",
                   "gail_expert_noise": "GAIL-Expert-Noise"}
 
@@ -125,8 +128,13 @@ def _tables(args: argparse.Namespace) -> None:
                               f"{100 * high:+.1f}%)")
             elif value:
                 low, high = value["ci95"]
+                fraction = value.get("smallest_baseline_fraction")
+                caveat = (f"; the best baseline's mean is {100 * fraction:.1f} % of the expert's clean return in a "
+                          f"setting, too near zero for a ratio to mean much" if fraction is not None
+                          and fraction < NEAR_ZERO_BASELINE else "")
                 print(f"{env}: IMPLANT vs the best baseline, {key}: {100 * value['improvement']:+.1f}% "
-                      f"(95% CI {100 * low:+.1f}% .. {100 * high:+.1f}%, {value['settings']} settings)")
+                      f"(95% CI {100 * low:+.1f}% .. {100 * high:+.1f}%, {value['settings']} settings); "
+                      f"IMPLANT − best {value['difference']:+.0f} per episode{caveat}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -282,14 +282,19 @@ def improvement(results: list[dict], environment: str | list[str], settings: lis
     environments = [environment] if isinstance(environment, str) else list(environment)
     rng = np.random.default_rng(rng_seed)
     per_setting = []
+    baseline_fractions = []  # |best baseline's mean| / the expert's clean mean, per setting where there is one
     for env in environments:
         table = aggregate([r for r in results if r.get("horizon") is None and r["environment"] == env])
+        expert = table.get((env, "clean", "Expert", None))
         for setting in settings:
             ours = table.get((env, setting, "IMPLANT", None))
             others = {m: v for (e, s, m, h), v in table.items() if s == setting and m not in ("IMPLANT", "Expert")}
             if not ours or not others:
                 continue
             per_setting.append((np.asarray(ours), [np.asarray(v) for v in others.values()]))
+            if expert and np.mean(expert) > 0:
+                best = max(np.mean(v) for v in others.values())
+                baseline_fractions.append(abs(best) / float(np.mean(expert)))
     if not per_setting:
         return None
 
@@ -305,7 +310,11 @@ def improvement(results: list[dict], environment: str | list[str], settings: lis
     for _ in range(resamples):
         boot.append(statistic([(rng.choice(o, len(o)), [rng.choice(x, len(x)) for x in xs]) for o, xs in per_setting]))
     low, high = np.percentile(boot, [2.5, 97.5])
-    return {"improvement": point, "ci95": (float(low), float(high)), "settings": len(per_setting)}
+    # The difference in return beside the ratio: over a baseline near zero (Ant's GAIL) the ratio means little.
+    difference = float(np.mean([ours.mean() - max(o.mean() for o in others) for ours, others in per_setting]))
+    return {"improvement": point, "ci95": (float(low), float(high)), "settings": len(per_setting),
+            "difference": difference,
+            "smallest_baseline_fraction": min(baseline_fractions) if baseline_fractions else None}
 
 
 def figure_legend(fig, axes) -> bool:
@@ -364,9 +373,12 @@ def robustness_plot(results: list[dict], environment: str, out: Path, over_train
     points = robustness_points(results, environment, over_training_runs)
     if not points:
         return None
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    # A panel per noise kind the cells have (a grid of motor noise only, as Ant's, draws no empty panel).
+    kinds = [kind for kind in _NOISE_LEVELS if any(k == kind for k, _ in points)]
+    fig, axes = plt.subplots(1, len(kinds), figsize=(5 * len(kinds), 3.8), squeeze=False)
+    axes = list(axes[0])
     what = "over training runs (bars: 95 % interval)" if over_training_runs else "training run 0"
-    for ax, kind in zip(axes, _NOISE_LEVELS):
+    for ax, kind in zip(axes, kinds):
         linthresh = 0.1 if kind == "motor" else 0.001
         methods = [m for m in _METHOD_ORDER[1:] if (kind, m) in points]
         for k, method in enumerate(methods):

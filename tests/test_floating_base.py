@@ -50,6 +50,21 @@ def test_a_lockstep_run_through_the_nodes_is_the_offline_episode_bit_for_bit(bun
                                                                                 offline.episode_return)
 
 
+def test_the_shipped_ant_gail_plans_through_the_nodes_as_it_does_offline():
+    """models/ant/gail (trained, not random) at its task file's B and H under motor noise: the nodes' episode is
+    the offline one to the bit."""
+    path = Path(__file__).resolve().parents[1] / "models" / "ant" / "gail"
+    perturbation = PerturbationConfig(kind="motor", sigma=0.1, mode="test", seed=0)
+    offline = run_episode(ModelBundle.load(path), "implant", perturbation, seed=0, max_steps=30)
+    config = RunConfig(environment="Ant", method="implant", bundle=str(path), max_episode_steps=30, seed=0,
+                       record=False, perturbation=perturbation)
+    with InProcessStack(config, domain_id=next_domain_id()) as stack:
+        result = stack.run_episodes(1)[0]
+    assert (result.length, offline.length) == (30, 30)
+    assert float(result.episode_return).hex() == offline.episode_return.hex(), (result.episode_return,
+                                                                                offline.episode_return)
+
+
 @pytest.fixture(scope="module")
 def ant_run(bundles, tmp_path_factory) -> Path:
     """implant-run on Ant (IMPLANT with a random bundle, B=6, H=4, motor noise), two episodes of 25 steps."""

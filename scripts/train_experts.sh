@@ -17,9 +17,10 @@
 #   models  `implant-train pipeline` from that expert: demonstrations, BC, BC-Dropout, GAIL and its variants for
 #           training runs 0, 1, 2 (Ant: demonstrations, BC, BC-Dropout, GAIL, run 0; #30)
 #   grid    `implant-eval sweep` over them (every method and setting, evaluation seeds 0-4, the three runs; Ant:
-#           Expert, GAIL, IMPLANT clean and under motor noise 0.1 / 0.2, no horizon study), the horizon study
-#           (H 0, 10, 50, 100 at B = 10, clean and motor 0.2, over the runs), every method but the Expert clean on
-#           the fresh seeds of results/fresh (7000-7009, the runs; $NEXT/fresh/<env>), and the tables
+#           Expert, BC, BC-Dropout, GAIL, GAIL-Reward-Only, IMPLANT clean and under motor noise 0.1 / 0.2, no
+#           horizon study), the horizon study (H 0, 10, 50, 100 at B = 10, clean and motor 0.2, over the runs),
+#           every method but the Expert clean on the fresh seeds of results/fresh (7000-7009, the runs;
+#           $NEXT/fresh/<env>), and the tables
 #
 # Every step resumes where it stopped (runs from their checkpoints, the pipeline and the sweeps skip what they
 # have), so `start` after a stop, a session's end or a fresh machine goes on where things were. Products go to
@@ -194,7 +195,8 @@ grid_one() {  # env
   local env=$1 results fresh
   results="$NEXT/results/$(folder_of "$env")"; fresh="$NEXT/fresh/$(folder_of "$env")"
   if [ "$env" = Ant ]; then
-    quietly "$EVAL" sweep --envs Ant --methods Expert GAIL IMPLANT --settings clean "motor 0.1" "motor 0.2" \
+    quietly "$EVAL" sweep --envs Ant --methods Expert BC BC-Dropout GAIL GAIL-Reward-Only IMPLANT \
+      --settings clean "motor 0.1" "motor 0.2" \
       --seeds 0 1 2 3 4 --models "$NEXT/models" --results "$results" --num-cpus 1 "${SWEEP_EXTRA[@]}" || return 1
   else
     quietly "$EVAL" sweep --envs "$env" --seeds 0 1 2 3 4 --training-seeds "${TRAINING_SEED_LIST[@]}" \

@@ -33,10 +33,10 @@ def _load(results: Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in cells]
 
 
-# implant-run's and the bench's names for methods, accepted here as aliases (names are matched case-insensitively).
 # Below this fraction of the expert's clean return, a best baseline's mean is too near zero for the relative
 # improvement to mean much (printed with the difference in return instead).
 NEAR_ZERO_BASELINE = 0.05
+# implant-run's and the bench's names for methods, accepted here as aliases (names are matched case-insensitively).
 METHOD_ALIASES = {"policy": "GAIL", "reward_only": "GAIL-Reward-Only", "bc_dropout": "BC-Dropout",
                   "gail_expert_noise": "GAIL-Expert-Noise"}
 
